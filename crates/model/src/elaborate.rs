@@ -1,0 +1,1507 @@
+//! Elaboration: from the syntax tree to a flat, validated [`Model`].
+//!
+//! Submodel instances are flattened (their names qualified by the instance path), names in
+//! expressions are resolved to parameters, lets, signals, sensors and element-local
+//! variables, and the bond graph is checked (bond counts, junction sizes, power direction
+//! through two-ports, sensor placement, parameter values, fault modes). Every problem is
+//! pushed to the list; elaboration carries on so that one run reports them all.
+
+use crate::ast::{self, BinOp, FaultStmt, LawAst, Name, SigArg, Stmt};
+use crate::diag::Problem;
+use crate::model::*;
+use bgfdi_expr::{Func, Id, Pool};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::ops::Range;
+
+const RESERVED: [&str; 2] = ["t", "pi"];
+
+struct Pending<'a> {
+    element: ElementId,
+    law: &'a LawAst,
+    env: HashMap<String, Id>,
+    prefix: String,
+}
+
+#[derive(Default)]
+struct Scope {
+    /// Local node names (elements and junctions) of this scope.
+    nodes: HashMap<String, ElementId>,
+    /// Instances declared in this scope: name -> (ports, span).
+    instances: HashMap<String, (BTreeMap<String, ElementId>, Range<usize>)>,
+    /// Ports of this scope (when it is a submodel body).
+    ports: BTreeMap<String, ElementId>,
+    /// Local sensor names.
+    sensors: HashSet<String>,
+}
+
+struct Cx<'a> {
+    src: &'a str,
+    problems: &'a mut Vec<Problem>,
+    pool: Pool,
+    syms: Vec<Sym>,
+    sym_index: HashMap<Sym, u32>,
+    params: Vec<Parameter>,
+    param_index: HashMap<String, ParamId>,
+    lets: Vec<Let>,
+    let_index: HashMap<String, LetId>,
+    let_values: Vec<f64>,
+    signals: Vec<Signal>,
+    signal_index: HashMap<String, SignalId>,
+    submodels: HashMap<String, &'a Stmt>,
+    elements: Vec<Element>,
+    element_index: HashMap<String, ElementId>,
+    bonds: Vec<Bond>,
+    sensors: Vec<Sensor>,
+    sensor_index: HashMap<String, SensorId>,
+    pending: Vec<Pending<'a>>,
+    pending_modulus: Vec<(ElementId, &'a ast::Expr, HashMap<String, Id>)>,
+    pending_init: Vec<(ElementId, &'a ast::Expr)>,
+}
+
+/// Locals allowed in a law, by element kind, as (name, variable).
+fn locals_of(kind: Kind) -> &'static [(&'static str, PortVar)] {
+    match kind {
+        Kind::R => &[("e", PortVar::Effort), ("f", PortVar::Flow)],
+        Kind::C => &[("q", PortVar::State), ("f", PortVar::Flow), ("e", PortVar::Effort)],
+        Kind::I => &[("p", PortVar::State), ("e", PortVar::Effort), ("f", PortVar::Flow)],
+        _ => &[],
+    }
+}
+
+/// Expression context.
+struct Ctx<'e> {
+    locals: &'static [(&'static str, PortVar)],
+    /// The local that may not appear (the law's own output).
+    output: Option<PortVar>,
+    env: Option<&'e HashMap<String, Id>>,
+    prefix: &'e str,
+    time: bool,
+    sensors: bool,
+    what: &'e str,
+}
+
+pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Vec<Problem>) -> Option<Model> {
+    let mut cx = Cx {
+        src,
+        problems,
+        pool: Pool::new(),
+        syms: Vec::new(),
+        sym_index: HashMap::new(),
+        params: Vec::new(),
+        param_index: HashMap::new(),
+        lets: Vec::new(),
+        let_index: HashMap::new(),
+        let_values: Vec::new(),
+        signals: Vec::new(),
+        signal_index: HashMap::new(),
+        submodels: HashMap::new(),
+        elements: Vec::new(),
+        element_index: HashMap::new(),
+        bonds: Vec::new(),
+        sensors: Vec::new(),
+        sensor_index: HashMap::new(),
+        pending: Vec::new(),
+        pending_modulus: Vec::new(),
+        pending_init: Vec::new(),
+    };
+    let _ = cx.src;
+    let mut model_name: Option<(String, Option<String>, Range<usize>)> = None;
+    let mut globals_seen: HashMap<String, Range<usize>> = HashMap::new();
+    let mut body: Vec<&Stmt> = Vec::new();
+    let mut faults: Vec<&Stmt> = Vec::new();
+
+    // Pass 1: top-level declarations.
+    for s in &file.stmts {
+        match s {
+            Stmt::Model { name, description } => {
+                if let Some((_, _, first)) = &model_name {
+                    let p = Problem::error("bgfdi::duplicate", name.span.clone(), "the model is named twice")
+                        .label("second `model` line")
+                        .also(first.clone(), "first named here")
+                        .help("keep one `model NAME` line per file");
+                    cx.problems.push(p);
+                } else {
+                    model_name = Some((name.text.clone(), description.clone(), name.span.clone()));
+                }
+            }
+            Stmt::Param {
+                name,
+                value,
+                unit,
+                description,
+            } => {
+                if !cx.declare_global(&mut globals_seen, name, "parameter") {
+                    continue;
+                }
+                let v = cx.const_value(value, "a parameter value");
+                if let Some(v) = v {
+                    if !v.is_finite() {
+                        cx.problems.push(
+                            Problem::error("bgfdi::bad-value", value.span(), format!("parameter `{}` is {}", name.text, describe_nonfinite(v)))
+                                .label("this value is not a finite number")
+                                .help("give a finite nominal value"),
+                        );
+                    }
+                }
+                let id = cx.params.len();
+                cx.param_index.insert(name.text.clone(), id);
+                cx.params.push(Parameter {
+                    name: name.text.clone(),
+                    value: v.unwrap_or(f64::NAN),
+                    unit: unit.clone(),
+                    description: description.clone(),
+                    span: name.span.clone(),
+                });
+            }
+            Stmt::Let { name, expr } => {
+                if !cx.declare_global(&mut globals_seen, name, "name") {
+                    continue;
+                }
+                let ctx = Ctx {
+                    locals: &[],
+                    output: None,
+                    env: None,
+                    prefix: "",
+                    time: false,
+                    sensors: false,
+                    what: "a `let` definition",
+                };
+                let id = cx.convert(expr, &ctx).unwrap_or_else(|| cx.pool.num(f64::NAN));
+                let value = cx.nominal(id).unwrap_or(f64::NAN);
+                let lid = cx.lets.len();
+                cx.let_index.insert(name.text.clone(), lid);
+                cx.let_values.push(value);
+                cx.lets.push(Let {
+                    name: name.text.clone(),
+                    expr: id,
+                    span: name.span.clone(),
+                });
+            }
+            Stmt::Signal { name, kind, args, span } => {
+                if !cx.declare_global(&mut globals_seen, name, "signal") {
+                    continue;
+                }
+                let k = cx.signal_kind(kind, args, span);
+                let sid = cx.signals.len();
+                cx.signal_index.insert(name.text.clone(), sid);
+                cx.signals.push(Signal {
+                    name: name.text.clone(),
+                    kind: k.unwrap_or(SignalKind::Constant(0.0)),
+                    span: name.span.clone(),
+                });
+            }
+            Stmt::Submodel { name, .. } => {
+                if let Some(prev) = cx.submodels.get(&name.text) {
+                    let first = match prev {
+                        Stmt::Submodel { name, .. } => name.span.clone(),
+                        _ => 0..0,
+                    };
+                    cx.problems.push(
+                        Problem::error("bgfdi::duplicate", name.span.clone(), format!("submodel `{}` is defined twice", name.text))
+                            .label("second definition")
+                            .also(first, "first defined here"),
+                    );
+                } else {
+                    cx.submodels.insert(name.text.clone(), s);
+                }
+            }
+            Stmt::Fault { .. } => faults.push(s),
+            other => body.push(other),
+        }
+    }
+
+    // Pass 2: the top-level bond graph, instantiating submodels.
+    let mut stack = Vec::new();
+    let body_owned: Vec<Stmt> = Vec::new();
+    let _ = body_owned;
+    cx.instantiate(&body, "", &HashMap::new(), &mut stack, true);
+
+    // Laws, moduli and initial values, now that every sensor is known.
+    let pending = std::mem::take(&mut cx.pending);
+    for p in pending {
+        cx.convert_law(p.element, p.law, Some(&p.env), &p.prefix, false);
+    }
+    let pm = std::mem::take(&mut cx.pending_modulus);
+    for (el, expr, env) in pm {
+        cx.convert_modulus(el, expr, &env);
+    }
+    let pi = std::mem::take(&mut cx.pending_init);
+    for (el, expr) in pi {
+        let what = "an initial value";
+        if let Some(v) = cx.const_value(expr, what) {
+            if v.is_finite() {
+                cx.elements[el].initial = v;
+            } else {
+                cx.problems.push(
+                    Problem::error("bgfdi::bad-value", expr.span(), format!("initial value of `{}` is {}", cx.elements[el].name, describe_nonfinite(v)))
+                        .label("not a finite number"),
+                );
+            }
+        }
+    }
+
+    cx.check_graph();
+
+    // Faults.
+    let mut fault_list = Vec::new();
+    let mut fault_names: HashMap<String, Range<usize>> = HashMap::new();
+    for s in faults {
+        if let Some(f) = cx.fault(s, &mut fault_names) {
+            fault_list.push(f);
+        }
+    }
+
+    if cx.elements.is_empty() && !cx.problems.iter().any(|p| p.severity == crate::Severity::Error) {
+        cx.problems.push(
+            Problem::error("bgfdi::empty-model", 0..0, "the model has no elements")
+                .label("nothing to analyse")
+                .help("declare elements (e.g. `R r1 = R_1`), junctions (`1 j`) and bonds (`a -> b`)"),
+        );
+    }
+
+    cx.warn_unused(&fault_list);
+
+    let (name, description) = match model_name {
+        Some((n, d, _)) => (n, d),
+        None => (
+            std::path::Path::new(file_name)
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "model".into()),
+            None,
+        ),
+    };
+    Some(Model {
+        name,
+        description,
+        pool: cx.pool,
+        syms: cx.syms,
+        params: cx.params,
+        lets: cx.lets,
+        signals: cx.signals,
+        elements: cx.elements,
+        bonds: cx.bonds,
+        sensors: cx.sensors,
+        faults: fault_list,
+        warnings: crate::Diagnostics::empty(file_name, src),
+    })
+}
+
+fn describe_nonfinite(v: f64) -> &'static str {
+    if v.is_nan() {
+        "NaN"
+    } else {
+        "infinite"
+    }
+}
+
+/// Levenshtein distance, for "did you mean" hints.
+fn distance(a: &str, b: &str) -> usize {
+    let a: Vec<char> = a.chars().collect();
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for i in 1..=a.len() {
+        let mut cur = vec![i; b.len() + 1];
+        for j in 1..=b.len() {
+            let c = if a[i - 1].eq_ignore_ascii_case(&b[j - 1]) { 0 } else { 1 };
+            cur[j] = (prev[j] + 1).min(cur[j - 1] + 1).min(prev[j - 1] + c);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+/// The closest candidate to `name`, if it is close enough to be a likely typo.
+fn suggest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Option<String> {
+    let mut best: Option<(usize, &str)> = None;
+    for c in candidates {
+        let d = distance(name, c);
+        if best.map(|(bd, _)| d < bd).unwrap_or(true) {
+            best = Some((d, c));
+        }
+    }
+    match best {
+        Some((d, c)) if d <= 2.max(name.len() / 3) && d < name.len().max(1) => Some(c.to_string()),
+        _ => None,
+    }
+}
+
+fn list(names: impl Iterator<Item = String>) -> String {
+    let mut v: Vec<String> = names.collect();
+    v.sort();
+    if v.is_empty() {
+        "none".into()
+    } else {
+        v.join(", ")
+    }
+}
+
+impl<'a> Cx<'a> {
+    fn sym(&mut self, s: Sym) -> Id {
+        let k = match self.sym_index.get(&s) {
+            Some(&k) => k,
+            None => {
+                let k = self.syms.len() as u32;
+                self.syms.push(s);
+                self.sym_index.insert(s, k);
+                k
+            }
+        };
+        self.pool.var(k)
+    }
+
+    fn declare_global(&mut self, seen: &mut HashMap<String, Range<usize>>, name: &Name, what: &str) -> bool {
+        if RESERVED.contains(&name.text.as_str()) {
+            self.problems.push(
+                Problem::error("bgfdi::reserved", name.span.clone(), format!("`{}` is a reserved name", name.text))
+                    .label("reserved")
+                    .help("`t` is time and `pi` the constant; choose another name"),
+            );
+            return false;
+        }
+        if Func::from_name(&name.text).is_some() {
+            self.problems.push(
+                Problem::error("bgfdi::reserved", name.span.clone(), format!("`{}` is the name of a built-in function", name.text))
+                    .label("reserved")
+                    .help("choose another name"),
+            );
+            return false;
+        }
+        if let Some(first) = seen.get(&name.text) {
+            self.problems.push(
+                Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is declared twice", name.text))
+                    .label(format!("second declaration of this {what}"))
+                    .also(first.clone(), "first declared here")
+                    .help("parameters, lets and signals share one namespace; rename one of them"),
+            );
+            return false;
+        }
+        seen.insert(name.text.clone(), name.span.clone());
+        true
+    }
+
+    /// Value of a constant expression: numbers, `pi`, arithmetic and functions.
+    fn const_value(&mut self, e: &ast::Expr, what: &str) -> Option<f64> {
+        let ctx = Ctx {
+            locals: &[],
+            output: None,
+            env: None,
+            prefix: "",
+            time: false,
+            sensors: false,
+            what,
+        };
+        let before = self.problems.len();
+        let id = self.convert_const(e, &ctx)?;
+        if self.problems.len() > before {
+            return None;
+        }
+        self.nominal(id)
+    }
+
+    fn convert_const(&mut self, e: &ast::Expr, ctx: &Ctx) -> Option<Id> {
+        // A constant may only use numbers and pi: check names first.
+        let mut ok = true;
+        walk_names(e, &mut |n: &Name| {
+            if n.text != "pi" {
+                ok = false;
+                self.problems.push(
+                    Problem::error("bgfdi::not-constant", n.span.clone(), format!("{} must be a number, but it uses `{}`", capitalize(ctx.what), n.text))
+                        .label("not a constant")
+                        .help("write a number here (arithmetic and `pi` are allowed); derived quantities go in `let NAME = EXPR`"),
+                );
+            }
+        });
+        if !ok {
+            return None;
+        }
+        self.convert(e, ctx)
+    }
+
+    /// Nominal value of a pool expression, if it has no time-varying part.
+    fn nominal(&self, id: Id) -> Option<f64> {
+        let vars = self.pool.vars(id);
+        for v in &vars {
+            match self.syms[*v as usize] {
+                Sym::Param(_) | Sym::Let(_) | Sym::Pi => {}
+                _ => return None,
+            }
+        }
+        Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
+            Sym::Param(i) => self.params[i].value,
+            Sym::Let(i) => self.let_values[i],
+            Sym::Pi => std::f64::consts::PI,
+            _ => f64::NAN,
+        }))
+    }
+
+    /// Convert an expression into the pool, resolving names. `None` after reporting.
+    fn convert(&mut self, e: &ast::Expr, ctx: &Ctx) -> Option<Id> {
+        match e {
+            ast::Expr::Num(v, _) => Some(self.pool.num(*v)),
+            ast::Expr::Neg(a, _) => {
+                let a = self.convert(a, ctx)?;
+                Some(self.pool.neg(a))
+            }
+            ast::Expr::Bin(op, a, b) => {
+                let a = self.convert(a, ctx);
+                let b = self.convert(b, ctx);
+                let (a, b) = (a?, b?);
+                Some(match op {
+                    BinOp::Add => self.pool.add(a, b),
+                    BinOp::Sub => self.pool.sub(a, b),
+                    BinOp::Mul => self.pool.mul(a, b),
+                    BinOp::Div => self.pool.div(a, b),
+                    BinOp::Pow => self.pool.call(Func::Pow, &[a, b]),
+                })
+            }
+            ast::Expr::Cmp(op, a, b) => {
+                let a = self.convert(a, ctx);
+                let b = self.convert(b, ctx);
+                let (a, b) = (a?, b?);
+                Some(self.pool.cmp(*op, a, b))
+            }
+            ast::Expr::Call(name, args, span) => {
+                let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
+                let Some(f) = Func::from_name(&name.text) else {
+                    let signal_shape = ["step", "ramp", "sine", "table", "csv", "constant"].contains(&name.text.as_str());
+                    let help = if signal_shape {
+                        format!("`{}` is a signal shape: declare `signal s = {}(...)` at top level and use `s` here", name.text, name.text)
+                    } else {
+                        let sug = suggest(&name.text, Func::ALL.iter().map(|f| f.name()));
+                        match sug {
+                            Some(s) => format!("did you mean `{s}`? Built-in functions: {}", Func::ALL.map(|f| f.name()).join(", ")),
+                            None => format!("built-in functions: {}", Func::ALL.map(|f| f.name()).join(", ")),
+                        }
+                    };
+                    self.problems.push(
+                        Problem::error("bgfdi::unknown-function", name.span.clone(), format!("unknown function `{}`", name.text))
+                            .label("not a built-in function")
+                            .help(help),
+                    );
+                    return None;
+                };
+                if args.len() != f.arity() {
+                    self.problems.push(
+                        Problem::error(
+                            "bgfdi::arity",
+                            span.clone(),
+                            format!("`{}` takes {} argument(s), {} given", f.name(), f.arity(), args.len()),
+                        )
+                        .label("wrong number of arguments")
+                        .help(arity_help(f)),
+                    );
+                    return None;
+                }
+                let ids: Option<Vec<Id>> = conv.into_iter().collect();
+                Some(self.pool.call(f, &ids?))
+            }
+            ast::Expr::Name(n) => self.resolve(n, ctx),
+        }
+    }
+
+    fn resolve(&mut self, n: &Name, ctx: &Ctx) -> Option<Id> {
+        let text = n.text.as_str();
+        if let Some((_, v)) = ctx.locals.iter().find(|(l, _)| *l == text) {
+            if Some(*v) == ctx.output {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-law", n.span.clone(), format!("the law gives `{text}` and cannot use it on its right-hand side"))
+                        .label("the law's own output")
+                        .help("write the law in explicit form `e = g(f)` (or `f = g(e)`): an implicit law needs an algebraic solve bgfdi does not do"),
+                );
+                return None;
+            }
+            return Some(self.sym(Sym::Local(*v)));
+        }
+        if let Some(env) = ctx.env {
+            if let Some(&id) = env.get(text) {
+                return Some(id);
+            }
+        }
+        if let Some(&i) = self.param_index.get(text) {
+            return Some(self.sym(Sym::Param(i)));
+        }
+        if let Some(&i) = self.let_index.get(text) {
+            return Some(self.sym(Sym::Let(i)));
+        }
+        if text == "pi" {
+            return Some(self.sym(Sym::Pi));
+        }
+        if let Some(&i) = self.signal_index.get(text) {
+            if !ctx.time {
+                self.problems.push(
+                    Problem::error("bgfdi::time-varying", n.span.clone(), format!("{} cannot use the signal `{text}`", capitalize(ctx.what)))
+                        .label("a time signal")
+                        .help("signals drive sources and modulated elements (Se, Sf, MSe, MSf, MTF, MGY, and laws of R, C, I)"),
+                );
+                return None;
+            }
+            return Some(self.sym(Sym::Signal(i)));
+        }
+        if text == "t" {
+            if !ctx.time {
+                self.problems.push(
+                    Problem::error("bgfdi::time-varying", n.span.clone(), format!("{} cannot depend on time", capitalize(ctx.what)))
+                        .label("time `t`")
+                        .help("use a modulated element (MTF, MGY, MSe, MSf) for time-varying values"),
+                );
+                return None;
+            }
+            return Some(self.sym(Sym::Time));
+        }
+        let qualified = format!("{}{}", ctx.prefix, text);
+        let sensor = self.sensor_index.get(&qualified).or_else(|| self.sensor_index.get(text)).copied();
+        if let Some(i) = sensor {
+            if !ctx.sensors {
+                self.problems.push(
+                    Problem::error("bgfdi::sensor-in-law", n.span.clone(), format!("{} cannot read the sensor `{text}`", capitalize(ctx.what)))
+                        .label("a measured signal")
+                        .help("only modulated sources (MSe, MSf) take measured signals, e.g. for a feedback loop"),
+                );
+                return None;
+            }
+            return Some(self.sym(Sym::Sensor(i)));
+        }
+        // Unknown: suggest.
+        let mut cands: Vec<&str> = self.param_index.keys().map(|s| s.as_str()).collect();
+        cands.extend(self.let_index.keys().map(|s| s.as_str()));
+        if ctx.time {
+            cands.extend(self.signal_index.keys().map(|s| s.as_str()));
+        }
+        cands.extend(ctx.locals.iter().map(|(l, _)| *l));
+        if let Some(env) = ctx.env {
+            cands.extend(env.keys().map(|s| s.as_str()));
+        }
+        let sug = suggest(text, cands.into_iter());
+        let local_hint = if ctx.locals.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; this law may use its element's {}",
+                ctx.locals
+                    .iter()
+                    .filter(|(_, v)| Some(*v) != ctx.output)
+                    .map(|(l, _)| format!("`{l}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
+        let help = match sug {
+            Some(s) => format!("did you mean `{s}`?{local_hint}"),
+            None => format!("declare it with `param {text} = VALUE [unit]`{local_hint}"),
+        };
+        self.problems.push(
+            Problem::error("bgfdi::unknown-name", n.span.clone(), format!("unknown name `{text}` in {}", ctx.what))
+                .label("not a parameter, let, signal or local variable")
+                .help(help),
+        );
+        None
+    }
+
+    fn signal_kind(&mut self, kind: &Name, args: &[SigArg], span: &Range<usize>) -> Option<SignalKind> {
+        let mut nums = Vec::new();
+        let mut strs = Vec::new();
+        let mut pairs = Vec::new();
+        for a in args {
+            match a {
+                SigArg::Expr(e) => nums.push((self.const_value(e, "a signal argument")?, e.span())),
+                SigArg::Str(s, sp) => strs.push((s.clone(), sp.clone())),
+                SigArg::Pair(a, b) => {
+                    let va = self.const_value(a, "a table time")?;
+                    let vb = self.const_value(b, "a table value")?;
+                    pairs.push(((va, vb), a.span().start..b.span().end));
+                }
+            }
+        }
+        for (v, sp) in &nums {
+            if !v.is_finite() {
+                self.problems.push(Problem::error("bgfdi::bad-value", sp.clone(), format!("signal argument is {}", describe_nonfinite(*v))).label("not a finite number"));
+                return None;
+            }
+        }
+        let n: Vec<f64> = nums.iter().map(|x| x.0).collect();
+        let usage = |k: &str| -> &'static str {
+            match k {
+                "constant" => "constant(value)",
+                "step" => "step(t0) or step(t0, height) or step(t0, height, initial)",
+                "ramp" => "ramp(t0, slope)",
+                "sine" => "sine(amplitude, freq_hz) or sine(amplitude, freq_hz, phase) or sine(amplitude, freq_hz, phase, offset)",
+                "table" => "table(t0: v0, t1: v1, ...) with increasing times",
+                "csv" => "csv(\"file.csv\", \"column\")",
+                _ => "",
+            }
+        };
+        let wrong = |cx: &mut Cx| {
+            cx.problems.push(
+                Problem::error("bgfdi::signal", span.clone(), format!("wrong arguments for signal shape `{}`", kind.text))
+                    .label("these arguments")
+                    .help(format!("write {}", usage(&kind.text))),
+            );
+            None
+        };
+        let only_nums = strs.is_empty() && pairs.is_empty();
+        match kind.text.as_str() {
+            "constant" if only_nums && n.len() == 1 => Some(SignalKind::Constant(n[0])),
+            "step" if only_nums && (1..=3).contains(&n.len()) => Some(SignalKind::Step {
+                t0: n[0],
+                height: n.get(1).copied().unwrap_or(1.0),
+                initial: n.get(2).copied().unwrap_or(0.0),
+            }),
+            "ramp" if only_nums && n.len() == 2 => Some(SignalKind::Ramp { t0: n[0], slope: n[1] }),
+            "sine" if only_nums && (2..=4).contains(&n.len()) => Some(SignalKind::Sine {
+                amplitude: n[0],
+                freq: n[1],
+                phase: n.get(2).copied().unwrap_or(0.0),
+                offset: n.get(3).copied().unwrap_or(0.0),
+            }),
+            "table" if nums.is_empty() && strs.is_empty() && !pairs.is_empty() => {
+                for w in pairs.windows(2) {
+                    if !(w[1].0 .0 > w[0].0 .0) {
+                        self.problems.push(
+                            Problem::error("bgfdi::signal", w[1].1.clone(), "table times must increase strictly")
+                                .label(format!("time {} after {}", w[1].0 .0, w[0].0 .0))
+                                .also(w[0].1.clone(), "previous point"),
+                        );
+                        return None;
+                    }
+                }
+                if let Some((_, sp)) = pairs.iter().find(|((a, b), _)| !a.is_finite() || !b.is_finite()) {
+                    self.problems.push(Problem::error("bgfdi::bad-value", sp.clone(), "table point is not finite").label("not a finite number"));
+                    return None;
+                }
+                Some(SignalKind::Table(pairs.iter().map(|p| p.0).collect()))
+            }
+            "csv" if nums.is_empty() && pairs.is_empty() && strs.len() == 2 => Some(SignalKind::Csv {
+                path: strs[0].0.clone(),
+                column: strs[1].0.clone(),
+            }),
+            "constant" | "step" | "ramp" | "sine" | "table" | "csv" => wrong(self),
+            other => {
+                let sug = suggest(other, ["constant", "step", "ramp", "sine", "table", "csv"].into_iter());
+                self.problems.push(
+                    Problem::error("bgfdi::signal", kind.span.clone(), format!("unknown signal shape `{other}`"))
+                        .label("not a signal shape")
+                        .help(match sug {
+                            Some(s) => format!("did you mean `{s}`? Shapes: constant, step, ramp, sine, table, csv"),
+                            None => "shapes: constant, step, ramp, sine, table, csv".into(),
+                        }),
+                );
+                None
+            }
+        }
+    }
+
+    fn add_node(&mut self, scope: &mut Scope, prefix: &str, name: &Name, el: Element) -> Option<ElementId> {
+        if let Some(&prev) = scope.nodes.get(&name.text) {
+            let first = self.elements[prev].span.clone();
+            self.problems.push(
+                Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is declared twice", name.text))
+                    .label("second declaration")
+                    .also(first, "first declared here")
+                    .help("element, junction and instance names must be unique within a model or submodel"),
+            );
+            return None;
+        }
+        if let Some((_, sp)) = scope.instances.get(&name.text) {
+            self.problems.push(
+                Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is already an instance name", name.text))
+                    .label("second declaration")
+                    .also(sp.clone(), "instance declared here"),
+            );
+            return None;
+        }
+        let id = self.elements.len();
+        self.element_index.insert(format!("{prefix}{}", name.text), id);
+        self.elements.push(el);
+        scope.nodes.insert(name.text.clone(), id);
+        Some(id)
+    }
+
+    /// Instantiate statements with the given name prefix (`""` or `"inst."`).
+    fn instantiate(&mut self, body: &[&'a Stmt], prefix: &str, env: &HashMap<String, Id>, stack: &mut Vec<String>, top: bool) -> Scope {
+        let mut scope = Scope::default();
+        let subsystem = prefix.trim_end_matches('.').to_string();
+        // Declarations first, so that bonds may name nodes declared later.
+        for s in body {
+            match s {
+                Stmt::Element {
+                    kind,
+                    name,
+                    law,
+                    state,
+                    initial,
+                } => {
+                    let Some(k) = Kind::from_keyword(&kind.text) else {
+                        let kw = ["Se", "Sf", "MSe", "MSf", "R", "C", "I", "TF", "MTF", "GY", "MGY", "De", "Df"];
+                        let sug = suggest(&kind.text, kw.into_iter());
+                        let kws = ["param", "let", "signal", "submodel", "fault", "port", "use", "model"];
+                        let help = if let Some(k) = suggest(&kind.text, kws.into_iter()) {
+                            format!("did you mean the keyword `{k}`?")
+                        } else if let Some(s) = sug {
+                            format!("did you mean `{s}`? Element kinds: {}", Kind::ELEMENT_KEYWORDS)
+                        } else {
+                            format!("element kinds: {}; sensors: De, Df", Kind::ELEMENT_KEYWORDS)
+                        };
+                        self.problems.push(
+                            Problem::error("bgfdi::unknown-element", kind.span.clone(), format!("unknown element kind `{}`", kind.text))
+                                .label("not an element kind")
+                                .help(help),
+                        );
+                        continue;
+                    };
+                    if !k.is_storage() {
+                        if let Some(st) = state {
+                            self.problems.push(
+                                Problem::error("bgfdi::bad-attribute", st.span.clone(), format!("`{}` is a {} and has no state", name.text, k.keyword()))
+                                    .label("`state` is only for C and I elements"),
+                            );
+                        }
+                        if let Some(i) = initial {
+                            self.problems.push(
+                                Problem::error("bgfdi::bad-attribute", i.span(), format!("`{}` is a {} and has no initial value", name.text, k.keyword()))
+                                    .label("`init` is only for C and I elements"),
+                            );
+                        }
+                    }
+                    let el = Element {
+                        name: format!("{prefix}{}", name.text),
+                        kind: k,
+                        law: None,
+                        modulus: None,
+                        state: if k.is_storage() {
+                            Some(match state {
+                                Some(s) => format!("{prefix}{}", s.text),
+                                None => format!("{prefix}{}.{}", name.text, if k == Kind::C { "q" } else { "p" }),
+                            })
+                        } else {
+                            None
+                        },
+                        initial: 0.0,
+                        bonds: Vec::new(),
+                        subsystem: subsystem.clone(),
+                        span: name.span.clone(),
+                    };
+                    let Some(id) = self.add_node(&mut scope, prefix, name, el) else { continue };
+                    match (k.is_two_port(), law) {
+                        (_, None) => {
+                            let example = match k {
+                                Kind::Se | Kind::MSe => "Se U : e = U_0 * on   (or `Se U = U_0`)",
+                                Kind::Sf | Kind::MSf => "Sf Q : f = Q_0 * on   (or `Sf Q = Q_0`)",
+                                Kind::R => "R r1 = R_1   (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`",
+                                Kind::C => "C c1 = C_1   (linear, e = q / C_1) or `C c1 : e = k * q`",
+                                Kind::I => "I m1 = M_1   (linear, f = p / M_1) or `I m1 : f = p / M_1`",
+                                _ => "TF screw = n   (the modulus)",
+                            };
+                            self.problems.push(
+                                Problem::error("bgfdi::missing-law", name.span.clone(), format!("{} `{}` needs a {}", k.keyword(), name.text, if k.is_two_port() { "modulus" } else { "constitutive law" }))
+                                    .label("no law given")
+                                    .help(format!("for example `{example}`")),
+                            );
+                        }
+                        (true, Some(l)) => {
+                            if let Some(o) = &l.output {
+                                self.problems.push(
+                                    Problem::error("bgfdi::bad-law", o.span.clone(), format!("{} `{}` takes a modulus, not a law", k.keyword(), name.text))
+                                        .label("explicit law on a two-port")
+                                        .help(format!("write `{} {} = MODULUS`", k.keyword(), name.text)),
+                                );
+                            } else {
+                                self.pending_modulus.push((id, &l.expr, env.clone()));
+                            }
+                        }
+                        (false, Some(l)) => self.pending.push(Pending {
+                            element: id,
+                            law: l,
+                            env: env.clone(),
+                            prefix: prefix.to_string(),
+                        }),
+                    }
+                    if let Some(i) = initial {
+                        if k.is_storage() {
+                            self.pending_init.push((id, i));
+                        }
+                    }
+                }
+                Stmt::Junction { one, name, span } => {
+                    let el = Element {
+                        name: format!("{prefix}{}", name.text),
+                        kind: if *one { Kind::One } else { Kind::Zero },
+                        law: None,
+                        modulus: None,
+                        state: None,
+                        initial: 0.0,
+                        bonds: Vec::new(),
+                        subsystem: subsystem.clone(),
+                        span: span.clone(),
+                    };
+                    self.add_node(&mut scope, prefix, name, el);
+                }
+                Stmt::Use { name, submodel, args } => {
+                    if scope.nodes.contains_key(&name.text) || scope.instances.contains_key(&name.text) {
+                        self.problems.push(
+                            Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is declared twice", name.text))
+                                .label("second declaration")
+                                .help("instance names must be unique within a model or submodel"),
+                        );
+                        continue;
+                    }
+                    let Some(def) = self.submodels.get(&submodel.text).copied() else {
+                        let sug = suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
+                        self.problems.push(
+                            Problem::error("bgfdi::unknown-submodel", submodel.span.clone(), format!("unknown submodel `{}`", submodel.text))
+                                .label("no submodel of this name")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`?"),
+                                    None => format!("defined submodels: {}", list(self.submodels.keys().cloned())),
+                                }),
+                        );
+                        continue;
+                    };
+                    let Stmt::Submodel { formals, body: sbody, .. } = def else { continue };
+                    if stack.contains(&submodel.text) {
+                        self.problems.push(
+                            Problem::error("bgfdi::recursive-submodel", submodel.span.clone(), format!("submodel `{}` contains itself", submodel.text))
+                                .label("recursive use")
+                                .help(format!("instantiation chain: {} -> {}", stack.join(" -> "), submodel.text)),
+                        );
+                        continue;
+                    }
+                    // Arguments, evaluated in the current scope.
+                    let mut new_env = HashMap::new();
+                    let mut seen_args = HashSet::new();
+                    for (an, ae) in args {
+                        if !formals.iter().any(|f| f.text == an.text) {
+                            self.problems.push(
+                                Problem::error("bgfdi::port-mismatch", an.span.clone(), format!("submodel `{}` has no argument `{}`", submodel.text, an.text))
+                                    .label("unknown argument")
+                                    .help(format!("its arguments are: {}", list(formals.iter().map(|f| f.text.clone())))),
+                            );
+                            continue;
+                        }
+                        if !seen_args.insert(an.text.clone()) {
+                            self.problems.push(Problem::error("bgfdi::duplicate", an.span.clone(), format!("argument `{}` given twice", an.text)).label("second value"));
+                            continue;
+                        }
+                        let ctx = Ctx {
+                            locals: &[],
+                            output: None,
+                            env: Some(env),
+                            prefix,
+                            time: true,
+                            sensors: false,
+                            what: "a submodel argument",
+                        };
+                        if let Some(id) = self.convert(ae, &ctx) {
+                            new_env.insert(an.text.clone(), id);
+                        }
+                    }
+                    let missing: Vec<String> = formals.iter().filter(|f| !seen_args.contains(&f.text)).map(|f| f.text.clone()).collect();
+                    if !missing.is_empty() {
+                        self.problems.push(
+                            Problem::error("bgfdi::port-mismatch", name.span.clone(), format!("instance `{}` of `{}` lacks argument(s) {}", name.text, submodel.text, missing.join(", ")))
+                                .label("missing arguments")
+                                .help(format!("write `use {} = {}({})`", name.text, submodel.text, formals.iter().map(|f| format!("{} = ...", f.text)).collect::<Vec<_>>().join(", "))),
+                        );
+                        continue;
+                    }
+                    let refs: Vec<&'a Stmt> = sbody.iter().collect();
+                    stack.push(submodel.text.clone());
+                    let inner = self.instantiate(&refs, &format!("{prefix}{}.", name.text), &new_env, stack, false);
+                    stack.pop();
+                    scope.instances.insert(name.text.clone(), (inner.ports, name.span.clone()));
+                }
+                Stmt::Param { name, .. } | Stmt::Let { name, .. } | Stmt::Signal { name, .. } => {
+                    self.problems.push(
+                        Problem::error("bgfdi::misplaced", name.span.clone(), format!("`{}` is declared inside a submodel", name.text))
+                            .label("only allowed at top level")
+                            .help("declare parameters, lets and signals at top level, or pass them as submodel arguments"),
+                    );
+                }
+                Stmt::Submodel { name, .. } => {
+                    self.problems.push(
+                        Problem::error("bgfdi::misplaced", name.span.clone(), "submodels cannot be defined inside submodels")
+                            .label("nested definition")
+                            .help("define every submodel at top level; use it inside another with `use`"),
+                    );
+                }
+                _ => {}
+            }
+        }
+        // Ports, sensors and bonds.
+        for s in body {
+            match s {
+                Stmt::Port { name, target } => {
+                    if top {
+                        self.problems.push(
+                            Problem::error("bgfdi::misplaced", name.span.clone(), "ports belong in submodels")
+                                .label("`port` at top level")
+                                .help("a port names the inner node an instance connects through; the top level has none"),
+                        );
+                        continue;
+                    }
+                    if let Some(id) = self.resolve_node(&scope, target, prefix, false) {
+                        if scope.ports.insert(name.text.clone(), id).is_some() {
+                            self.problems.push(Problem::error("bgfdi::duplicate", name.span.clone(), format!("port `{}` is declared twice", name.text)).label("second declaration"));
+                        }
+                    }
+                }
+                Stmt::Sensor { kind, name, target } => {
+                    let qualified = format!("{prefix}{}", name.text);
+                    if !scope.sensors.insert(name.text.clone()) || self.sensor_index.contains_key(&qualified) {
+                        self.problems.push(
+                            Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{}` is declared twice", name.text))
+                                .label("second declaration")
+                                .help("every sensor needs its own name: it names the measured signal and its residual"),
+                        );
+                        continue;
+                    }
+                    let sk = if kind.text == "De" { SensorKind::De } else { SensorKind::Df };
+                    let Some(j) = self.resolve_node(&scope, target, prefix, true) else { continue };
+                    let jk = self.elements[j].kind;
+                    let ok = matches!((sk, jk), (SensorKind::De, Kind::Zero) | (SensorKind::Df, Kind::One));
+                    if !ok {
+                        let (want, reads) = match sk {
+                            SensorKind::De => ("a 0-junction", "the common effort"),
+                            SensorKind::Df => ("a 1-junction", "the common flow"),
+                        };
+                        self.problems.push(
+                            Problem::error("bgfdi::sensor-placement", target.span.clone(), format!("{} sensor `{}` must sit on {want}, but `{}` is a {}", kind.text, name.text, target.text, describe_kind(jk)))
+                                .label("wrong place for this sensor")
+                                .help(format!("a {} reads {reads} of {want}; insert such a junction where the variable is measured", kind.text)),
+                        );
+                        continue;
+                    }
+                    let sid = self.sensors.len();
+                    self.sensor_index.insert(qualified.clone(), sid);
+                    self.sensors.push(Sensor {
+                        name: qualified,
+                        kind: sk,
+                        junction: j,
+                        subsystem: subsystem.clone(),
+                        span: name.span.clone(),
+                    });
+                }
+                Stmt::Bonds { from, to } => {
+                    let a = self.resolve_node(&scope, from, prefix, false);
+                    for t in to {
+                        let b = self.resolve_node(&scope, t, prefix, false);
+                        let (Some(a), Some(b)) = (a, b) else { continue };
+                        if a == b {
+                            self.problems.push(
+                                Problem::error("bgfdi::bad-bond", from.span.start..t.span.end, format!("bond from `{}` to itself", from.text))
+                                    .label("both ends are the same node"),
+                            );
+                            continue;
+                        }
+                        let bid = self.bonds.len();
+                        self.bonds.push(Bond {
+                            from: a,
+                            to: b,
+                            span: from.span.start..t.span.end,
+                        });
+                        self.elements[a].bonds.push(bid);
+                        self.elements[b].bonds.push(bid);
+                    }
+                }
+                _ => {}
+            }
+        }
+        scope
+    }
+
+    /// Resolve a node path in a scope: a local node, or `instance.port`. With `deep`, also a
+    /// qualified inner name (`instance.node`), as sensors and faults may use.
+    fn resolve_node(&mut self, scope: &Scope, path: &Name, prefix: &str, deep: bool) -> Option<ElementId> {
+        if let Some(&id) = scope.nodes.get(&path.text) {
+            return Some(id);
+        }
+        if let Some((inst, port)) = path.text.split_once('.') {
+            if let Some((ports, _)) = scope.instances.get(inst) {
+                if !port.contains('.') {
+                    if let Some(&id) = ports.get(port) {
+                        return Some(id);
+                    }
+                }
+                if deep {
+                    if let Some(&id) = self.element_index.get(&format!("{prefix}{}", path.text)) {
+                        return Some(id);
+                    }
+                }
+                let inner = self.element_index.contains_key(&format!("{prefix}{}", path.text));
+                self.problems.push(
+                    Problem::error("bgfdi::port-mismatch", path.span.clone(), format!("instance `{inst}` has no port `{port}`"))
+                        .label(if inner { "an inner node, not a port" } else { "no such port" })
+                        .help(format!("ports of `{inst}`: {}", list(ports.keys().cloned()))),
+                );
+                return None;
+            }
+        }
+        let sug = suggest(&path.text, scope.nodes.keys().map(|s| s.as_str()));
+        self.problems.push(
+            Problem::error("bgfdi::unknown-node", path.span.clone(), format!("unknown node `{}`", path.text))
+                .label("no element, junction or port of this name here")
+                .help(match sug {
+                    Some(s) => format!("did you mean `{s}`?"),
+                    None => "declare it first, e.g. `1 j` for a junction or `R r1 = R_1` for an element".into(),
+                }),
+        );
+        None
+    }
+
+    fn law_ctx_parts(kind: Kind) -> (&'static [(&'static str, PortVar)], bool) {
+        (locals_of(kind), !matches!(kind, Kind::TF | Kind::GY))
+    }
+
+    /// Convert and attach (or, with `replace`, return) the law of a 1-port element.
+    fn convert_law(&mut self, el: ElementId, law: &LawAst, env: Option<&HashMap<String, Id>>, prefix: &str, replace: bool) -> Option<Law> {
+        let kind = self.elements[el].kind;
+        let ename = self.elements[el].name.clone();
+        let (locals, time) = Self::law_ctx_parts(kind);
+        let default_out = match kind {
+            Kind::Se | Kind::MSe | Kind::R | Kind::C => PortVar::Effort,
+            _ => PortVar::Flow,
+        };
+        let output = match &law.output {
+            None => default_out,
+            Some(o) => {
+                let allowed: &[(&str, PortVar)] = match kind {
+                    Kind::Se | Kind::MSe | Kind::C => &[("e", PortVar::Effort)],
+                    Kind::Sf | Kind::MSf | Kind::I => &[("f", PortVar::Flow)],
+                    Kind::R => &[("e", PortVar::Effort), ("f", PortVar::Flow)],
+                    _ => &[],
+                };
+                match allowed.iter().find(|(n, _)| *n == o.text) {
+                    Some((_, v)) => *v,
+                    None => {
+                        let want = allowed.iter().map(|(n, _)| format!("`{n} = ...`")).collect::<Vec<_>>().join(" or ");
+                        let why = match kind {
+                            Kind::C => " (a C gives its effort from its displacement q)",
+                            Kind::I => " (an I gives its flow from its momentum p)",
+                            _ => "",
+                        };
+                        self.problems.push(
+                            Problem::error("bgfdi::bad-law", o.span.clone(), format!("the law of {} `{ename}` cannot give `{}`", kind.keyword(), o.text))
+                                .label("wrong output variable")
+                                .help(format!("write {want}{why}")),
+                        );
+                        return None;
+                    }
+                }
+            }
+        };
+        let what = format!("the law of `{ename}`");
+        let ctx = Ctx {
+            locals,
+            output: Some(output),
+            env,
+            prefix,
+            time,
+            sensors: matches!(kind, Kind::MSe | Kind::MSf),
+            what: &what,
+        };
+        let rhs = self.convert(&law.expr, &ctx)?;
+        // Linear shorthand.
+        let expr = if law.output.is_none() {
+            match kind {
+                Kind::R => {
+                    self.check_coefficient(rhs, &law.expr, &ename, "resistance", false);
+                    let f = self.sym(Sym::Local(PortVar::Flow));
+                    self.pool.mul(rhs, f)
+                }
+                Kind::C => {
+                    self.check_coefficient(rhs, &law.expr, &ename, "capacitance", true);
+                    let q = self.sym(Sym::Local(PortVar::State));
+                    self.pool.div(q, rhs)
+                }
+                Kind::I => {
+                    self.check_coefficient(rhs, &law.expr, &ename, "inertance", true);
+                    let p = self.sym(Sym::Local(PortVar::State));
+                    self.pool.div(p, rhs)
+                }
+                _ => rhs,
+            }
+        } else {
+            rhs
+        };
+        let l = Law {
+            output,
+            expr,
+            span: law.span.clone(),
+        };
+        if !replace {
+            self.elements[el].law = Some(l.clone());
+        }
+        Some(l)
+    }
+
+    fn check_coefficient(&mut self, id: Id, e: &ast::Expr, ename: &str, what: &str, strict: bool) {
+        if let Some(v) = self.nominal(id) {
+            let bad = v.is_nan() || v.is_infinite() || (strict && v <= 0.0) || (!strict && v < 0.0);
+            if bad {
+                let need = if strict { "positive" } else { "non-negative" };
+                self.problems.push(
+                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need} and finite"))
+                        .label(format!("evaluates to {v}"))
+                        .help(if strict {
+                            "a storage element with a zero or negative coefficient has no meaningful energy; check the parameter's value"
+                        } else {
+                            "a negative resistance would create energy; check the parameter's value"
+                        }),
+                );
+            }
+        }
+    }
+
+    fn convert_modulus(&mut self, el: ElementId, expr: &ast::Expr, env: &HashMap<String, Id>) {
+        let kind = self.elements[el].kind;
+        let what = format!("the modulus of `{}`", self.elements[el].name);
+        let modulated = matches!(kind, Kind::MTF | Kind::MGY);
+        let ctx = Ctx {
+            locals: &[],
+            output: None,
+            env: Some(env),
+            prefix: "",
+            time: modulated,
+            sensors: false,
+            what: &what,
+        };
+        let Some(id) = self.convert(expr, &ctx) else { return };
+        if let Some(v) = self.nominal(id) {
+            if !v.is_finite() || v == 0.0 {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-value", expr.span(), format!("{} is {v}", capitalize(&what)))
+                        .label("must be finite and non-zero")
+                        .help("a zero modulus disconnects the two ports and cannot be inverted"),
+                );
+            }
+        }
+        self.elements[el].modulus = Some(id);
+    }
+
+    fn check_graph(&mut self) {
+        for (id, el) in self.elements.iter().enumerate() {
+            let n = el.bonds.len();
+            let name = &el.name;
+            if el.kind.is_one_port() {
+                if n == 0 {
+                    self.problems.push(
+                        Problem::error("bgfdi::dangling", el.span.clone(), format!("{} `{name}` is not connected", el.kind.keyword()))
+                            .label("no bond")
+                            .help(format!("connect it with a bond, e.g. `j -> {}`", short(name))),
+                    );
+                } else if n > 1 {
+                    let mut p = Problem::error("bgfdi::bad-bond", el.span.clone(), format!("{} `{name}` has {n} bonds, a one-port element takes exactly one", el.kind.keyword()))
+                        .label("one-port element")
+                        .help("connect several bonds through a junction (`0 j` or `1 j`)");
+                    for b in &el.bonds {
+                        p = p.also(self.bonds[*b].span.clone(), "bond here");
+                    }
+                    self.problems.push(p);
+                }
+            } else if el.kind.is_two_port() {
+                let ins = el.bonds.iter().filter(|b| self.bonds[**b].to == id).count();
+                let outs = n - ins;
+                if n != 2 || ins != 1 || outs != 1 {
+                    let mut p = Problem::error(
+                        "bgfdi::bad-bond",
+                        el.span.clone(),
+                        format!("{} `{name}` needs one bond in and one bond out, it has {ins} in and {outs} out", el.kind.keyword()),
+                    )
+                    .label("two-port element")
+                    .help("a TF or GY passes power through: `a -> tf` then `tf -> b`");
+                    for b in &el.bonds {
+                        p = p.also(self.bonds[*b].span.clone(), "bond here");
+                    }
+                    self.problems.push(p);
+                }
+            } else if el.kind.is_junction() {
+                if n == 0 {
+                    self.problems.push(
+                        Problem::error("bgfdi::dangling", el.span.clone(), format!("junction `{name}` is not connected"))
+                            .label("no bond")
+                            .help("remove it, or bond it to the elements that share its effort (0) or flow (1)"),
+                    );
+                } else if n == 1 {
+                    self.problems.push(
+                        Problem::error("bgfdi::dangling", el.span.clone(), format!("junction `{name}` has only one bond"))
+                            .label("a junction needs at least two bonds")
+                            .also(self.bonds[el.bonds[0]].span.clone(), "its only bond")
+                            .help("bond the element directly, or connect the junction to the rest of the graph"),
+                    );
+                }
+            }
+        }
+        // Order two-port bonds as [in, out].
+        for id in 0..self.elements.len() {
+            if self.elements[id].kind.is_two_port() && self.elements[id].bonds.len() == 2 {
+                let b0 = self.elements[id].bonds[0];
+                if self.bonds[b0].to != id {
+                    self.elements[id].bonds.swap(0, 1);
+                }
+            }
+        }
+    }
+
+    fn fault(&mut self, s: &'a Stmt, names: &mut HashMap<String, Range<usize>>) -> Option<Fault> {
+        let Stmt::Fault {
+            name,
+            time,
+            description,
+            changes,
+        } = s
+        else {
+            return None;
+        };
+        if let Some(first) = names.get(&name.text) {
+            self.problems.push(
+                Problem::error("bgfdi::duplicate", name.span.clone(), format!("fault `{}` is declared twice", name.text))
+                    .label("second declaration")
+                    .also(first.clone(), "first declared here"),
+            );
+            return None;
+        }
+        names.insert(name.text.clone(), name.span.clone());
+        let t = self.const_value(time, "a fault time")?;
+        if !t.is_finite() || t < 0.0 {
+            self.problems.push(
+                Problem::error("bgfdi::bad-value", time.span(), format!("fault `{}` starts at {t} s", name.text))
+                    .label("must be a finite time >= 0")
+                    .help("faults are steps in time: `fault NAME at 1.0 { ... }`"),
+            );
+            return None;
+        }
+        let mut out = Vec::new();
+        for c in changes {
+            match c {
+                FaultStmt::Set { param, value } | FaultStmt::Scale { param, factor: value } => {
+                    let scale = matches!(c, FaultStmt::Scale { .. });
+                    let Some(&pid) = self.param_index.get(&param.text) else {
+                        let sug = suggest(&param.text, self.param_index.keys().map(|s| s.as_str()));
+                        self.problems.push(
+                            Problem::error("bgfdi::unknown-name", param.span.clone(), format!("fault `{}` changes unknown parameter `{}`", name.text, param.text))
+                                .label("not a parameter")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`?"),
+                                    None => "faults change declared parameters (`param`), replace a law (`law ELEMENT : e = ...`) or fault a sensor (`sensor NAME bias 0.1`)".into(),
+                                }),
+                        );
+                        continue;
+                    };
+                    let Some(v) = self.const_value(value, "a fault value") else { continue };
+                    if !v.is_finite() {
+                        self.problems.push(Problem::error("bgfdi::bad-value", value.span(), format!("fault value is {}", describe_nonfinite(v))).label("not a finite number"));
+                        continue;
+                    }
+                    out.push(if scale {
+                        FaultChange::ScaleParam { param: pid, factor: v }
+                    } else {
+                        FaultChange::SetParam { param: pid, value: v }
+                    });
+                }
+                FaultStmt::Law { element, law } => {
+                    let Some(&el) = self.element_index.get(&element.text) else {
+                        let sug = suggest(&element.text, self.element_index.keys().map(|s| s.as_str()));
+                        self.problems.push(
+                            Problem::error("bgfdi::unknown-node", element.span.clone(), format!("fault `{}` replaces the law of unknown element `{}`", name.text, element.text))
+                                .label("no such element")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`? (elements inside instances are named `instance.element`)"),
+                                    None => "elements inside instances are named `instance.element`".into(),
+                                }),
+                        );
+                        continue;
+                    };
+                    if !self.elements[el].kind.is_one_port() {
+                        self.problems.push(
+                            Problem::error("bgfdi::bad-law", element.span.clone(), format!("`{}` is a {} and has no law to replace", element.text, describe_kind(self.elements[el].kind)))
+                                .label("not a one-port element")
+                                .help("to change a modulus, make it a parameter and change the parameter in the fault"),
+                        );
+                        continue;
+                    }
+                    if let Some(l) = self.convert_law(el, law, None, "", true) {
+                        out.push(FaultChange::ReplaceLaw { element: el, law: l });
+                    }
+                }
+                FaultStmt::Sensor { sensor, kind, value } => {
+                    let Some(&sid) = self.sensor_index.get(&sensor.text) else {
+                        let sug = suggest(&sensor.text, self.sensor_index.keys().map(|s| s.as_str()));
+                        self.problems.push(
+                            Problem::error("bgfdi::unknown-name", sensor.span.clone(), format!("unknown sensor `{}`", sensor.text))
+                                .label("no sensor of this name")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`?"),
+                                    None => format!("sensors: {}", list(self.sensor_index.keys().cloned())),
+                                }),
+                        );
+                        continue;
+                    };
+                    let v = match value {
+                        Some(e) => match self.const_value(e, "a sensor fault value") {
+                            Some(v) if v.is_finite() => Some(v),
+                            Some(v) => {
+                                self.problems.push(Problem::error("bgfdi::bad-value", e.span(), format!("sensor fault value is {}", describe_nonfinite(v))).label("not a finite number"));
+                                continue;
+                            }
+                            None => continue,
+                        },
+                        None => None,
+                    };
+                    let need = |cx: &mut Cx, v: Option<f64>| -> Option<f64> {
+                        if v.is_none() {
+                            cx.problems.push(
+                                Problem::error("bgfdi::bad-fault", kind.span.clone(), format!("sensor fault `{}` needs a value", kind.text))
+                                    .label("value missing")
+                                    .help(format!("e.g. `sensor {} {} 0.05`", sensor.text, kind.text)),
+                            );
+                        }
+                        v
+                    };
+                    let f = match kind.text.as_str() {
+                        "bias" => need(self, v).map(SensorFault::Bias),
+                        "gain" => need(self, v).map(SensorFault::Gain),
+                        "drift" => need(self, v).map(SensorFault::Drift),
+                        "stuck" => Some(SensorFault::Stuck(v)),
+                        "noise" => match need(self, v) {
+                            Some(s) if s >= 0.0 => Some(SensorFault::Noise(s)),
+                            Some(s) => {
+                                self.problems.push(Problem::error("bgfdi::bad-value", kind.span.clone(), format!("noise standard deviation {s} is negative")).label("must be >= 0"));
+                                None
+                            }
+                            None => None,
+                        },
+                        other => {
+                            self.problems.push(
+                                Problem::error("bgfdi::bad-fault", kind.span.clone(), format!("unknown sensor fault `{other}`"))
+                                    .label("not a sensor fault")
+                                    .help("sensor faults: bias B, gain G, drift RATE, stuck [VALUE], noise SIGMA"),
+                            );
+                            None
+                        }
+                    };
+                    if let Some(f) = f {
+                        out.push(FaultChange::Sensor { sensor: sid, fault: f });
+                    }
+                }
+            }
+        }
+        if changes.is_empty() {
+            self.problems.push(
+                Problem::warning("bgfdi::empty-fault", name.span.clone(), format!("fault `{}` changes nothing", name.text))
+                    .label("empty fault")
+                    .help("add a change: `PARAM *= FACTOR`, `PARAM = VALUE`, `law ELEMENT : e = ...` or `sensor NAME bias B`"),
+            );
+        }
+        Some(Fault {
+            name: name.text.clone(),
+            time: t,
+            description: description.clone(),
+            changes: out,
+            span: name.span.clone(),
+        })
+    }
+
+    fn warn_unused(&mut self, faults: &[Fault]) {
+        let mut roots: Vec<Id> = Vec::new();
+        for el in &self.elements {
+            if let Some(l) = &el.law {
+                roots.push(l.expr);
+            }
+            if let Some(m) = el.modulus {
+                roots.push(m);
+            }
+        }
+        for f in faults {
+            for c in &f.changes {
+                if let FaultChange::ReplaceLaw { law, .. } = c {
+                    roots.push(law.expr);
+                }
+            }
+        }
+        let mut used: HashSet<Sym> = HashSet::new();
+        let mut frontier: Vec<Id> = roots;
+        let mut seen_lets = HashSet::new();
+        while !frontier.is_empty() {
+            let vars: Vec<u32> = frontier.iter().flat_map(|r| self.pool.vars(*r)).collect();
+            frontier.clear();
+            for v in vars {
+                let s = self.syms[v as usize];
+                used.insert(s);
+                if let Sym::Let(i) = s {
+                    if seen_lets.insert(i) {
+                        frontier.push(self.lets[i].expr);
+                    }
+                }
+            }
+        }
+        let faulted: HashSet<ParamId> = faults
+            .iter()
+            .flat_map(|f| f.changes.iter())
+            .filter_map(|c| match c {
+                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => Some(*param),
+                _ => None,
+            })
+            .collect();
+        for (i, p) in self.params.iter().enumerate() {
+            if !used.contains(&Sym::Param(i)) && !faulted.contains(&i) {
+                self.problems.push(
+                    Problem::warning("bgfdi::unused", p.span.clone(), format!("parameter `{}` is never used", p.name))
+                        .label("unused")
+                        .help("remove it, or use it in a law"),
+                );
+            }
+        }
+        for (i, s) in self.signals.iter().enumerate() {
+            if !used.contains(&Sym::Signal(i)) {
+                self.problems.push(Problem::warning("bgfdi::unused", s.span.clone(), format!("signal `{}` is never used", s.name)).label("unused"));
+            }
+        }
+    }
+}
+
+fn walk_names(e: &ast::Expr, f: &mut dyn FnMut(&Name)) {
+    match e {
+        ast::Expr::Num(..) => {}
+        ast::Expr::Name(n) => f(n),
+        ast::Expr::Neg(a, _) => walk_names(a, f),
+        ast::Expr::Bin(_, a, b) | ast::Expr::Cmp(_, a, b) => {
+            walk_names(a, f);
+            walk_names(b, f);
+        }
+        ast::Expr::Call(_, args, _) => {
+            for a in args {
+                walk_names(a, f);
+            }
+        }
+    }
+}
+
+fn capitalize(s: &str) -> String {
+    let mut c = s.chars();
+    match c.next() {
+        Some(f) => f.to_uppercase().collect::<String>() + c.as_str(),
+        None => String::new(),
+    }
+}
+
+fn short(name: &str) -> &str {
+    name.rsplit('.').next().unwrap_or(name)
+}
+
+fn describe_kind(k: Kind) -> String {
+    match k {
+        Kind::Zero => "0-junction".into(),
+        Kind::One => "1-junction".into(),
+        other => format!("{} element", other.keyword()),
+    }
+}
+
+fn arity_help(f: Func) -> String {
+    match f {
+        Func::Sat => "sat(x, lo, hi) clips x to [lo, hi]".into(),
+        Func::Deadzone => "deadzone(x, h) is x - h above h, x + h below -h, 0 in between".into(),
+        Func::If => "if(condition, value_if_true, value_if_false)".into(),
+        Func::Min | Func::Max | Func::Atan2 | Func::Pow => format!("{}(a, b)", f.name()),
+        _ => format!("{}(x)", f.name()),
+    }
+}

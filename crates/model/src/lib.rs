@@ -1,0 +1,64 @@
+//! The bgfdi model language: from a text file to a validated, flat bond graph.
+//!
+//! The principal type is [`Model`], built by [`parse_model`]. A model file is parsed
+//! (syntax), elaborated (submodel instances flattened, names qualified by instance, names
+//! resolved) and validated (bond counts, junction sizes, parameter values, faults). Every
+//! problem found is reported at once, each with its span, as a [`Diagnostics`] value that
+//! renders like rustc with `miette`.
+//!
+//! This layer knows nothing of causality, equations or solvers: it only says what the bond
+//! graph *is*. See `docs/model-format.md` for the language reference.
+//!
+//! ```
+//! let src = "
+//! model rc
+//! param R = 1e3 [Ohm]
+//! param C = 1e-6 [F]
+//! signal on = step(0)
+//! Se U : e = 5 * on
+//! R  R1 = R
+//! C  C1 = C state q_C
+//! 1  loop
+//! U -> loop
+//! loop -> R1, C1
+//! ";
+//! let model = bgfdi_model::parse_model("rc.bg", src).unwrap();
+//! assert_eq!(model.elements.len(), 4);
+//! assert_eq!(model.bonds.len(), 3);
+//! ```
+
+mod diag;
+mod elaborate;
+mod lexer;
+mod model;
+mod parser;
+
+pub mod ast;
+
+pub use diag::{Diagnostics, Problem, Severity};
+pub use model::*;
+
+/// Parse, elaborate and validate a model file. `name` is used in messages (normally the
+/// path as the user typed it).
+pub fn parse_model(name: &str, src: &str) -> Result<Model, Diagnostics> {
+    let (file, mut problems) = parser::parse(src);
+    let model = elaborate::elaborate(name, src, &file, &mut problems);
+    let diags = Diagnostics::new(name, src, problems);
+    if diags.has_errors() {
+        Err(diags)
+    } else {
+        let mut m = model.expect("a model is produced whenever no error was reported");
+        m.warnings = diags;
+        Ok(m)
+    }
+}
+
+/// Parse one expression (for tests, tools and documentation): names are kept as text.
+pub fn parse_expression(src: &str) -> Result<ast::Expr, Diagnostics> {
+    let (e, problems) = parser::parse_expr_only(src);
+    let diags = Diagnostics::new("<expression>", src, problems);
+    match e {
+        Some(e) if !diags.has_errors() => Ok(e),
+        _ => Err(diags),
+    }
+}

@@ -1,0 +1,436 @@
+//! The validated, flat bond graph that the rest of bgfdi works on.
+
+use crate::Diagnostics;
+use bgfdi_expr::{Id, Pool};
+use std::ops::Range;
+
+/// Index into [`Model::elements`].
+pub type ElementId = usize;
+/// Index into [`Model::bonds`].
+pub type BondId = usize;
+/// Index into [`Model::params`].
+pub type ParamId = usize;
+/// Index into [`Model::sensors`].
+pub type SensorId = usize;
+/// Index into [`Model::signals`].
+pub type SignalId = usize;
+/// Index into [`Model::lets`].
+pub type LetId = usize;
+
+/// Kinds of bond-graph nodes. Junctions are nodes too.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+pub enum Kind {
+    Se,
+    Sf,
+    MSe,
+    MSf,
+    R,
+    C,
+    I,
+    TF,
+    MTF,
+    GY,
+    MGY,
+    /// 0-junction: common effort, flows sum to zero.
+    Zero,
+    /// 1-junction: common flow, efforts sum to zero.
+    One,
+}
+
+impl Kind {
+    /// Parse the keyword of an element kind as written in model files.
+    pub fn from_keyword(s: &str) -> Option<Kind> {
+        Some(match s {
+            "Se" => Kind::Se,
+            "Sf" => Kind::Sf,
+            "MSe" => Kind::MSe,
+            "MSf" => Kind::MSf,
+            "R" => Kind::R,
+            "C" => Kind::C,
+            "I" => Kind::I,
+            "TF" => Kind::TF,
+            "MTF" => Kind::MTF,
+            "GY" => Kind::GY,
+            "MGY" => Kind::MGY,
+            _ => return None,
+        })
+    }
+
+    /// The keyword (`0` and `1` for junctions).
+    pub fn keyword(self) -> &'static str {
+        match self {
+            Kind::Se => "Se",
+            Kind::Sf => "Sf",
+            Kind::MSe => "MSe",
+            Kind::MSf => "MSf",
+            Kind::R => "R",
+            Kind::C => "C",
+            Kind::I => "I",
+            Kind::TF => "TF",
+            Kind::MTF => "MTF",
+            Kind::GY => "GY",
+            Kind::MGY => "MGY",
+            Kind::Zero => "0",
+            Kind::One => "1",
+        }
+    }
+
+    /// Every element keyword, for hints.
+    pub const ELEMENT_KEYWORDS: &'static str = "Se, Sf, MSe, MSf, R, C, I, TF, MTF, GY, MGY (and 0, 1 for junctions)";
+
+    /// Junctions.
+    pub fn is_junction(self) -> bool {
+        matches!(self, Kind::Zero | Kind::One)
+    }
+    /// Elements with one power port.
+    pub fn is_one_port(self) -> bool {
+        matches!(self, Kind::Se | Kind::Sf | Kind::MSe | Kind::MSf | Kind::R | Kind::C | Kind::I)
+    }
+    /// TF, MTF, GY, MGY.
+    pub fn is_two_port(self) -> bool {
+        matches!(self, Kind::TF | Kind::MTF | Kind::GY | Kind::MGY)
+    }
+    /// Se, Sf and their modulated forms.
+    pub fn is_source(self) -> bool {
+        matches!(self, Kind::Se | Kind::Sf | Kind::MSe | Kind::MSf)
+    }
+    /// Effort sources.
+    pub fn is_effort_source(self) -> bool {
+        matches!(self, Kind::Se | Kind::MSe)
+    }
+    /// C and I.
+    pub fn is_storage(self) -> bool {
+        matches!(self, Kind::C | Kind::I)
+    }
+    /// TF and MTF.
+    pub fn is_transformer(self) -> bool {
+        matches!(self, Kind::TF | Kind::MTF)
+    }
+    /// GY and MGY.
+    pub fn is_gyrator(self) -> bool {
+        matches!(self, Kind::GY | Kind::MGY)
+    }
+}
+
+/// A variable local to one element's constitutive law.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum PortVar {
+    /// Effort `e` on the element's bond.
+    Effort,
+    /// Flow `f` into the element (power-in convention for R, C, I).
+    Flow,
+    /// The energy state: displacement `q` of a C, momentum `p` of an I.
+    State,
+}
+
+/// What a variable of a model expression means. Expressions live in [`Model::pool`];
+/// `Var(k)` there stands for `Model::syms[k]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Sym {
+    Param(ParamId),
+    Let(LetId),
+    Signal(SignalId),
+    /// The measured value of a sensor (used by modulated sources: feedback).
+    Sensor(SensorId),
+    /// Time `t`.
+    Time,
+    /// The constant pi (kept symbolic so that equations print `2 * pi`).
+    Pi,
+    /// A variable of the element that owns the law.
+    Local(PortVar),
+}
+
+/// A named parameter: the components of the Fault Signature Matrix are these.
+#[derive(Clone, Debug)]
+pub struct Parameter {
+    pub name: String,
+    pub value: f64,
+    /// Unit as written (not interpreted).
+    pub unit: Option<String>,
+    pub description: Option<String>,
+    pub span: Range<usize>,
+}
+
+/// A derived quantity `let n = p / (2 * pi)`: a named expression of parameters.
+#[derive(Clone, Debug)]
+pub struct Let {
+    pub name: String,
+    pub expr: Id,
+    pub span: Range<usize>,
+}
+
+/// A time signal feeding sources.
+#[derive(Clone, Debug)]
+pub struct Signal {
+    pub name: String,
+    pub kind: SignalKind,
+    pub span: Range<usize>,
+}
+
+/// The built-in signal shapes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SignalKind {
+    Constant(f64),
+    /// `initial` before `t0`, `initial + height` from `t0` on.
+    Step { t0: f64, height: f64, initial: f64 },
+    /// Zero before `t0`, then `slope * (t - t0)`.
+    Ramp { t0: f64, slope: f64 },
+    /// `offset + amplitude * sin(2 pi freq t + phase)`.
+    Sine { amplitude: f64, freq: f64, phase: f64, offset: f64 },
+    /// Piecewise-linear through `(t, value)` points, held constant outside.
+    Table(Vec<(f64, f64)>),
+    /// A column of a CSV file (path relative to the model file), linearly interpolated.
+    Csv { path: String, column: String },
+}
+
+impl SignalKind {
+    /// Times at which the signal (or its slope) jumps: integration restarts there.
+    pub fn event_times(&self) -> Vec<f64> {
+        match self {
+            SignalKind::Step { t0, .. } | SignalKind::Ramp { t0, .. } => vec![*t0],
+            SignalKind::Table(pts) => pts.iter().map(|p| p.0).collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Value at time `t` (CSV signals are evaluated by the simulation layer, which reads
+    /// the file; here they give NaN).
+    pub fn value(&self, t: f64) -> f64 {
+        match self {
+            SignalKind::Constant(v) => *v,
+            SignalKind::Step { t0, height, initial } => {
+                if t >= *t0 {
+                    initial + height
+                } else {
+                    *initial
+                }
+            }
+            SignalKind::Ramp { t0, slope } => {
+                if t > *t0 {
+                    slope * (t - t0)
+                } else {
+                    0.0
+                }
+            }
+            SignalKind::Sine {
+                amplitude,
+                freq,
+                phase,
+                offset,
+            } => offset + amplitude * (2.0 * std::f64::consts::PI * freq * t + phase).sin(),
+            SignalKind::Table(pts) => table_value(pts, t),
+            SignalKind::Csv { .. } => f64::NAN,
+        }
+    }
+}
+
+/// Piecewise-linear interpolation through sorted points, constant outside.
+pub fn table_value(pts: &[(f64, f64)], t: f64) -> f64 {
+    match pts {
+        [] => 0.0,
+        [(_, v)] => *v,
+        _ => {
+            if t <= pts[0].0 {
+                return pts[0].1;
+            }
+            let last = pts[pts.len() - 1];
+            if t >= last.0 {
+                return last.1;
+            }
+            let k = pts.partition_point(|p| p.0 <= t);
+            let (t0, v0) = pts[k - 1];
+            let (t1, v1) = pts[k];
+            v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+        }
+    }
+}
+
+/// A constitutive law `output = expr`, where `expr` may use the element's other local
+/// variables ([`Sym::Local`]), parameters, lets, signals and time.
+#[derive(Clone, Debug)]
+pub struct Law {
+    pub output: PortVar,
+    pub expr: Id,
+    pub span: Range<usize>,
+}
+
+/// A bond-graph node: an element or a junction.
+#[derive(Clone, Debug)]
+pub struct Element {
+    /// Qualified name (`mpt.spring`).
+    pub name: String,
+    pub kind: Kind,
+    /// The law of a 1-port, or `None` for junctions and two-ports.
+    pub law: Option<Law>,
+    /// Modulus of TF/GY (and their modulated forms).
+    pub modulus: Option<Id>,
+    /// State name of a C or I element.
+    pub state: Option<String>,
+    /// Initial value of the state.
+    pub initial: f64,
+    /// Incident bonds. For two-ports: `[in, out]` (power flows in through the first).
+    pub bonds: Vec<BondId>,
+    /// Instance path of the submodel it came from (`""` at top level).
+    pub subsystem: String,
+    pub span: Range<usize>,
+}
+
+/// A power bond; the half-arrow points from `from` to `to` (positive power direction).
+#[derive(Clone, Debug)]
+pub struct Bond {
+    pub from: ElementId,
+    pub to: ElementId,
+    pub span: Range<usize>,
+}
+
+impl Bond {
+    /// The other end of the bond, seen from `e`.
+    pub fn other(&self, e: ElementId) -> ElementId {
+        if self.from == e {
+            self.to
+        } else {
+            self.from
+        }
+    }
+}
+
+/// Effort or flow detector.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum SensorKind {
+    De,
+    Df,
+}
+
+/// A sensor: a De on a 0-junction reads its effort, a Df on a 1-junction its flow. It draws
+/// no power (a signal bond).
+#[derive(Clone, Debug)]
+pub struct Sensor {
+    pub name: String,
+    pub kind: SensorKind,
+    /// The junction it reads.
+    pub junction: ElementId,
+    pub subsystem: String,
+    pub span: Range<usize>,
+}
+
+/// A fault mode: changes that take effect at `time`.
+#[derive(Clone, Debug)]
+pub struct Fault {
+    pub name: String,
+    pub time: f64,
+    pub description: Option<String>,
+    pub changes: Vec<FaultChange>,
+    pub span: Range<usize>,
+}
+
+/// One change of a fault mode.
+#[derive(Clone, Debug)]
+pub enum FaultChange {
+    /// The parameter takes a new value.
+    SetParam { param: ParamId, value: f64 },
+    /// The parameter is multiplied by a factor.
+    ScaleParam { param: ParamId, factor: f64 },
+    /// The element's constitutive law is replaced.
+    ReplaceLaw { element: ElementId, law: Law },
+    /// A sensor fault applied to the measured signal.
+    Sensor { sensor: SensorId, fault: SensorFault },
+}
+
+/// Sensor faults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SensorFault {
+    /// `y + b`.
+    Bias(f64),
+    /// `g * y`.
+    Gain(f64),
+    /// `y + r (t - t_f)`.
+    Drift(f64),
+    /// Held at the given value, or at the value it had at `t_f`.
+    Stuck(Option<f64>),
+    /// Extra white noise of this standard deviation (absolute).
+    Noise(f64),
+}
+
+/// A validated, flat bond graph with its parameters, signals, sensors and fault modes.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub name: String,
+    pub description: Option<String>,
+    /// Expression store of every law, modulus and let.
+    pub pool: Pool,
+    /// Meaning of each pool variable.
+    pub syms: Vec<Sym>,
+    pub params: Vec<Parameter>,
+    pub lets: Vec<Let>,
+    pub signals: Vec<Signal>,
+    pub elements: Vec<Element>,
+    pub bonds: Vec<Bond>,
+    pub sensors: Vec<Sensor>,
+    pub faults: Vec<Fault>,
+    /// Warnings found while validating (the model is still usable).
+    pub warnings: Diagnostics,
+}
+
+impl Model {
+    /// The pool variable standing for `sym`, if any expression uses it.
+    pub fn sym_var(&self, sym: Sym) -> Option<u32> {
+        self.syms.iter().position(|s| *s == sym).map(|k| k as u32)
+    }
+
+    /// Name of a symbol as printed in equations. Local variables print as `e`, `f`,
+    /// `q`/`p` of the given element.
+    pub fn sym_name(&self, sym: Sym, owner: Option<ElementId>) -> String {
+        match sym {
+            Sym::Param(i) => self.params[i].name.clone(),
+            Sym::Let(i) => self.lets[i].name.clone(),
+            Sym::Signal(i) => self.signals[i].name.clone(),
+            Sym::Sensor(i) => self.sensors[i].name.clone(),
+            Sym::Time => "t".into(),
+            Sym::Pi => "pi".into(),
+            Sym::Local(v) => {
+                let is_i = owner.map(|o| self.elements[o].kind == Kind::I).unwrap_or(false);
+                match v {
+                    PortVar::Effort => "e".into(),
+                    PortVar::Flow => "f".into(),
+                    PortVar::State => {
+                        if is_i {
+                            "p".into()
+                        } else {
+                            "q".into()
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Print a model expression (a law, a modulus, a let) as text.
+    pub fn display_expr(&self, id: Id, owner: Option<ElementId>) -> String {
+        self.pool.display(id, &|v| self.sym_name(self.syms[v as usize], owner))
+    }
+
+    /// Find a parameter by name.
+    pub fn param(&self, name: &str) -> Option<ParamId> {
+        self.params.iter().position(|p| p.name == name)
+    }
+
+    /// Find an element or junction by qualified name.
+    pub fn element(&self, name: &str) -> Option<ElementId> {
+        self.elements.iter().position(|e| e.name == name)
+    }
+
+    /// Find a sensor by name.
+    pub fn sensor(&self, name: &str) -> Option<SensorId> {
+        self.sensors.iter().position(|s| s.name == name)
+    }
+
+    /// Find a fault mode by name.
+    pub fn fault(&self, name: &str) -> Option<&Fault> {
+        self.faults.iter().find(|f| f.name == name)
+    }
+
+    /// Nominal parameter values, in [`Model::params`] order.
+    pub fn nominal_values(&self) -> Vec<f64> {
+        self.params.iter().map(|p| p.value).collect()
+    }
+}

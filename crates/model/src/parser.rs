@@ -1,0 +1,769 @@
+//! Recursive-descent parser of the model language, with recovery at line ends so that every
+//! syntax error of a file is reported in one go.
+
+use crate::ast::*;
+use crate::diag::Problem;
+use crate::lexer::{lex, Tok, Token};
+use bgfdi_expr::CmpOp;
+use std::ops::Range;
+
+type PResult<T> = Result<T, ()>;
+
+/// Nesting limit for expressions and blocks: deeper input is refused with a message rather
+/// than risking the stack.
+const MAX_DEPTH: usize = 200;
+
+struct Parser<'s> {
+    src: &'s str,
+    toks: Vec<Token>,
+    pos: usize,
+    problems: Vec<Problem>,
+    depth: usize,
+}
+
+/// Parse a whole file.
+pub fn parse(src: &str) -> (File, Vec<Problem>) {
+    let mut problems = Vec::new();
+    let toks = lex(src, &mut problems);
+    let mut p = Parser {
+        src,
+        toks,
+        pos: 0,
+        problems,
+        depth: 0,
+    };
+    let stmts = p.block(false);
+    (File { stmts }, p.problems)
+}
+
+/// Parse a lone expression.
+pub fn parse_expr_only(src: &str) -> (Option<Expr>, Vec<Problem>) {
+    let mut problems = Vec::new();
+    let toks = lex(src, &mut problems);
+    let mut p = Parser {
+        src,
+        toks,
+        pos: 0,
+        problems,
+        depth: 0,
+    };
+    let e = p.expr().ok();
+    if e.is_some() && p.peek() != Tok::Eof {
+        let t = p.cur();
+        p.problems.push(
+            Problem::error("bgfdi::syntax", t.span(), format!("unexpected {} after the expression", t.tok.describe()))
+                .label("the expression ends before this"),
+        );
+    }
+    (e, p.problems)
+}
+
+impl<'s> Parser<'s> {
+    fn cur(&self) -> Token {
+        self.toks[self.pos.min(self.toks.len() - 1)]
+    }
+    fn peek(&self) -> Tok {
+        self.cur().tok
+    }
+    fn peek_at(&self, k: usize) -> Tok {
+        self.toks[(self.pos + k).min(self.toks.len() - 1)].tok
+    }
+    fn text(&self, t: Token) -> &'s str {
+        &self.src[t.span()]
+    }
+    fn bump(&mut self) -> Token {
+        let t = self.cur();
+        if self.pos < self.toks.len() - 1 {
+            self.pos += 1;
+        }
+        t
+    }
+    fn eat(&mut self, tok: Tok) -> bool {
+        if self.peek() == tok {
+            self.bump();
+            true
+        } else {
+            false
+        }
+    }
+    fn at_keyword(&self, kw: &str) -> bool {
+        self.peek() == Tok::Ident && self.text(self.cur()) == kw
+    }
+
+    fn err_expected(&mut self, what: &str) -> PResult<Token> {
+        let t = self.cur();
+        let found = match t.tok {
+            Tok::Ident | Tok::Number => format!("`{}`", self.text(t)),
+            other => other.describe().to_string(),
+        };
+        let span = if t.tok == Tok::Eof || t.tok == Tok::Newline {
+            // Point just after the previous token: that is where something is missing.
+            let prev_end = if self.pos > 0 { self.toks[self.pos - 1].end } else { 0 };
+            prev_end..prev_end
+        } else {
+            t.span()
+        };
+        self.problems.push(
+            Problem::error("bgfdi::syntax", span, format!("expected {what}, found {found}"))
+                .label(format!("expected {what} here")),
+        );
+        Err(())
+    }
+
+    fn expect(&mut self, tok: Tok, what: &str) -> PResult<Token> {
+        if self.peek() == tok {
+            Ok(self.bump())
+        } else {
+            self.err_expected(what)
+        }
+    }
+
+    fn ident(&mut self, what: &str) -> PResult<Name> {
+        let t = self.expect(Tok::Ident, what)?;
+        Ok(Name {
+            text: self.text(t).to_string(),
+            span: t.span(),
+        })
+    }
+
+    /// `a.b.c`
+    fn path(&mut self, what: &str) -> PResult<Name> {
+        let first = self.ident(what)?;
+        let mut text = first.text;
+        let start = first.span.start;
+        let mut end = first.span.end;
+        while self.peek() == Tok::Dot && self.peek_at(1) == Tok::Ident {
+            self.bump();
+            let t = self.bump();
+            text.push('.');
+            text.push_str(self.text(t));
+            end = t.end;
+        }
+        Ok(Name { text, span: start..end })
+    }
+
+    fn string(&mut self) -> Option<String> {
+        if self.peek() == Tok::Str {
+            let t = self.bump();
+            Some(unescape(&self.text(t)[1..self.text(t).len() - 1]))
+        } else {
+            None
+        }
+    }
+
+    fn end_of_stmt(&mut self) -> PResult<()> {
+        match self.peek() {
+            Tok::Newline => {
+                self.bump();
+                Ok(())
+            }
+            Tok::Eof | Tok::RBrace => Ok(()),
+            _ => self.err_expected("end of line").map(|_| ()),
+        }
+    }
+
+    fn recover(&mut self) {
+        loop {
+            match self.peek() {
+                Tok::Newline => {
+                    self.bump();
+                    return;
+                }
+                Tok::Eof | Tok::RBrace => return,
+                Tok::LBrace => {
+                    // Skip a whole nested block.
+                    self.bump();
+                    let mut depth = 1;
+                    while depth > 0 && self.peek() != Tok::Eof {
+                        match self.bump().tok {
+                            Tok::LBrace => depth += 1,
+                            Tok::RBrace => depth -= 1,
+                            _ => {}
+                        }
+                    }
+                }
+                _ => {
+                    self.bump();
+                }
+            }
+        }
+    }
+
+    /// Statements until `}` (when `inner`) or end of file.
+    fn block(&mut self, inner: bool) -> Vec<Stmt> {
+        let mut out = Vec::new();
+        loop {
+            while self.eat(Tok::Newline) {}
+            match self.peek() {
+                Tok::Eof => {
+                    return out;
+                }
+                Tok::RBrace if inner => return out,
+                Tok::RBrace => {
+                    let t = self.bump();
+                    self.problems.push(
+                        Problem::error("bgfdi::syntax", t.span(), "unmatched `}`")
+                            .label("no block is open here"),
+                    );
+                    continue;
+                }
+                _ => {}
+            }
+            match self.stmt() {
+                Ok(s) => out.push(s),
+                Err(()) => self.recover(),
+            }
+        }
+    }
+
+    fn stmt(&mut self) -> PResult<Stmt> {
+        let t = self.cur();
+        match t.tok {
+            Tok::Number => {
+                let txt = self.text(t);
+                if (txt == "0" || txt == "1") && self.peek_at(1) == Tok::Ident {
+                    self.bump();
+                    let name = self.ident("a junction name")?;
+                    let span = t.start..name.span.end;
+                    self.end_of_stmt()?;
+                    return Ok(Stmt::Junction {
+                        one: txt == "1",
+                        name,
+                        span,
+                    });
+                }
+                self.problems.push(
+                    Problem::error("bgfdi::syntax", t.span(), format!("a statement cannot start with `{txt}`"))
+                        .label("unexpected number")
+                        .help("junctions are declared `0 name` or `1 name`"),
+                );
+                Err(())
+            }
+            Tok::Ident => {
+                let kw = self.text(t);
+                match kw {
+                    "model" => self.model_stmt(),
+                    "param" => self.param_stmt(),
+                    "let" => self.let_stmt(),
+                    "signal" => self.signal_stmt(),
+                    "submodel" => self.submodel_stmt(),
+                    "fault" => self.fault_stmt(),
+                    "port" => self.port_stmt(),
+                    "use" => self.use_stmt(),
+                    _ => {
+                        let next = self.peek_at(1);
+                        if next == Tok::Arrow || next == Tok::Dot {
+                            return self.bond_stmt();
+                        }
+                        if next == Tok::Ident {
+                            return self.element_stmt();
+                        }
+                        self.bump();
+                        let hint = if next == Tok::Eq {
+                            "parameters are declared `param NAME = VALUE [unit]`; derived values `let NAME = EXPR`"
+                        } else {
+                            "a statement is a declaration (`param`, `signal`, an element such as `R r1 = R_1`, a junction `0 j`/`1 j`, a sensor `Df v on j`) or bonds `a -> b`"
+                        };
+                        self.problems.push(
+                            Problem::error("bgfdi::syntax", t.span(), format!("unexpected `{kw}` at the start of a statement"))
+                                .label("not a keyword, element kind or bond")
+                                .help(hint),
+                        );
+                        Err(())
+                    }
+                }
+            }
+            _ => {
+                self.bump();
+                self.problems.push(
+                    Problem::error("bgfdi::syntax", t.span(), format!("unexpected {} at the start of a statement", t.tok.describe()))
+                        .label("a statement cannot start here"),
+                );
+                Err(())
+            }
+        }
+    }
+
+    fn model_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("the model name")?;
+        let description = self.string();
+        self.end_of_stmt()?;
+        Ok(Stmt::Model { name, description })
+    }
+
+    fn param_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("a parameter name")?;
+        self.expect(Tok::Eq, "`=` and the parameter's value")?;
+        let value = self.expr()?;
+        let unit = if self.peek() == Tok::Unit {
+            let t = self.bump();
+            Some(self.text(t)[1..self.text(t).len() - 1].trim().to_string())
+        } else {
+            None
+        };
+        let description = self.string();
+        self.end_of_stmt()?;
+        Ok(Stmt::Param {
+            name,
+            value,
+            unit,
+            description,
+        })
+    }
+
+    fn let_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("a name")?;
+        self.expect(Tok::Eq, "`=`")?;
+        let expr = self.expr()?;
+        self.end_of_stmt()?;
+        Ok(Stmt::Let { name, expr })
+    }
+
+    fn signal_stmt(&mut self) -> PResult<Stmt> {
+        let start = self.bump().start;
+        let name = self.ident("a signal name")?;
+        self.expect(Tok::Eq, "`=` and the signal shape, e.g. `step(0)`")?;
+        let kind = self.ident("a signal shape (constant, step, ramp, sine, table, csv)")?;
+        self.expect(Tok::LParen, "`(`")?;
+        let mut args = Vec::new();
+        if self.peek() != Tok::RParen {
+            loop {
+                if self.peek() == Tok::Str {
+                    let t = self.bump();
+                    let s = unescape(&self.text(t)[1..self.text(t).len() - 1]);
+                    args.push(SigArg::Str(s, t.span()));
+                } else {
+                    let a = self.expr()?;
+                    if self.eat(Tok::Colon) {
+                        let b = self.expr()?;
+                        args.push(SigArg::Pair(a, b));
+                    } else {
+                        args.push(SigArg::Expr(a));
+                    }
+                }
+                if !self.eat(Tok::Comma) {
+                    break;
+                }
+            }
+        }
+        let close = self.expect(Tok::RParen, "`,` or `)`")?;
+        self.end_of_stmt()?;
+        Ok(Stmt::Signal {
+            name,
+            kind,
+            args,
+            span: start..close.end,
+        })
+    }
+
+    fn law(&mut self) -> PResult<Option<LawAst>> {
+        if self.peek() == Tok::Eq {
+            let start = self.bump().start;
+            let expr = self.expr()?;
+            let span = start..expr.span().end;
+            return Ok(Some(LawAst {
+                output: None,
+                expr,
+                span,
+            }));
+        }
+        if self.peek() == Tok::Colon {
+            let start = self.bump().start;
+            let output = self.ident("`e` or `f`, the variable the law gives")?;
+            self.expect(Tok::Eq, "`=`")?;
+            let expr = self.expr()?;
+            let span = start..expr.span().end;
+            return Ok(Some(LawAst {
+                output: Some(output),
+                expr,
+                span,
+            }));
+        }
+        Ok(None)
+    }
+
+    fn element_stmt(&mut self) -> PResult<Stmt> {
+        let kind = self.ident("an element kind")?;
+        if kind.text == "De" || kind.text == "Df" {
+            let name = self.ident("a sensor name")?;
+            if !self.at_keyword("on") {
+                return self.err_expected("`on` and the junction the sensor reads").map(|_| unreachable!());
+            }
+            self.bump();
+            let target = self.path("a junction")?;
+            self.end_of_stmt()?;
+            return Ok(Stmt::Sensor { kind, name, target });
+        }
+        let name = self.ident("an element name")?;
+        let law = self.law()?;
+        let mut state = None;
+        let mut initial = None;
+        loop {
+            if self.at_keyword("state") {
+                self.bump();
+                state = Some(self.ident("a state name")?);
+            } else if self.at_keyword("init") {
+                self.bump();
+                initial = Some(self.expr()?);
+            } else {
+                break;
+            }
+        }
+        self.end_of_stmt()?;
+        Ok(Stmt::Element {
+            kind,
+            name,
+            law,
+            state,
+            initial,
+        })
+    }
+
+    fn port_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("a port name")?;
+        self.expect(Tok::Eq, "`=` and the inner node the port connects to")?;
+        let target = self.path("a node name")?;
+        self.end_of_stmt()?;
+        Ok(Stmt::Port { name, target })
+    }
+
+    fn use_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("an instance name")?;
+        self.expect(Tok::Eq, "`=` and the submodel")?;
+        let submodel = self.ident("a submodel name")?;
+        let mut args = Vec::new();
+        if self.eat(Tok::LParen) {
+            if self.peek() != Tok::RParen {
+                loop {
+                    let a = self.ident("an argument name")?;
+                    self.expect(Tok::Eq, "`=`")?;
+                    let e = self.expr()?;
+                    args.push((a, e));
+                    if !self.eat(Tok::Comma) {
+                        break;
+                    }
+                }
+            }
+            self.expect(Tok::RParen, "`,` or `)`")?;
+        }
+        self.end_of_stmt()?;
+        Ok(Stmt::Use { name, submodel, args })
+    }
+
+    fn bond_stmt(&mut self) -> PResult<Stmt> {
+        let from = self.path("a node")?;
+        self.expect(Tok::Arrow, "`->`")?;
+        let mut to = vec![self.path("a node")?];
+        while self.eat(Tok::Comma) {
+            to.push(self.path("a node")?);
+        }
+        if self.peek() == Tok::Arrow {
+            let t = self.cur();
+            self.problems.push(
+                Problem::error("bgfdi::syntax", t.span(), "bond chains `a -> b -> c` are not allowed")
+                    .label("second arrow")
+                    .help("write one line per source node: `a -> b` then `b -> c`"),
+            );
+            return Err(());
+        }
+        self.end_of_stmt()?;
+        Ok(Stmt::Bonds { from, to })
+    }
+
+    fn submodel_stmt(&mut self) -> PResult<Stmt> {
+        let start = self.bump().start;
+        let name = self.ident("a submodel name")?;
+        let mut formals = Vec::new();
+        if self.eat(Tok::LParen) {
+            if self.peek() != Tok::RParen {
+                loop {
+                    formals.push(self.ident("an argument name")?);
+                    if !self.eat(Tok::Comma) {
+                        break;
+                    }
+                }
+            }
+            self.expect(Tok::RParen, "`,` or `)`")?;
+        }
+        self.expect(Tok::LBrace, "`{` opening the submodel body")?;
+        self.depth += 1;
+        if self.depth > MAX_DEPTH {
+            let t = self.cur();
+            self.problems.push(Problem::error("bgfdi::syntax", t.span(), "blocks nested too deeply"));
+            return Err(());
+        }
+        let body = self.block(true);
+        self.depth -= 1;
+        let close = self.expect(Tok::RBrace, "`}` closing the submodel")?;
+        self.end_of_stmt()?;
+        Ok(Stmt::Submodel {
+            name,
+            formals,
+            body,
+            span: start..close.end,
+        })
+    }
+
+    fn fault_stmt(&mut self) -> PResult<Stmt> {
+        self.bump();
+        let name = self.ident("a fault name")?;
+        if !self.at_keyword("at") {
+            return self.err_expected("`at` and the fault time in seconds").map(|_| unreachable!());
+        }
+        self.bump();
+        let time = self.expr()?;
+        let description = self.string();
+        self.expect(Tok::LBrace, "`{` opening the list of changes")?;
+        let mut changes = Vec::new();
+        loop {
+            while self.eat(Tok::Newline) {}
+            if self.peek() == Tok::RBrace || self.peek() == Tok::Eof {
+                break;
+            }
+            match self.fault_change() {
+                Ok(c) => changes.push(c),
+                Err(()) => self.recover(),
+            }
+        }
+        self.expect(Tok::RBrace, "`}` closing the fault")?;
+        self.end_of_stmt()?;
+        Ok(Stmt::Fault {
+            name,
+            time,
+            description,
+            changes,
+        })
+    }
+
+    fn fault_change(&mut self) -> PResult<FaultStmt> {
+        if self.at_keyword("law") {
+            self.bump();
+            let element = self.path("the element whose law changes")?;
+            let law = match self.law()? {
+                Some(l) => l,
+                None => return self.err_expected("`: e = ...` or `= value`").map(|_| unreachable!()),
+            };
+            self.end_of_stmt()?;
+            return Ok(FaultStmt::Law { element, law });
+        }
+        if self.at_keyword("sensor") {
+            self.bump();
+            let sensor = self.path("a sensor name")?;
+            let kind = self.ident("a sensor fault: bias, gain, drift, stuck or noise")?;
+            let value = if matches!(self.peek(), Tok::Newline | Tok::RBrace | Tok::Eof) {
+                None
+            } else {
+                Some(self.expr()?)
+            };
+            self.end_of_stmt()?;
+            return Ok(FaultStmt::Sensor { sensor, kind, value });
+        }
+        let param = self.path("a parameter, `law` or `sensor`")?;
+        if self.eat(Tok::StarEq) {
+            let factor = self.expr()?;
+            self.end_of_stmt()?;
+            return Ok(FaultStmt::Scale { param, factor });
+        }
+        if self.eat(Tok::Eq) {
+            let value = self.expr()?;
+            self.end_of_stmt()?;
+            return Ok(FaultStmt::Set { param, value });
+        }
+        self.err_expected("`= value` or `*= factor`").map(|_| unreachable!())
+    }
+
+    // ---- expressions ----
+
+    pub fn expr(&mut self) -> PResult<Expr> {
+        self.depth += 1;
+        if self.depth > MAX_DEPTH {
+            let t = self.cur();
+            self.problems.push(
+                Problem::error("bgfdi::syntax", t.span(), "expression nested too deeply")
+                    .label(format!("more than {MAX_DEPTH} levels of nesting"))
+                    .help("split the expression with `let` definitions"),
+            );
+            self.depth -= 1;
+            return Err(());
+        }
+        let r = self.cmp_expr();
+        self.depth -= 1;
+        r
+    }
+
+    fn cmp_expr(&mut self) -> PResult<Expr> {
+        let a = self.add_expr()?;
+        let op = match self.peek() {
+            Tok::Lt => CmpOp::Lt,
+            Tok::Le => CmpOp::Le,
+            Tok::Gt => CmpOp::Gt,
+            Tok::Ge => CmpOp::Ge,
+            Tok::EqEq => CmpOp::Eq,
+            Tok::Ne => CmpOp::Ne,
+            _ => return Ok(a),
+        };
+        self.bump();
+        let b = self.add_expr()?;
+        Ok(Expr::Cmp(op, Box::new(a), Box::new(b)))
+    }
+
+    fn add_expr(&mut self) -> PResult<Expr> {
+        let mut a = self.mul_expr()?;
+        loop {
+            let op = match self.peek() {
+                Tok::Plus => BinOp::Add,
+                Tok::Minus => BinOp::Sub,
+                _ => return Ok(a),
+            };
+            self.bump();
+            let b = self.mul_expr()?;
+            a = Expr::Bin(op, Box::new(a), Box::new(b));
+        }
+    }
+
+    fn mul_expr(&mut self) -> PResult<Expr> {
+        let mut a = self.unary()?;
+        loop {
+            let op = match self.peek() {
+                Tok::Star => BinOp::Mul,
+                Tok::Slash => BinOp::Div,
+                _ => return Ok(a),
+            };
+            self.bump();
+            let b = self.unary()?;
+            a = Expr::Bin(op, Box::new(a), Box::new(b));
+        }
+    }
+
+    fn unary(&mut self) -> PResult<Expr> {
+        if self.peek() == Tok::Minus {
+            let start = self.bump().start;
+            self.depth += 1;
+            if self.depth > MAX_DEPTH {
+                let t = self.cur();
+                self.problems.push(Problem::error("bgfdi::syntax", t.span(), "expression nested too deeply"));
+                self.depth -= 1;
+                return Err(());
+            }
+            let a = self.unary();
+            self.depth -= 1;
+            let a = a?;
+            let end = a.span().end;
+            return Ok(Expr::Neg(Box::new(a), start..end));
+        }
+        if self.peek() == Tok::Plus {
+            self.bump();
+            return self.unary();
+        }
+        let base = self.atom()?;
+        if self.eat(Tok::Caret) {
+            let exp = self.unary()?;
+            return Ok(Expr::Bin(BinOp::Pow, Box::new(base), Box::new(exp)));
+        }
+        Ok(base)
+    }
+
+    fn atom(&mut self) -> PResult<Expr> {
+        let t = self.cur();
+        match t.tok {
+            Tok::Number => {
+                self.bump();
+                let txt = self.text(t);
+                match txt.parse::<f64>() {
+                    Ok(v) => Ok(Expr::Num(v, t.span())),
+                    Err(_) => {
+                        self.problems.push(Problem::error("bgfdi::syntax", t.span(), format!("`{txt}` is not a number")));
+                        Err(())
+                    }
+                }
+            }
+            Tok::Ident => {
+                let name = self.path("a name")?;
+                if self.peek() == Tok::LParen {
+                    self.bump();
+                    let mut args = Vec::new();
+                    if self.peek() != Tok::RParen {
+                        loop {
+                            args.push(self.expr()?);
+                            if !self.eat(Tok::Comma) {
+                                break;
+                            }
+                        }
+                    }
+                    let close = self.expect(Tok::RParen, "`,` or `)` closing the call")?;
+                    let span = name.span.start..close.end;
+                    return Ok(Expr::Call(name, args, span));
+                }
+                Ok(Expr::Name(name))
+            }
+            Tok::LParen => {
+                self.bump();
+                let e = self.expr()?;
+                self.expect(Tok::RParen, "`)`")?;
+                Ok(e)
+            }
+            _ => self.err_expected("an expression").map(|_| unreachable!()),
+        }
+    }
+}
+
+fn unescape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut it = s.chars();
+    while let Some(c) = it.next() {
+        if c == '\\' {
+            match it.next() {
+                Some('n') => out.push('\n'),
+                Some('t') => out.push('\t'),
+                Some(o) => out.push(o),
+                None => {}
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+#[allow(dead_code)]
+pub fn span_of(a: &Range<usize>, b: &Range<usize>) -> Range<usize> {
+    a.start.min(b.start)..a.end.max(b.end)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_elements_bonds_and_faults() {
+        let src = "model m\nparam R1 = 2 [Ohm] \"r\"\nR r = R1\n1 j\nj -> r, c\nfault f at 1 { R1 *= 10\n sensor s bias 0.1 }\n";
+        let (f, probs) = parse(src);
+        assert!(probs.is_empty(), "{probs:?}");
+        assert_eq!(f.stmts.len(), 6);
+        match &f.stmts[4] {
+            Stmt::Bonds { from, to } => {
+                assert_eq!(from.text, "j");
+                assert_eq!(to.len(), 2);
+            }
+            s => panic!("{s:?}"),
+        }
+    }
+
+    #[test]
+    fn recovers_and_reports_several_errors() {
+        let (_, probs) = parse("param = 3\nR r = (1 +\n0 j\nj -> \n");
+        assert!(probs.len() >= 2, "{probs:?}");
+    }
+
+    #[test]
+    fn deep_nesting_is_an_error_not_a_crash() {
+        let src = format!("let x = {}1{}", "(".repeat(5000), ")".repeat(5000));
+        let (_, probs) = parse(&src);
+        assert!(probs.iter().any(|p| p.message.contains("nested too deeply")));
+    }
+}
