@@ -339,11 +339,13 @@ impl Pool {
 
     /// Ids reachable from `roots` (roots included), in increasing (topological) order.
     pub fn reachable(&self, roots: &[Id]) -> Vec<Id> {
-        let mut seen = vec![false; self.nodes.len()];
+        // A hash set, not a bitmap of the whole pool: the cost is that of the sub-DAG
+        // visited, so many small queries on a large pool stay linear overall.
+        let mut seen: std::collections::HashSet<Id> = std::collections::HashSet::new();
         let mut stack: Vec<Id> = roots.to_vec();
         let mut out = Vec::new();
         while let Some(id) = stack.pop() {
-            if std::mem::replace(&mut seen[id as usize], true) {
+            if !seen.insert(id) {
                 continue;
             }
             out.push(id);
@@ -351,6 +353,31 @@ impl Pool {
         }
         out.sort_unstable();
         out
+    }
+
+    /// Copy `roots` into another pool, mapping each variable with `var` (which builds the
+    /// replacement in the target pool). Returns the new roots.
+    pub fn export(&self, roots: &[Id], target: &mut Pool, mut var: impl FnMut(&mut Pool, u32) -> Id) -> Vec<Id> {
+        let order = self.reachable(roots);
+        let mut map: HashMap<Id, Id> = HashMap::with_capacity(order.len());
+        for id in order {
+            let m = |c: Id| map[&c];
+            let new = match self.node(id) {
+                Node::Num(bits) => target.num(f64::from_bits(bits)),
+                Node::Var(v) => var(target, v),
+                Node::Neg(a) => target.neg(m(a)),
+                Node::Add(a, b) => target.add(m(a), m(b)),
+                Node::Sub(a, b) => target.sub(m(a), m(b)),
+                Node::Mul(a, b) => target.mul(m(a), m(b)),
+                Node::Div(a, b) => target.div(m(a), m(b)),
+                Node::Cmp(op, a, b) => target.cmp(op, m(a), m(b)),
+                Node::Call1(f, a) => target.call(f, &[m(a)]),
+                Node::Call2(f, a, b) => target.call(f, &[m(a), m(b)]),
+                Node::Call3(f, a, b, c) => target.call(f, &[m(a), m(b), m(c)]),
+            };
+            map.insert(id, new);
+        }
+        roots.iter().map(|r| map[r]).collect()
     }
 
     /// The variables that `root` depends on, sorted.
@@ -566,20 +593,20 @@ impl Pool {
         // `if` whose condition mentions `var`, caught above) — except for `sign` and
         // comparisons, whose derivative is zero.
         let order = self.reachable(&[root]);
-        let mut has = vec![false; 0];
-        has.resize(self.nodes.len(), false);
+        let mut has: HashMap<Id, bool> = HashMap::with_capacity(order.len());
         for id in order {
             let n = self.node(id);
-            has[id as usize] = match n {
+            let h = match n {
                 Node::Var(v) => v == var,
-                _ => n.children().any(|c| has[c as usize]),
+                _ => n.children().any(|c| has[&c]),
             };
+            has.insert(id, h);
             let nonsmooth = match n {
                 Node::Cmp(..) => true,
                 Node::Call1(f, _) | Node::Call2(f, _, _) | Node::Call3(f, _, _, _) => f.is_nonsmooth(),
                 _ => false,
             };
-            if nonsmooth && n.children().any(|c| has[c as usize]) {
+            if nonsmooth && n.children().any(|c| has[&c]) {
                 return true;
             }
         }
@@ -619,8 +646,9 @@ impl Pool {
             }
             Node::Var(v) => s.push_str(&name(v)),
             Node::Neg(a) => {
+                // `-a * b` reads as `(-a) * b`, which is the same number exactly.
                 s.push('-');
-                self.fmt(a, 4, name, s);
+                self.fmt(a, 2, name, s);
             }
             Node::Add(a, b) => {
                 self.fmt(a, 1, name, s);

@@ -141,7 +141,8 @@ pub struct Diagnostics {
 }
 
 impl Diagnostics {
-    pub(crate) fn new(name: &str, src: &str, mut problems: Vec<Problem>) -> Diagnostics {
+    /// Attach `problems` to the source they were found in.
+    pub fn new(name: &str, src: &str, mut problems: Vec<Problem>) -> Diagnostics {
         let source = Arc::new(NamedSource::new(name, src.to_string()).with_language("bgfdi"));
         problems.sort_by_key(|p| (p.span.start, p.span.end));
         for p in &mut problems {

@@ -1,0 +1,401 @@
+//! The Sequential Causality Assignment Procedure (SCAP) and its report.
+//!
+//! Causality is recorded per bond as the element that *receives effort* on it: the end that
+//! carries the causal stroke. Constraints:
+//!
+//! * Se gives effort, Sf gives flow;
+//! * a C in integral causality gives effort (`e = Φ(q)`), an I gives flow (`f = Φ(p)`);
+//!   derivative causality is the reverse;
+//! * at a 0-junction exactly one bond imposes the effort (the junction receives effort on
+//!   exactly one bond); at a 1-junction exactly one bond imposes the flow (the junction
+//!   gives effort on exactly one bond). An inverted sensor (Diagnostic Bond Graph) imposes
+//!   the junction's variable itself, so no power bond does;
+//! * a TF passes the kind through (effort in on one port, effort out on the other); a GY
+//!   swaps it (both ports take flow in, or both take effort in).
+//!
+//! Steps: (1) sources (and inverted sensors), propagate; (2) each storage element in its
+//! preferred causality, propagate; (3) remaining R elements in the causality of their law,
+//! propagate; (4) any bond still free is chosen arbitrarily (a zero-order loop of junctions
+//! and two-ports), propagate. Propagation is a work list over nodes with per-node counters,
+//! so the whole procedure is linear in the number of bonds.
+
+use crate::graph::CausalGraph;
+use bgfdi_model::{BondId, ElementId, Kind, Model, PortVar, SensorId};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+
+/// Which causality storage elements prefer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub enum Preference {
+    /// Behavioural models: states integrate (`q̇ = f`, `ṗ = e`).
+    #[default]
+    Integral,
+    /// Diagnostic Bond Graph: storage elements differentiate measured signals.
+    Derivative,
+}
+
+/// Options of the assignment.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CausalityOptions {
+    pub preference: Preference,
+    /// Invert every sensor into a source imposing its measured variable (DBG).
+    pub invert_sensors: bool,
+}
+
+/// Causality taken by a storage element.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum StorageCausality {
+    Integral,
+    Derivative,
+}
+
+/// A causal conflict: a constraint of `element` that the assignment could not meet.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Conflict {
+    pub element: ElementId,
+    pub bonds: Vec<BondId>,
+    pub message: String,
+}
+
+/// A zero-order causal loop: a cycle of algebraic relations through these bonds.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct AlgebraicLoop {
+    pub bonds: Vec<BondId>,
+    pub elements: Vec<ElementId>,
+}
+
+/// What the assignment found, as data.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CausalityReport {
+    pub conflicts: Vec<Conflict>,
+    /// Storage elements that could not take the preferred causality (with integral
+    /// preference: dependent storage in derivative causality).
+    pub non_preferred: Vec<ElementId>,
+    pub algebraic_loops: Vec<AlgebraicLoop>,
+    /// Bonds whose causality was chosen arbitrarily in step 4 (a loop of junctions).
+    pub arbitrary: Vec<BondId>,
+}
+
+impl CausalityReport {
+    /// No conflict, no non-preferred storage, no algebraic loop: explicit state equations
+    /// exist (for integral preference).
+    pub fn is_ok(&self) -> bool {
+        self.conflicts.is_empty() && self.non_preferred.is_empty() && self.algebraic_loops.is_empty()
+    }
+}
+
+/// An assigned causality.
+#[derive(Clone, Debug)]
+pub struct Causality {
+    /// Per bond: the element that receives effort (where the causal stroke is drawn).
+    pub effort_receiver: Vec<ElementId>,
+    /// Causality of each C and I.
+    pub storage: BTreeMap<ElementId, StorageCausality>,
+    /// Junctions with inverted sensors (DBG), and the sensors on each.
+    pub inverted: BTreeMap<ElementId, Vec<SensorId>>,
+    pub options: CausalityOptions,
+    pub report: CausalityReport,
+}
+
+impl Causality {
+    /// True when `element` receives effort on `bond`.
+    pub fn receives_effort(&self, element: ElementId, bond: BondId) -> bool {
+        self.effort_receiver[bond] == element
+    }
+
+    /// The bond of a 0-junction that imposes its effort, or of a 1-junction that imposes its
+    /// flow (`None` for a junction whose variable an inverted sensor imposes, or in conflict).
+    pub fn strong_bond(&self, model: &Model, junction: ElementId) -> Option<BondId> {
+        let el = &model.elements[junction];
+        if self.inverted.contains_key(&junction) {
+            return None;
+        }
+        match el.kind {
+            Kind::Zero => el.bonds.iter().copied().find(|&b| self.effort_receiver[b] == junction),
+            Kind::One => el.bonds.iter().copied().find(|&b| self.effort_receiver[b] != junction),
+            _ => None,
+        }
+    }
+}
+
+struct Scap<'m> {
+    model: &'m Model,
+    recv: Vec<Option<ElementId>>,
+    recv_here: Vec<usize>,
+    assigned: Vec<usize>,
+    queue: VecDeque<ElementId>,
+    inverted: BTreeMap<ElementId, Vec<SensorId>>,
+    conflicts: Vec<Conflict>,
+    conflicted: BTreeSet<ElementId>,
+}
+
+impl<'m> Scap<'m> {
+    fn name(&self, e: ElementId) -> &str {
+        &self.model.elements[e].name
+    }
+
+    fn conflict(&mut self, element: ElementId, bonds: Vec<BondId>, message: String) {
+        if self.conflicted.insert(element) {
+            self.conflicts.push(Conflict { element, bonds, message });
+        }
+    }
+
+    /// Set the effort receiver of bond `b`. A contradiction is a conflict blamed on `by`.
+    fn set(&mut self, b: BondId, receiver: ElementId, by: ElementId) {
+        match self.recv[b] {
+            Some(r) if r == receiver => {}
+            Some(_) => {
+                let bond = &self.model.bonds[b];
+                let msg = format!(
+                    "`{}` needs the bond {} -> {} the other way round: its causality is already fixed",
+                    self.name(by),
+                    self.name(bond.from),
+                    self.name(bond.to)
+                );
+                self.conflict(by, vec![b], msg);
+            }
+            None => {
+                self.recv[b] = Some(receiver);
+                let bond = &self.model.bonds[b];
+                for end in [bond.from, bond.to] {
+                    self.assigned[end] += 1;
+                    if end == receiver {
+                        self.recv_here[end] += 1;
+                    }
+                    self.queue.push_back(end);
+                }
+            }
+        }
+    }
+
+    fn run(&mut self) {
+        while let Some(n) = self.queue.pop_front() {
+            self.process(n);
+        }
+    }
+
+    fn unassigned(&self, n: ElementId) -> Vec<BondId> {
+        self.model.elements[n].bonds.iter().copied().filter(|&b| self.recv[b].is_none()).collect()
+    }
+
+    fn process(&mut self, n: ElementId) {
+        let el = &self.model.elements[n];
+        let deg = el.bonds.len();
+        match el.kind {
+            Kind::Zero | Kind::One => {
+                if self.conflicted.contains(&n) {
+                    return;
+                }
+                let k = if self.inverted.contains_key(&n) { 0 } else { 1 };
+                let u = deg - self.assigned[n];
+                // "strong" bonds: 0-junction receives effort; 1-junction gives effort.
+                let strong = if el.kind == Kind::Zero {
+                    self.recv_here[n]
+                } else {
+                    self.assigned[n] - self.recv_here[n]
+                };
+                let (var, verb) = if el.kind == Kind::Zero { ("effort", "impose") } else { ("flow", "impose") };
+                if strong > k {
+                    let bonds: Vec<BondId> = el
+                        .bonds
+                        .iter()
+                        .copied()
+                        .filter(|&b| match self.recv[b] {
+                            Some(r) => (r == n) == (el.kind == Kind::Zero),
+                            None => false,
+                        })
+                        .collect();
+                    let who: Vec<String> = bonds.iter().map(|&b| format!("`{}`", self.name(self.model.bonds[b].other(n)))).collect();
+                    let msg = if k == 0 {
+                        format!("the {var} of junction `{}` is imposed by its sensor and also by {}", self.name(n), who.join(" and "))
+                    } else {
+                        format!("{} both {verb} the {var} of junction `{}`", who.join(" and "), self.name(n))
+                    };
+                    self.conflict(n, bonds, msg);
+                    return;
+                }
+                let j_side = |strong_side: bool| -> bool {
+                    // Returns whether the junction is the effort receiver for a bond that is
+                    // (strong_side = true) or is not the strong bond.
+                    if el.kind == Kind::Zero {
+                        strong_side
+                    } else {
+                        !strong_side
+                    }
+                };
+                if strong == k && u > 0 {
+                    for b in self.unassigned(n) {
+                        let other = self.model.bonds[b].other(n);
+                        let r = if j_side(false) { n } else { other };
+                        self.set(b, r, n);
+                    }
+                } else if strong < k && u == k - strong {
+                    for b in self.unassigned(n) {
+                        let other = self.model.bonds[b].other(n);
+                        let r = if j_side(true) { n } else { other };
+                        self.set(b, r, n);
+                    }
+                } else if strong < k && u == 0 {
+                    let msg = format!("no bond imposes the {var} of junction `{}`: every neighbour expects to receive it", self.name(n));
+                    self.conflict(n, el.bonds.clone(), msg);
+                }
+            }
+            Kind::TF | Kind::MTF | Kind::GY | Kind::MGY => {
+                if deg != 2 {
+                    return;
+                }
+                let (a, b) = (el.bonds[0], el.bonds[1]);
+                let gy = el.kind.is_gyrator();
+                let at = |x: Option<ElementId>| x.map(|r| r == n);
+                match (at(self.recv[a]), at(self.recv[b])) {
+                    (Some(ra), None) => {
+                        let rb = if gy { ra } else { !ra };
+                        let other = self.model.bonds[b].other(n);
+                        self.set(b, if rb { n } else { other }, n);
+                    }
+                    (None, Some(rb)) => {
+                        let ra = if gy { rb } else { !rb };
+                        let other = self.model.bonds[a].other(n);
+                        self.set(a, if ra { n } else { other }, n);
+                    }
+                    (Some(ra), Some(rb)) => {
+                        let ok = if gy { ra == rb } else { ra != rb };
+                        if !ok {
+                            let msg = if gy {
+                                format!("gyrator `{}` needs flow in on both ports or effort in on both ports", self.name(n))
+                            } else {
+                                format!("transformer `{}` needs effort in on one port and out on the other", self.name(n))
+                            };
+                            self.conflict(n, vec![a, b], msg);
+                        }
+                    }
+                    (None, None) => {}
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Assign causality to every bond of `model` (see the module docs). Always returns a
+/// complete assignment; what went wrong is in [`Causality::report`].
+pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality {
+    let nb = model.bonds.len();
+    let ne = model.elements.len();
+    let mut inverted: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
+    if options.invert_sensors {
+        for (k, s) in model.sensors.iter().enumerate() {
+            inverted.entry(s.junction).or_default().push(k);
+        }
+    }
+    let mut s = Scap {
+        model,
+        recv: vec![None; nb],
+        recv_here: vec![0; ne],
+        assigned: vec![0; ne],
+        queue: VecDeque::new(),
+        inverted,
+        conflicts: Vec::new(),
+        conflicted: BTreeSet::new(),
+    };
+    let one_bond = |e: ElementId| model.elements[e].bonds.first().copied();
+
+    // (1) sources and inverted sensors.
+    for j in s.inverted.keys().copied().collect::<Vec<_>>() {
+        s.queue.push_back(j);
+    }
+    for (id, el) in model.elements.iter().enumerate() {
+        if el.kind.is_source() {
+            if let Some(b) = one_bond(id) {
+                let other = model.bonds[b].other(id);
+                let r = if el.kind.is_effort_source() { other } else { id };
+                s.set(b, r, id);
+            }
+        }
+    }
+    s.run();
+
+    // (2) storage in preferred causality.
+    let prefer_integral = options.preference == Preference::Integral;
+    for (id, el) in model.elements.iter().enumerate() {
+        if !el.kind.is_storage() {
+            continue;
+        }
+        if let Some(b) = one_bond(id) {
+            if s.recv[b].is_none() {
+                let other = model.bonds[b].other(id);
+                // Integral: C gives effort (other receives), I receives effort.
+                let c_gives_effort = prefer_integral;
+                let r = match (el.kind, c_gives_effort) {
+                    (Kind::C, true) | (Kind::I, false) => other,
+                    _ => id,
+                };
+                s.set(b, r, id);
+                s.run();
+            }
+        }
+    }
+
+    // (3) resistors, in the causality their law is written in.
+    for (id, el) in model.elements.iter().enumerate() {
+        if el.kind != Kind::R {
+            continue;
+        }
+        if let Some(b) = one_bond(id) {
+            if s.recv[b].is_none() {
+                let other = model.bonds[b].other(id);
+                let gives_effort = el.law.as_ref().map(|l| l.output == PortVar::Effort).unwrap_or(true);
+                s.set(b, if gives_effort { other } else { id }, id);
+                s.run();
+            }
+        }
+    }
+
+    // (4) what is left: loops of junctions and two-ports.
+    let mut arbitrary = Vec::new();
+    for b in 0..nb {
+        if s.recv[b].is_none() {
+            arbitrary.push(b);
+            let to = model.bonds[b].to;
+            s.set(b, to, to);
+            s.run();
+        }
+    }
+
+    let effort_receiver: Vec<ElementId> = s.recv.iter().enumerate().map(|(b, r)| r.unwrap_or(model.bonds[b].to)).collect();
+    let mut storage = BTreeMap::new();
+    let mut non_preferred = Vec::new();
+    for (id, el) in model.elements.iter().enumerate() {
+        if !el.kind.is_storage() {
+            continue;
+        }
+        let Some(b) = one_bond(id) else { continue };
+        let recv_here = effort_receiver[b] == id;
+        let integral = match el.kind {
+            Kind::C => !recv_here,
+            _ => recv_here,
+        };
+        let c = if integral { StorageCausality::Integral } else { StorageCausality::Derivative };
+        if integral != prefer_integral {
+            non_preferred.push(id);
+        }
+        storage.insert(id, c);
+    }
+    let mut conflicts = s.conflicts;
+    conflicts.sort_by_key(|c| c.element);
+    let inverted = s.inverted;
+    let mut causality = Causality {
+        effort_receiver,
+        storage,
+        inverted,
+        options: *options,
+        report: CausalityReport {
+            conflicts,
+            non_preferred,
+            algebraic_loops: Vec::new(),
+            arbitrary,
+        },
+    };
+    let graph = CausalGraph::new(model, &causality);
+    causality.report.algebraic_loops = graph.algebraic_loops(model);
+    causality
+}
