@@ -1,1 +1,120 @@
-fn main() {}
+//! `bgfdi`: the command line. Only glue: it reads files, calls the library crates, prints
+//! and writes results, and turns failures into exit codes.
+
+mod files;
+mod report;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Bond-graph modelling, simulation and model-based fault detection and isolation.
+///
+/// A model is a text file describing a bond graph (see docs/model-format.md). Start with
+///
+///   bgfdi check models/ema.bg          validate, assign causality, report
+///
+///   bgfdi equations models/ema.bg      print the state and output equations
+///
+///   bgfdi draw models/ema.bg --out ema.svg
+#[derive(Parser, Debug)]
+#[command(name = "bgfdi", version, about, long_about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Validate a model, assign causality (SCAP) and print the causality report.
+    ///
+    /// Exits with status 1 when the model has errors, a causal conflict, storage forced
+    /// into derivative causality (with the default integral preference) or an algebraic
+    /// loop; every problem is reported with file, line, column and a hint.
+    Check {
+        /// The model file (.bg).
+        model: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
+        /// Prefer derivative causality for storage elements (as the Diagnostic Bond Graph
+        /// does); storage that must stay integral is reported, not an error.
+        #[arg(long)]
+        derivative: bool,
+    },
+    /// Derive and print the explicit state equations dx/dt = f(x, u, θ) and the sensor
+    /// output equations, with the model's state and parameter names.
+    Equations {
+        /// The model file (.bg).
+        model: PathBuf,
+        /// Output format.
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
+    },
+    /// Draw the bond graph with causal strokes and power half-arrows.
+    ///
+    /// The format follows the extension of --out: `.svg` (standalone drawing) or `.dot`
+    /// (Graphviz source, render with `dot -Tsvg`).
+    Draw {
+        /// The model file (.bg).
+        model: PathBuf,
+        /// Output file (.svg or .dot).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Overwrite the output file if it exists.
+        #[arg(long)]
+        force: bool,
+        /// Draw in preferred derivative causality.
+        #[arg(long)]
+        derivative: bool,
+    },
+}
+
+/// Output formats of `check` and `equations`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+enum Format {
+    /// Readable text.
+    Text,
+    /// JSON for tools and tests.
+    Json,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    // Deep models mean deep (but bounded) recursion in printing: run on a large stack.
+    let child = std::thread::Builder::new()
+        .stack_size(256 * 1024 * 1024)
+        .spawn(move || run(cli))
+        .expect("spawn the main thread");
+    match child.join() {
+        Ok(code) => code,
+        Err(_) => {
+            eprintln!("error: bgfdi stopped on an internal error (a bug: please report it with the model file)");
+            ExitCode::from(101)
+        }
+    }
+}
+
+fn run(cli: Cli) -> ExitCode {
+    let result = match cli.command {
+        Command::Check {
+            model,
+            format,
+            derivative,
+        } => report::check(&model, format == Format::Json, derivative),
+        Command::Equations { model, format } => report::equations(&model, format == Format::Json),
+        Command::Draw {
+            model,
+            out,
+            force,
+            derivative,
+        } => report::draw(&model, &out, force, derivative),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -61,12 +61,18 @@ impl Equations {
             }
         };
         for (_, e) in &self.lets {
-            let id = self.pool.export(&[*e], &mut target, |t, v| map_var(t, v, &let_ids, &self.syms, self.n_syms))[0];
+            let id = self.pool.export(&[*e], &mut target, |t, v| {
+                map_var(t, v, &let_ids, &self.syms, self.n_syms)
+            })[0];
             let_ids.push(id);
         }
-        let rate_roots = self.pool.export(&self.rates, &mut target, |t, v| map_var(t, v, &let_ids, &self.syms, self.n_syms));
+        let rate_roots = self.pool.export(&self.rates, &mut target, |t, v| {
+            map_var(t, v, &let_ids, &self.syms, self.n_syms)
+        });
         let out_exprs: Vec<Id> = self.outputs.iter().map(|o| o.expr).collect();
-        let output_roots = self.pool.export(&out_exprs, &mut target, |t, v| map_var(t, v, &let_ids, &self.syms, self.n_syms));
+        let output_roots = self.pool.export(&out_exprs, &mut target, |t, v| {
+            map_var(t, v, &let_ids, &self.syms, self.n_syms)
+        });
 
         // Sparse Jacobian by symbolic differentiation, row by row, only with respect to
         // the states each row actually uses.
@@ -138,20 +144,44 @@ impl Compiled {
     /// # Panics
     /// If a slice is shorter than the system's dimension.
     #[inline]
-    pub fn rhs(&self, t: f64, x: &[f64], theta: &[f64], u: &[f64], dx: &mut [f64], ws: &mut Workspace) {
+    pub fn rhs(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        dx: &mut [f64],
+        ws: &mut Workspace,
+    ) {
         self.load(t, x, theta, u, ws);
         self.rhs.eval(&ws.inputs, &mut ws.regs_rhs, dx);
     }
 
     /// Non-zero Jacobian entries `∂f_i/∂x_j`, in [`Compiled::jac_pattern`] order.
     #[inline]
-    pub fn jacobian(&self, t: f64, x: &[f64], theta: &[f64], u: &[f64], values: &mut [f64], ws: &mut Workspace) {
+    pub fn jacobian(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        values: &mut [f64],
+        ws: &mut Workspace,
+    ) {
         self.load(t, x, theta, u, ws);
         self.jac.eval(&ws.inputs, &mut ws.regs_jac, values);
     }
 
     /// Dense row-major Jacobian (`n × n`), for small systems and tests.
-    pub fn jacobian_dense(&self, t: f64, x: &[f64], theta: &[f64], u: &[f64], jac: &mut [f64], ws: &mut Workspace) {
+    pub fn jacobian_dense(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        jac: &mut [f64],
+        ws: &mut Workspace,
+    ) {
         let mut vals = vec![0.0; self.jac_pattern.len()];
         self.jacobian(t, x, theta, u, &mut vals, ws);
         jac.iter_mut().for_each(|v| *v = 0.0);
@@ -162,7 +192,15 @@ impl Compiled {
 
     /// Sensor outputs `y = g(t, x, θ, u)`.
     #[inline]
-    pub fn outputs(&self, t: f64, x: &[f64], theta: &[f64], u: &[f64], y: &mut [f64], ws: &mut Workspace) {
+    pub fn outputs(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        y: &mut [f64],
+        ws: &mut Workspace,
+    ) {
         self.load(t, x, theta, u, ws);
         self.out.eval(&ws.inputs, &mut ws.regs_out, y);
     }

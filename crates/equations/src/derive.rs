@@ -2,7 +2,9 @@
 
 use bgfdi_expr::{Id, Pool};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
-use bgfdi_structure::{assign_causality, CausalGraph, Causality, CausalityOptions, Rule, StorageCausality, Var};
+use bgfdi_structure::{
+    assign_causality, CausalGraph, Causality, CausalityOptions, Rule, StorageCausality, Var,
+};
 use std::collections::{HashMap, HashSet};
 
 /// A state variable: the energy variable of a storage element in integral causality.
@@ -30,7 +32,11 @@ pub struct EquationError {
 impl std::fmt::Display for EquationError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let msgs: Vec<&str> = self.problems.iter().map(|p| p.message.as_str()).collect();
-        write!(f, "cannot derive explicit state equations: {}", msgs.join("; "))
+        write!(
+            f,
+            "cannot derive explicit state equations: {}",
+            msgs.join("; ")
+        )
     }
 }
 
@@ -62,8 +68,17 @@ pub fn derive_equations(model: &Model) -> Result<Equations, EquationError> {
     derive_with_causality(model, &c)
 }
 
-fn el_problem(model: &Model, el: ElementId, code: &'static str, msg: String, label: &str, help: &str) -> Problem {
-    Problem::error(code, model.elements[el].span.clone(), msg).label(label).help(help)
+fn el_problem(
+    model: &Model,
+    el: ElementId,
+    code: &'static str,
+    msg: String,
+    label: &str,
+    help: &str,
+) -> Problem {
+    Problem::error(code, model.elements[el].span.clone(), msg)
+        .label(label)
+        .help(help)
 }
 
 /// Problems that make explicit equations impossible, from a causality report.
@@ -100,7 +115,11 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
         }
     }
     for l in &c.report.algebraic_loops {
-        let names: Vec<String> = l.elements.iter().map(|&e| format!("`{}`", model.elements[e].name)).collect();
+        let names: Vec<String> = l
+            .elements
+            .iter()
+            .map(|&e| format!("`{}`", model.elements[e].name))
+            .collect();
         let first = l.elements.first().copied().unwrap_or(0);
         let mut p = el_problem(
             model,
@@ -222,7 +241,11 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
             expr: memo[&Var::Measured(k)],
         })
         .collect();
-    let mut names: Vec<String> = model.syms.iter().map(|s| model.sym_name(*s, None)).collect();
+    let mut names: Vec<String> = model
+        .syms
+        .iter()
+        .map(|s| model.sym_name(*s, None))
+        .collect();
     names.extend(states.iter().map(|s| s.name.clone()));
     Ok(Equations {
         pool,
@@ -231,7 +254,11 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         states,
         rates,
         outputs,
-        lets: model.lets.iter().map(|l| (l.name.clone(), l.expr)).collect(),
+        lets: model
+            .lets
+            .iter()
+            .map(|l| (l.name.clone(), l.expr))
+            .collect(),
         n_params: model.params.len(),
         n_signals: model.signals.len(),
         names,
@@ -248,7 +275,12 @@ fn own_sign(model: &Model, el: ElementId, bond: usize) -> f64 {
     }
 }
 
-fn build(model: &Model, pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: &HashMap<Var, Id>) -> Result<Id, Problem> {
+fn build(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &bgfdi_structure::Relation,
+    memo: &HashMap<Var, Id>,
+) -> Result<Id, Problem> {
     let get = |v: &Var| memo[v];
     match &rel.rule {
         Rule::Equal => Ok(get(&rel.inputs[0])),
@@ -272,21 +304,33 @@ fn build(model: &Model, pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: 
             let m = el.modulus.expect("validated two-port has a modulus");
             let m = substitute_sensors(model, pool, m, memo);
             let x = get(&rel.inputs[0]);
-            Ok(if *multiply { pool.mul(m, x) } else { pool.div(x, m) })
+            Ok(if *multiply {
+                pool.mul(m, x)
+            } else {
+                pool.div(x, m)
+            })
         }
         Rule::Integrate => {
             let e = rel.element.expect("integration belongs to an element");
             let el = &model.elements[e];
             let b = el.bonds[0];
             let x = get(&rel.inputs[0]);
-            Ok(if el.kind == Kind::C && own_sign(model, e, b) < 0.0 { pool.neg(x) } else { x })
+            Ok(if el.kind == Kind::C && own_sign(model, e, b) < 0.0 {
+                pool.neg(x)
+            } else {
+                x
+            })
         }
         Rule::Law | Rule::InverseLaw => {
             let e = rel.element.expect("law belongs to an element");
             let el = &model.elements[e];
             let law = el.law.as_ref().expect("validated element has a law");
             let b = el.bonds[0];
-            let s = if el.kind.is_source() { 1.0 } else { own_sign(model, e, b) };
+            let s = if el.kind.is_source() {
+                1.0
+            } else {
+                own_sign(model, e, b)
+            };
             let sign = |pool: &mut Pool, x: Id| if s < 0.0 { pool.neg(x) } else { x };
             let e_known = memo.get(&Var::Effort(b)).copied();
             let f_known = memo.get(&Var::Flow(b)).copied();
@@ -296,7 +340,11 @@ fn build(model: &Model, pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: 
             if rel.rule == Rule::Law {
                 let val = subst_locals(model, pool, expr, e_known, f_in, state);
                 // Output of the law is in element convention; flows go back to the bond's.
-                return Ok(if law.output == PortVar::Flow && !el.kind.is_source() { sign(pool, val) } else { val });
+                return Ok(if law.output == PortVar::Flow && !el.kind.is_source() {
+                    sign(pool, val)
+                } else {
+                    val
+                });
             }
             // Inverse: solve `out = g(in)` for `in`, with `g` affine in `in`.
             let (unknown, known) = match law.output {
@@ -331,7 +379,11 @@ fn build(model: &Model, pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: 
             let num = pool.sub(y, b0);
             let solved = pool.div(num, a);
             let solved = subst_locals(model, pool, solved, e_known, f_in, state);
-            Ok(if unknown == PortVar::Flow { sign(pool, solved) } else { solved })
+            Ok(if unknown == PortVar::Flow {
+                sign(pool, solved)
+            } else {
+                solved
+            })
         }
         Rule::DerivativeLaw => Err(el_problem(
             model,
@@ -345,7 +397,14 @@ fn build(model: &Model, pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: 
     }
 }
 
-fn subst_locals(model: &Model, pool: &mut Pool, expr: Id, e: Option<Id>, f: Option<Id>, q: Option<Id>) -> Id {
+fn subst_locals(
+    model: &Model,
+    pool: &mut Pool,
+    expr: Id,
+    e: Option<Id>,
+    f: Option<Id>,
+    q: Option<Id>,
+) -> Id {
     pool.substitute(&[expr], |v| match model.syms.get(v as usize) {
         Some(Sym::Local(PortVar::Effort)) => e,
         Some(Sym::Local(PortVar::Flow)) => f,
@@ -375,13 +434,21 @@ impl Equations {
     /// `d<state>/dt = ...` for state `i`.
     pub fn state_equation_text(&self, i: usize) -> String {
         let n = &self.states[i].name;
-        let lhs = if n.contains('.') { format!("d({n})/dt") } else { format!("d{n}/dt") };
+        let lhs = if n.contains('.') {
+            format!("d({n})/dt")
+        } else {
+            format!("d{n}/dt")
+        };
         format!("{lhs} = {}", self.display(self.rates[i]))
     }
 
     /// `<sensor> = ...` for output `k`.
     pub fn output_equation_text(&self, k: usize) -> String {
-        format!("{} = {}", self.outputs[k].name, self.display(self.outputs[k].expr))
+        format!(
+            "{} = {}",
+            self.outputs[k].name,
+            self.display(self.outputs[k].expr)
+        )
     }
 
     /// The whole system as text: lets, state equations, outputs.

@@ -357,7 +357,12 @@ impl Pool {
 
     /// Copy `roots` into another pool, mapping each variable with `var` (which builds the
     /// replacement in the target pool). Returns the new roots.
-    pub fn export(&self, roots: &[Id], target: &mut Pool, mut var: impl FnMut(&mut Pool, u32) -> Id) -> Vec<Id> {
+    pub fn export(
+        &self,
+        roots: &[Id],
+        target: &mut Pool,
+        mut var: impl FnMut(&mut Pool, u32) -> Id,
+    ) -> Vec<Id> {
         let order = self.reachable(roots);
         let mut map: HashMap<Id, Id> = HashMap::with_capacity(order.len());
         for id in order {
@@ -398,7 +403,11 @@ impl Pool {
     /// Rebuild `roots` with every node passed through `f` first: where `f(id)` returns
     /// `Some(new)`, `new` replaces the node (used to substitute variables). Returns the
     /// new roots in order.
-    pub fn rewrite(&mut self, roots: &[Id], mut f: impl FnMut(&mut Pool, Id) -> Option<Id>) -> Vec<Id> {
+    pub fn rewrite(
+        &mut self,
+        roots: &[Id],
+        mut f: impl FnMut(&mut Pool, Id) -> Option<Id>,
+    ) -> Vec<Id> {
         let order = self.reachable(roots);
         let mut map: HashMap<Id, Id> = HashMap::with_capacity(order.len());
         for id in order {
@@ -603,7 +612,9 @@ impl Pool {
             has.insert(id, h);
             let nonsmooth = match n {
                 Node::Cmp(..) => true,
-                Node::Call1(f, _) | Node::Call2(f, _, _) | Node::Call3(f, _, _, _) => f.is_nonsmooth(),
+                Node::Call1(f, _) | Node::Call2(f, _, _) | Node::Call3(f, _, _, _) => {
+                    f.is_nonsmooth()
+                }
                 _ => false,
             };
             if nonsmooth && n.children().any(|c| has[&c]) {

@@ -131,10 +131,23 @@ pub enum Stmt {
 /// A statement inside a `fault` block.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FaultStmt {
-    Set { param: Name, value: Expr },
-    Scale { param: Name, factor: Expr },
-    Law { element: Name, law: LawAst },
-    Sensor { sensor: Name, kind: Name, value: Option<Expr> },
+    Set {
+        param: Name,
+        value: Expr,
+    },
+    Scale {
+        param: Name,
+        factor: Expr,
+    },
+    Law {
+        element: Name,
+        law: LawAst,
+    },
+    Sensor {
+        sensor: Name,
+        kind: Name,
+        value: Option<Expr>,
+    },
 }
 
 /// A parsed file.

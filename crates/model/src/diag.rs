@@ -30,7 +30,11 @@ pub struct Problem {
 
 impl Problem {
     /// A new error.
-    pub fn error(code: &'static str, span: std::ops::Range<usize>, message: impl Into<String>) -> Problem {
+    pub fn error(
+        code: &'static str,
+        span: std::ops::Range<usize>,
+        message: impl Into<String>,
+    ) -> Problem {
         Problem {
             code,
             severity: Severity::Error,
@@ -44,7 +48,11 @@ impl Problem {
     }
 
     /// A new warning.
-    pub fn warning(code: &'static str, span: std::ops::Range<usize>, message: impl Into<String>) -> Problem {
+    pub fn warning(
+        code: &'static str,
+        span: std::ops::Range<usize>,
+        message: impl Into<String>,
+    ) -> Problem {
         Problem {
             severity: Severity::Warning,
             ..Problem::error(code, span, message)
@@ -80,7 +88,12 @@ pub fn line_col(src: &str, at: usize) -> (usize, usize) {
     let at = at.min(src.len());
     let before = &src[..floor_char_boundary(src, at)];
     let line = before.matches('\n').count() + 1;
-    let col = before.rsplit('\n').next().map(|l| l.chars().count()).unwrap_or(0) + 1;
+    let col = before
+        .rsplit('\n')
+        .next()
+        .map(|l| l.chars().count())
+        .unwrap_or(0)
+        + 1;
     (line, col)
 }
 
@@ -110,10 +123,14 @@ impl Diagnostic for Problem {
         })
     }
     fn help<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
-        self.help.as_ref().map(|h| Box::new(h) as Box<dyn fmt::Display>)
+        self.help
+            .as_ref()
+            .map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn miette::SourceCode> {
-        self.src.as_ref().map(|s| s.as_ref() as &dyn miette::SourceCode)
+        self.src
+            .as_ref()
+            .map(|s| s.as_ref() as &dyn miette::SourceCode)
     }
     fn labels(&self) -> Option<Box<dyn Iterator<Item = LabeledSpan> + '_>> {
         let main = LabeledSpan::new_primary_with_span(
@@ -163,7 +180,10 @@ impl Diagnostics {
 
     /// Number of errors.
     pub fn error_count(&self) -> usize {
-        self.problems.iter().filter(|p| p.severity == Severity::Error).count()
+        self.problems
+            .iter()
+            .filter(|p| p.severity == Severity::Error)
+            .count()
     }
 
     /// The file name given when parsing.
@@ -174,9 +194,10 @@ impl Diagnostics {
     /// Render every problem as text without colours (for files, logs and snapshot tests),
     /// in the rustc style: `file:line:column`, the source line, a caret, a help line.
     pub fn render_plain(&self) -> String {
-        let handler = miette::GraphicalReportHandler::new_themed(miette::GraphicalTheme::unicode_nocolor())
-            .with_width(100)
-            .with_links(false);
+        let handler =
+            miette::GraphicalReportHandler::new_themed(miette::GraphicalTheme::unicode_nocolor())
+                .with_width(100)
+                .with_links(false);
         let mut out = String::new();
         for p in &self.problems {
             let _ = handler.render_report(&mut out, p);
@@ -195,7 +216,15 @@ impl Diagnostics {
                 Severity::Error => "error",
                 Severity::Warning => "warning",
             };
-            out.push_str(&format!("{}:{}:{}: {}[{}]: {}\n", self.file_name(), l, c, sev, p.code, p.message));
+            out.push_str(&format!(
+                "{}:{}:{}: {}[{}]: {}\n",
+                self.file_name(),
+                l,
+                c,
+                sev,
+                p.code,
+                p.message
+            ));
         }
         out
     }
@@ -203,7 +232,12 @@ impl Diagnostics {
 
 impl fmt::Display for Diagnostics {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} problem(s) in {}", self.problems.len(), self.file_name())
+        write!(
+            f,
+            "{} problem(s) in {}",
+            self.problems.len(),
+            self.file_name()
+        )
     }
 }
 

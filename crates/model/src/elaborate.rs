@@ -62,8 +62,16 @@ struct Cx<'a> {
 fn locals_of(kind: Kind) -> &'static [(&'static str, PortVar)] {
     match kind {
         Kind::R => &[("e", PortVar::Effort), ("f", PortVar::Flow)],
-        Kind::C => &[("q", PortVar::State), ("f", PortVar::Flow), ("e", PortVar::Effort)],
-        Kind::I => &[("p", PortVar::State), ("e", PortVar::Effort), ("f", PortVar::Flow)],
+        Kind::C => &[
+            ("q", PortVar::State),
+            ("f", PortVar::Flow),
+            ("e", PortVar::Effort),
+        ],
+        Kind::I => &[
+            ("p", PortVar::State),
+            ("e", PortVar::Effort),
+            ("f", PortVar::Flow),
+        ],
         _ => &[],
     }
 }
@@ -80,7 +88,12 @@ struct Ctx<'e> {
     what: &'e str,
 }
 
-pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Vec<Problem>) -> Option<Model> {
+pub fn elaborate(
+    file_name: &str,
+    src: &str,
+    file: &ast::File,
+    problems: &mut Vec<Problem>,
+) -> Option<Model> {
     let mut cx = Cx {
         src,
         problems,
@@ -115,10 +128,14 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
         match s {
             Stmt::Model { name, description } => {
                 if let Some((_, _, first)) = &model_name {
-                    let p = Problem::error("bgfdi::duplicate", name.span.clone(), "the model is named twice")
-                        .label("second `model` line")
-                        .also(first.clone(), "first named here")
-                        .help("keep one `model NAME` line per file");
+                    let p = Problem::error(
+                        "bgfdi::duplicate",
+                        name.span.clone(),
+                        "the model is named twice",
+                    )
+                    .label("second `model` line")
+                    .also(first.clone(), "first named here")
+                    .help("keep one `model NAME` line per file");
                     cx.problems.push(p);
                 } else {
                     model_name = Some((name.text.clone(), description.clone(), name.span.clone()));
@@ -137,9 +154,13 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
                 if let Some(v) = v {
                     if !v.is_finite() {
                         cx.problems.push(
-                            Problem::error("bgfdi::bad-value", value.span(), format!("parameter `{}` is {}", name.text, describe_nonfinite(v)))
-                                .label("this value is not a finite number")
-                                .help("give a finite nominal value"),
+                            Problem::error(
+                                "bgfdi::bad-value",
+                                value.span(),
+                                format!("parameter `{}` is {}", name.text, describe_nonfinite(v)),
+                            )
+                            .label("this value is not a finite number")
+                            .help("give a finite nominal value"),
                         );
                     }
                 }
@@ -166,7 +187,9 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
                     sensors: false,
                     what: "a `let` definition",
                 };
-                let id = cx.convert(expr, &ctx).unwrap_or_else(|| cx.pool.num(f64::NAN));
+                let id = cx
+                    .convert(expr, &ctx)
+                    .unwrap_or_else(|| cx.pool.num(f64::NAN));
                 let value = cx.nominal(id).unwrap_or(f64::NAN);
                 let lid = cx.lets.len();
                 cx.let_index.insert(name.text.clone(), lid);
@@ -177,7 +200,12 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
                     span: name.span.clone(),
                 });
             }
-            Stmt::Signal { name, kind, args, span } => {
+            Stmt::Signal {
+                name,
+                kind,
+                args,
+                span,
+            } => {
                 if !cx.declare_global(&mut globals_seen, name, "signal") {
                     continue;
                 }
@@ -197,9 +225,13 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
                         _ => 0..0,
                     };
                     cx.problems.push(
-                        Problem::error("bgfdi::duplicate", name.span.clone(), format!("submodel `{}` is defined twice", name.text))
-                            .label("second definition")
-                            .also(first, "first defined here"),
+                        Problem::error(
+                            "bgfdi::duplicate",
+                            name.span.clone(),
+                            format!("submodel `{}` is defined twice", name.text),
+                        )
+                        .label("second definition")
+                        .also(first, "first defined here"),
                     );
                 } else {
                     cx.submodels.insert(name.text.clone(), s);
@@ -233,8 +265,16 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
                 cx.elements[el].initial = v;
             } else {
                 cx.problems.push(
-                    Problem::error("bgfdi::bad-value", expr.span(), format!("initial value of `{}` is {}", cx.elements[el].name, describe_nonfinite(v)))
-                        .label("not a finite number"),
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        expr.span(),
+                        format!(
+                            "initial value of `{}` is {}",
+                            cx.elements[el].name,
+                            describe_nonfinite(v)
+                        ),
+                    )
+                    .label("not a finite number"),
                 );
             }
         }
@@ -251,11 +291,18 @@ pub fn elaborate(file_name: &str, src: &str, file: &ast::File, problems: &mut Ve
         }
     }
 
-    if cx.elements.is_empty() && !cx.problems.iter().any(|p| p.severity == crate::Severity::Error) {
+    if cx.elements.is_empty()
+        && !cx
+            .problems
+            .iter()
+            .any(|p| p.severity == crate::Severity::Error)
+    {
         cx.problems.push(
             Problem::error("bgfdi::empty-model", 0..0, "the model has no elements")
                 .label("nothing to analyse")
-                .help("declare elements (e.g. `R r1 = R_1`), junctions (`1 j`) and bonds (`a -> b`)"),
+                .help(
+                    "declare elements (e.g. `R r1 = R_1`), junctions (`1 j`) and bonds (`a -> b`)",
+                ),
         );
     }
 
@@ -303,7 +350,11 @@ fn distance(a: &str, b: &str) -> usize {
     for i in 1..=a.len() {
         let mut cur = vec![i; b.len() + 1];
         for j in 1..=b.len() {
-            let c = if a[i - 1].eq_ignore_ascii_case(&b[j - 1]) { 0 } else { 1 };
+            let c = if a[i - 1].eq_ignore_ascii_case(&b[j - 1]) {
+                0
+            } else {
+                1
+            };
             cur[j] = (prev[j] + 1).min(cur[j - 1] + 1).min(prev[j - 1] + c);
         }
         prev = cur;
@@ -350,29 +401,46 @@ impl<'a> Cx<'a> {
         self.pool.var(k)
     }
 
-    fn declare_global(&mut self, seen: &mut HashMap<String, Range<usize>>, name: &Name, what: &str) -> bool {
+    fn declare_global(
+        &mut self,
+        seen: &mut HashMap<String, Range<usize>>,
+        name: &Name,
+        what: &str,
+    ) -> bool {
         if RESERVED.contains(&name.text.as_str()) {
             self.problems.push(
-                Problem::error("bgfdi::reserved", name.span.clone(), format!("`{}` is a reserved name", name.text))
-                    .label("reserved")
-                    .help("`t` is time and `pi` the constant; choose another name"),
+                Problem::error(
+                    "bgfdi::reserved",
+                    name.span.clone(),
+                    format!("`{}` is a reserved name", name.text),
+                )
+                .label("reserved")
+                .help("`t` is time and `pi` the constant; choose another name"),
             );
             return false;
         }
         if Func::from_name(&name.text).is_some() {
             self.problems.push(
-                Problem::error("bgfdi::reserved", name.span.clone(), format!("`{}` is the name of a built-in function", name.text))
-                    .label("reserved")
-                    .help("choose another name"),
+                Problem::error(
+                    "bgfdi::reserved",
+                    name.span.clone(),
+                    format!("`{}` is the name of a built-in function", name.text),
+                )
+                .label("reserved")
+                .help("choose another name"),
             );
             return false;
         }
         if let Some(first) = seen.get(&name.text) {
             self.problems.push(
-                Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is declared twice", name.text))
-                    .label(format!("second declaration of this {what}"))
-                    .also(first.clone(), "first declared here")
-                    .help("parameters, lets and signals share one namespace; rename one of them"),
+                Problem::error(
+                    "bgfdi::duplicate",
+                    name.span.clone(),
+                    format!("`{}` is declared twice", name.text),
+                )
+                .label(format!("second declaration of this {what}"))
+                .also(first.clone(), "first declared here")
+                .help("parameters, lets and signals share one namespace; rename one of them"),
             );
             return false;
         }
@@ -464,20 +532,31 @@ impl<'a> Cx<'a> {
             ast::Expr::Call(name, args, span) => {
                 let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
                 let Some(f) = Func::from_name(&name.text) else {
-                    let signal_shape = ["step", "ramp", "sine", "table", "csv", "constant"].contains(&name.text.as_str());
+                    let signal_shape = ["step", "ramp", "sine", "table", "csv", "constant"]
+                        .contains(&name.text.as_str());
                     let help = if signal_shape {
                         format!("`{}` is a signal shape: declare `signal s = {}(...)` at top level and use `s` here", name.text, name.text)
                     } else {
                         let sug = suggest(&name.text, Func::ALL.iter().map(|f| f.name()));
                         match sug {
-                            Some(s) => format!("did you mean `{s}`? Built-in functions: {}", Func::ALL.map(|f| f.name()).join(", ")),
-                            None => format!("built-in functions: {}", Func::ALL.map(|f| f.name()).join(", ")),
+                            Some(s) => format!(
+                                "did you mean `{s}`? Built-in functions: {}",
+                                Func::ALL.map(|f| f.name()).join(", ")
+                            ),
+                            None => format!(
+                                "built-in functions: {}",
+                                Func::ALL.map(|f| f.name()).join(", ")
+                            ),
                         }
                     };
                     self.problems.push(
-                        Problem::error("bgfdi::unknown-function", name.span.clone(), format!("unknown function `{}`", name.text))
-                            .label("not a built-in function")
-                            .help(help),
+                        Problem::error(
+                            "bgfdi::unknown-function",
+                            name.span.clone(),
+                            format!("unknown function `{}`", name.text),
+                        )
+                        .label("not a built-in function")
+                        .help(help),
                     );
                     return None;
                 };
@@ -486,7 +565,12 @@ impl<'a> Cx<'a> {
                         Problem::error(
                             "bgfdi::arity",
                             span.clone(),
-                            format!("`{}` takes {} argument(s), {} given", f.name(), f.arity(), args.len()),
+                            format!(
+                                "`{}` takes {} argument(s), {} given",
+                                f.name(),
+                                f.arity(),
+                                args.len()
+                            ),
                         )
                         .label("wrong number of arguments")
                         .help(arity_help(f)),
@@ -541,16 +625,24 @@ impl<'a> Cx<'a> {
         if text == "t" {
             if !ctx.time {
                 self.problems.push(
-                    Problem::error("bgfdi::time-varying", n.span.clone(), format!("{} cannot depend on time", capitalize(ctx.what)))
-                        .label("time `t`")
-                        .help("use a modulated element (MTF, MGY, MSe, MSf) for time-varying values"),
+                    Problem::error(
+                        "bgfdi::time-varying",
+                        n.span.clone(),
+                        format!("{} cannot depend on time", capitalize(ctx.what)),
+                    )
+                    .label("time `t`")
+                    .help("use a modulated element (MTF, MGY, MSe, MSf) for time-varying values"),
                 );
                 return None;
             }
             return Some(self.sym(Sym::Time));
         }
         let qualified = format!("{}{}", ctx.prefix, text);
-        let sensor = self.sensor_index.get(&qualified).or_else(|| self.sensor_index.get(text)).copied();
+        let sensor = self
+            .sensor_index
+            .get(&qualified)
+            .or_else(|| self.sensor_index.get(text))
+            .copied();
         if let Some(i) = sensor {
             if !ctx.sensors {
                 self.problems.push(
@@ -591,14 +683,23 @@ impl<'a> Cx<'a> {
             None => format!("declare it with `param {text} = VALUE [unit]`{local_hint}"),
         };
         self.problems.push(
-            Problem::error("bgfdi::unknown-name", n.span.clone(), format!("unknown name `{text}` in {}", ctx.what))
-                .label("not a parameter, let, signal or local variable")
-                .help(help),
+            Problem::error(
+                "bgfdi::unknown-name",
+                n.span.clone(),
+                format!("unknown name `{text}` in {}", ctx.what),
+            )
+            .label("not a parameter, let, signal or local variable")
+            .help(help),
         );
         None
     }
 
-    fn signal_kind(&mut self, kind: &Name, args: &[SigArg], span: &Range<usize>) -> Option<SignalKind> {
+    fn signal_kind(
+        &mut self,
+        kind: &Name,
+        args: &[SigArg],
+        span: &Range<usize>,
+    ) -> Option<SignalKind> {
         let mut nums = Vec::new();
         let mut strs = Vec::new();
         let mut pairs = Vec::new();
@@ -615,7 +716,14 @@ impl<'a> Cx<'a> {
         }
         for (v, sp) in &nums {
             if !v.is_finite() {
-                self.problems.push(Problem::error("bgfdi::bad-value", sp.clone(), format!("signal argument is {}", describe_nonfinite(*v))).label("not a finite number"));
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        sp.clone(),
+                        format!("signal argument is {}", describe_nonfinite(*v)),
+                    )
+                    .label("not a finite number"),
+                );
                 return None;
             }
         }
@@ -633,9 +741,13 @@ impl<'a> Cx<'a> {
         };
         let wrong = |cx: &mut Cx| {
             cx.problems.push(
-                Problem::error("bgfdi::signal", span.clone(), format!("wrong arguments for signal shape `{}`", kind.text))
-                    .label("these arguments")
-                    .help(format!("write {}", usage(&kind.text))),
+                Problem::error(
+                    "bgfdi::signal",
+                    span.clone(),
+                    format!("wrong arguments for signal shape `{}`", kind.text),
+                )
+                .label("these arguments")
+                .help(format!("write {}", usage(&kind.text))),
             );
             None
         };
@@ -647,7 +759,10 @@ impl<'a> Cx<'a> {
                 height: n.get(1).copied().unwrap_or(1.0),
                 initial: n.get(2).copied().unwrap_or(0.0),
             }),
-            "ramp" if only_nums && n.len() == 2 => Some(SignalKind::Ramp { t0: n[0], slope: n[1] }),
+            "ramp" if only_nums && n.len() == 2 => Some(SignalKind::Ramp {
+                t0: n[0],
+                slope: n[1],
+            }),
             "sine" if only_nums && (2..=4).contains(&n.len()) => Some(SignalKind::Sine {
                 amplitude: n[0],
                 freq: n[1],
@@ -658,40 +773,67 @@ impl<'a> Cx<'a> {
                 for w in pairs.windows(2) {
                     if !(w[1].0 .0 > w[0].0 .0) {
                         self.problems.push(
-                            Problem::error("bgfdi::signal", w[1].1.clone(), "table times must increase strictly")
-                                .label(format!("time {} after {}", w[1].0 .0, w[0].0 .0))
-                                .also(w[0].1.clone(), "previous point"),
+                            Problem::error(
+                                "bgfdi::signal",
+                                w[1].1.clone(),
+                                "table times must increase strictly",
+                            )
+                            .label(format!("time {} after {}", w[1].0 .0, w[0].0 .0))
+                            .also(w[0].1.clone(), "previous point"),
                         );
                         return None;
                     }
                 }
-                if let Some((_, sp)) = pairs.iter().find(|((a, b), _)| !a.is_finite() || !b.is_finite()) {
-                    self.problems.push(Problem::error("bgfdi::bad-value", sp.clone(), "table point is not finite").label("not a finite number"));
+                if let Some((_, sp)) = pairs
+                    .iter()
+                    .find(|((a, b), _)| !a.is_finite() || !b.is_finite())
+                {
+                    self.problems.push(
+                        Problem::error("bgfdi::bad-value", sp.clone(), "table point is not finite")
+                            .label("not a finite number"),
+                    );
                     return None;
                 }
                 Some(SignalKind::Table(pairs.iter().map(|p| p.0).collect()))
             }
-            "csv" if nums.is_empty() && pairs.is_empty() && strs.len() == 2 => Some(SignalKind::Csv {
-                path: strs[0].0.clone(),
-                column: strs[1].0.clone(),
-            }),
+            "csv" if nums.is_empty() && pairs.is_empty() && strs.len() == 2 => {
+                Some(SignalKind::Csv {
+                    path: strs[0].0.clone(),
+                    column: strs[1].0.clone(),
+                })
+            }
             "constant" | "step" | "ramp" | "sine" | "table" | "csv" => wrong(self),
             other => {
-                let sug = suggest(other, ["constant", "step", "ramp", "sine", "table", "csv"].into_iter());
+                let sug = suggest(
+                    other,
+                    ["constant", "step", "ramp", "sine", "table", "csv"].into_iter(),
+                );
                 self.problems.push(
-                    Problem::error("bgfdi::signal", kind.span.clone(), format!("unknown signal shape `{other}`"))
-                        .label("not a signal shape")
-                        .help(match sug {
-                            Some(s) => format!("did you mean `{s}`? Shapes: constant, step, ramp, sine, table, csv"),
-                            None => "shapes: constant, step, ramp, sine, table, csv".into(),
-                        }),
+                    Problem::error(
+                        "bgfdi::signal",
+                        kind.span.clone(),
+                        format!("unknown signal shape `{other}`"),
+                    )
+                    .label("not a signal shape")
+                    .help(match sug {
+                        Some(s) => format!(
+                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table, csv"
+                        ),
+                        None => "shapes: constant, step, ramp, sine, table, csv".into(),
+                    }),
                 );
                 None
             }
         }
     }
 
-    fn add_node(&mut self, scope: &mut Scope, prefix: &str, name: &Name, el: Element) -> Option<ElementId> {
+    fn add_node(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        name: &Name,
+        el: Element,
+    ) -> Option<ElementId> {
         if let Some(&prev) = scope.nodes.get(&name.text) {
             let first = self.elements[prev].span.clone();
             self.problems.push(
@@ -704,21 +846,33 @@ impl<'a> Cx<'a> {
         }
         if let Some((_, sp)) = scope.instances.get(&name.text) {
             self.problems.push(
-                Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is already an instance name", name.text))
-                    .label("second declaration")
-                    .also(sp.clone(), "instance declared here"),
+                Problem::error(
+                    "bgfdi::duplicate",
+                    name.span.clone(),
+                    format!("`{}` is already an instance name", name.text),
+                )
+                .label("second declaration")
+                .also(sp.clone(), "instance declared here"),
             );
             return None;
         }
         let id = self.elements.len();
-        self.element_index.insert(format!("{prefix}{}", name.text), id);
+        self.element_index
+            .insert(format!("{prefix}{}", name.text), id);
         self.elements.push(el);
         scope.nodes.insert(name.text.clone(), id);
         Some(id)
     }
 
     /// Instantiate statements with the given name prefix (`""` or `"inst."`).
-    fn instantiate(&mut self, body: &[&'a Stmt], prefix: &str, env: &HashMap<String, Id>, stack: &mut Vec<String>, top: bool) -> Scope {
+    fn instantiate(
+        &mut self,
+        body: &[&'a Stmt],
+        prefix: &str,
+        env: &HashMap<String, Id>,
+        stack: &mut Vec<String>,
+        top: bool,
+    ) -> Scope {
         let mut scope = Scope::default();
         let subsystem = prefix.trim_end_matches('.').to_string();
         // Declarations first, so that bonds may name nodes declared later.
@@ -732,34 +886,62 @@ impl<'a> Cx<'a> {
                     initial,
                 } => {
                     let Some(k) = Kind::from_keyword(&kind.text) else {
-                        let kw = ["Se", "Sf", "MSe", "MSf", "R", "C", "I", "TF", "MTF", "GY", "MGY", "De", "Df"];
+                        let kw = [
+                            "Se", "Sf", "MSe", "MSf", "R", "C", "I", "TF", "MTF", "GY", "MGY",
+                            "De", "Df",
+                        ];
                         let sug = suggest(&kind.text, kw.into_iter());
-                        let kws = ["param", "let", "signal", "submodel", "fault", "port", "use", "model"];
+                        let kws = [
+                            "param", "let", "signal", "submodel", "fault", "port", "use", "model",
+                        ];
                         let help = if let Some(k) = suggest(&kind.text, kws.into_iter()) {
                             format!("did you mean the keyword `{k}`?")
                         } else if let Some(s) = sug {
-                            format!("did you mean `{s}`? Element kinds: {}", Kind::ELEMENT_KEYWORDS)
+                            format!(
+                                "did you mean `{s}`? Element kinds: {}",
+                                Kind::ELEMENT_KEYWORDS
+                            )
                         } else {
                             format!("element kinds: {}; sensors: De, Df", Kind::ELEMENT_KEYWORDS)
                         };
                         self.problems.push(
-                            Problem::error("bgfdi::unknown-element", kind.span.clone(), format!("unknown element kind `{}`", kind.text))
-                                .label("not an element kind")
-                                .help(help),
+                            Problem::error(
+                                "bgfdi::unknown-element",
+                                kind.span.clone(),
+                                format!("unknown element kind `{}`", kind.text),
+                            )
+                            .label("not an element kind")
+                            .help(help),
                         );
                         continue;
                     };
                     if !k.is_storage() {
                         if let Some(st) = state {
                             self.problems.push(
-                                Problem::error("bgfdi::bad-attribute", st.span.clone(), format!("`{}` is a {} and has no state", name.text, k.keyword()))
-                                    .label("`state` is only for C and I elements"),
+                                Problem::error(
+                                    "bgfdi::bad-attribute",
+                                    st.span.clone(),
+                                    format!(
+                                        "`{}` is a {} and has no state",
+                                        name.text,
+                                        k.keyword()
+                                    ),
+                                )
+                                .label("`state` is only for C and I elements"),
                             );
                         }
                         if let Some(i) = initial {
                             self.problems.push(
-                                Problem::error("bgfdi::bad-attribute", i.span(), format!("`{}` is a {} and has no initial value", name.text, k.keyword()))
-                                    .label("`init` is only for C and I elements"),
+                                Problem::error(
+                                    "bgfdi::bad-attribute",
+                                    i.span(),
+                                    format!(
+                                        "`{}` is a {} and has no initial value",
+                                        name.text,
+                                        k.keyword()
+                                    ),
+                                )
+                                .label("`init` is only for C and I elements"),
                             );
                         }
                     }
@@ -771,7 +953,11 @@ impl<'a> Cx<'a> {
                         state: if k.is_storage() {
                             Some(match state {
                                 Some(s) => format!("{prefix}{}", s.text),
-                                None => format!("{prefix}{}.{}", name.text, if k == Kind::C { "q" } else { "p" }),
+                                None => format!(
+                                    "{prefix}{}.{}",
+                                    name.text,
+                                    if k == Kind::C { "q" } else { "p" }
+                                ),
                             })
                         } else {
                             None
@@ -781,29 +967,62 @@ impl<'a> Cx<'a> {
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
                     };
-                    let Some(id) = self.add_node(&mut scope, prefix, name, el) else { continue };
+                    let Some(id) = self.add_node(&mut scope, prefix, name, el) else {
+                        continue;
+                    };
                     match (k.is_two_port(), law) {
                         (_, None) => {
                             let example = match k {
                                 Kind::Se | Kind::MSe => "Se U : e = U_0 * on   (or `Se U = U_0`)",
                                 Kind::Sf | Kind::MSf => "Sf Q : f = Q_0 * on   (or `Sf Q = Q_0`)",
-                                Kind::R => "R r1 = R_1   (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`",
-                                Kind::C => "C c1 = C_1   (linear, e = q / C_1) or `C c1 : e = k * q`",
-                                Kind::I => "I m1 = M_1   (linear, f = p / M_1) or `I m1 : f = p / M_1`",
+                                Kind::R => {
+                                    "R r1 = R_1   (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`"
+                                }
+                                Kind::C => {
+                                    "C c1 = C_1   (linear, e = q / C_1) or `C c1 : e = k * q`"
+                                }
+                                Kind::I => {
+                                    "I m1 = M_1   (linear, f = p / M_1) or `I m1 : f = p / M_1`"
+                                }
                                 _ => "TF screw = n   (the modulus)",
                             };
                             self.problems.push(
-                                Problem::error("bgfdi::missing-law", name.span.clone(), format!("{} `{}` needs a {}", k.keyword(), name.text, if k.is_two_port() { "modulus" } else { "constitutive law" }))
-                                    .label("no law given")
-                                    .help(format!("for example `{example}`")),
+                                Problem::error(
+                                    "bgfdi::missing-law",
+                                    name.span.clone(),
+                                    format!(
+                                        "{} `{}` needs a {}",
+                                        k.keyword(),
+                                        name.text,
+                                        if k.is_two_port() {
+                                            "modulus"
+                                        } else {
+                                            "constitutive law"
+                                        }
+                                    ),
+                                )
+                                .label("no law given")
+                                .help(format!("for example `{example}`")),
                             );
                         }
                         (true, Some(l)) => {
                             if let Some(o) = &l.output {
                                 self.problems.push(
-                                    Problem::error("bgfdi::bad-law", o.span.clone(), format!("{} `{}` takes a modulus, not a law", k.keyword(), name.text))
-                                        .label("explicit law on a two-port")
-                                        .help(format!("write `{} {} = MODULUS`", k.keyword(), name.text)),
+                                    Problem::error(
+                                        "bgfdi::bad-law",
+                                        o.span.clone(),
+                                        format!(
+                                            "{} `{}` takes a modulus, not a law",
+                                            k.keyword(),
+                                            name.text
+                                        ),
+                                    )
+                                    .label("explicit law on a two-port")
+                                    .help(format!(
+                                        "write `{} {} = MODULUS`",
+                                        k.keyword(),
+                                        name.text
+                                    )),
                                 );
                             } else {
                                 self.pending_modulus.push((id, &l.expr, env.clone()));
@@ -836,33 +1055,66 @@ impl<'a> Cx<'a> {
                     };
                     self.add_node(&mut scope, prefix, name, el);
                 }
-                Stmt::Use { name, submodel, args } => {
-                    if scope.nodes.contains_key(&name.text) || scope.instances.contains_key(&name.text) {
+                Stmt::Use {
+                    name,
+                    submodel,
+                    args,
+                } => {
+                    if scope.nodes.contains_key(&name.text)
+                        || scope.instances.contains_key(&name.text)
+                    {
                         self.problems.push(
-                            Problem::error("bgfdi::duplicate", name.span.clone(), format!("`{}` is declared twice", name.text))
-                                .label("second declaration")
-                                .help("instance names must be unique within a model or submodel"),
+                            Problem::error(
+                                "bgfdi::duplicate",
+                                name.span.clone(),
+                                format!("`{}` is declared twice", name.text),
+                            )
+                            .label("second declaration")
+                            .help("instance names must be unique within a model or submodel"),
                         );
                         continue;
                     }
                     let Some(def) = self.submodels.get(&submodel.text).copied() else {
-                        let sug = suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
+                        let sug =
+                            suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
                         self.problems.push(
-                            Problem::error("bgfdi::unknown-submodel", submodel.span.clone(), format!("unknown submodel `{}`", submodel.text))
-                                .label("no submodel of this name")
-                                .help(match sug {
-                                    Some(s) => format!("did you mean `{s}`?"),
-                                    None => format!("defined submodels: {}", list(self.submodels.keys().cloned())),
-                                }),
+                            Problem::error(
+                                "bgfdi::unknown-submodel",
+                                submodel.span.clone(),
+                                format!("unknown submodel `{}`", submodel.text),
+                            )
+                            .label("no submodel of this name")
+                            .help(match sug {
+                                Some(s) => format!("did you mean `{s}`?"),
+                                None => format!(
+                                    "defined submodels: {}",
+                                    list(self.submodels.keys().cloned())
+                                ),
+                            }),
                         );
                         continue;
                     };
-                    let Stmt::Submodel { formals, body: sbody, .. } = def else { continue };
+                    let Stmt::Submodel {
+                        formals,
+                        body: sbody,
+                        ..
+                    } = def
+                    else {
+                        continue;
+                    };
                     if stack.contains(&submodel.text) {
                         self.problems.push(
-                            Problem::error("bgfdi::recursive-submodel", submodel.span.clone(), format!("submodel `{}` contains itself", submodel.text))
-                                .label("recursive use")
-                                .help(format!("instantiation chain: {} -> {}", stack.join(" -> "), submodel.text)),
+                            Problem::error(
+                                "bgfdi::recursive-submodel",
+                                submodel.span.clone(),
+                                format!("submodel `{}` contains itself", submodel.text),
+                            )
+                            .label("recursive use")
+                            .help(format!(
+                                "instantiation chain: {} -> {}",
+                                stack.join(" -> "),
+                                submodel.text
+                            )),
                         );
                         continue;
                     }
@@ -872,14 +1124,31 @@ impl<'a> Cx<'a> {
                     for (an, ae) in args {
                         if !formals.iter().any(|f| f.text == an.text) {
                             self.problems.push(
-                                Problem::error("bgfdi::port-mismatch", an.span.clone(), format!("submodel `{}` has no argument `{}`", submodel.text, an.text))
-                                    .label("unknown argument")
-                                    .help(format!("its arguments are: {}", list(formals.iter().map(|f| f.text.clone())))),
+                                Problem::error(
+                                    "bgfdi::port-mismatch",
+                                    an.span.clone(),
+                                    format!(
+                                        "submodel `{}` has no argument `{}`",
+                                        submodel.text, an.text
+                                    ),
+                                )
+                                .label("unknown argument")
+                                .help(format!(
+                                    "its arguments are: {}",
+                                    list(formals.iter().map(|f| f.text.clone()))
+                                )),
                             );
                             continue;
                         }
                         if !seen_args.insert(an.text.clone()) {
-                            self.problems.push(Problem::error("bgfdi::duplicate", an.span.clone(), format!("argument `{}` given twice", an.text)).label("second value"));
+                            self.problems.push(
+                                Problem::error(
+                                    "bgfdi::duplicate",
+                                    an.span.clone(),
+                                    format!("argument `{}` given twice", an.text),
+                                )
+                                .label("second value"),
+                            );
                             continue;
                         }
                         let ctx = Ctx {
@@ -895,20 +1164,50 @@ impl<'a> Cx<'a> {
                             new_env.insert(an.text.clone(), id);
                         }
                     }
-                    let missing: Vec<String> = formals.iter().filter(|f| !seen_args.contains(&f.text)).map(|f| f.text.clone()).collect();
+                    let missing: Vec<String> = formals
+                        .iter()
+                        .filter(|f| !seen_args.contains(&f.text))
+                        .map(|f| f.text.clone())
+                        .collect();
                     if !missing.is_empty() {
                         self.problems.push(
-                            Problem::error("bgfdi::port-mismatch", name.span.clone(), format!("instance `{}` of `{}` lacks argument(s) {}", name.text, submodel.text, missing.join(", ")))
-                                .label("missing arguments")
-                                .help(format!("write `use {} = {}({})`", name.text, submodel.text, formals.iter().map(|f| format!("{} = ...", f.text)).collect::<Vec<_>>().join(", "))),
+                            Problem::error(
+                                "bgfdi::port-mismatch",
+                                name.span.clone(),
+                                format!(
+                                    "instance `{}` of `{}` lacks argument(s) {}",
+                                    name.text,
+                                    submodel.text,
+                                    missing.join(", ")
+                                ),
+                            )
+                            .label("missing arguments")
+                            .help(format!(
+                                "write `use {} = {}({})`",
+                                name.text,
+                                submodel.text,
+                                formals
+                                    .iter()
+                                    .map(|f| format!("{} = ...", f.text))
+                                    .collect::<Vec<_>>()
+                                    .join(", ")
+                            )),
                         );
                         continue;
                     }
                     let refs: Vec<&'a Stmt> = sbody.iter().collect();
                     stack.push(submodel.text.clone());
-                    let inner = self.instantiate(&refs, &format!("{prefix}{}.", name.text), &new_env, stack, false);
+                    let inner = self.instantiate(
+                        &refs,
+                        &format!("{prefix}{}.", name.text),
+                        &new_env,
+                        stack,
+                        false,
+                    );
                     stack.pop();
-                    scope.instances.insert(name.text.clone(), (inner.ports, name.span.clone()));
+                    scope
+                        .instances
+                        .insert(name.text.clone(), (inner.ports, name.span.clone()));
                 }
                 Stmt::Param { name, .. } | Stmt::Let { name, .. } | Stmt::Signal { name, .. } => {
                     self.problems.push(
@@ -919,9 +1218,15 @@ impl<'a> Cx<'a> {
                 }
                 Stmt::Submodel { name, .. } => {
                     self.problems.push(
-                        Problem::error("bgfdi::misplaced", name.span.clone(), "submodels cannot be defined inside submodels")
-                            .label("nested definition")
-                            .help("define every submodel at top level; use it inside another with `use`"),
+                        Problem::error(
+                            "bgfdi::misplaced",
+                            name.span.clone(),
+                            "submodels cannot be defined inside submodels",
+                        )
+                        .label("nested definition")
+                        .help(
+                            "define every submodel at top level; use it inside another with `use`",
+                        ),
                     );
                 }
                 _ => {}
@@ -941,13 +1246,22 @@ impl<'a> Cx<'a> {
                     }
                     if let Some(id) = self.resolve_node(&scope, target, prefix, false) {
                         if scope.ports.insert(name.text.clone(), id).is_some() {
-                            self.problems.push(Problem::error("bgfdi::duplicate", name.span.clone(), format!("port `{}` is declared twice", name.text)).label("second declaration"));
+                            self.problems.push(
+                                Problem::error(
+                                    "bgfdi::duplicate",
+                                    name.span.clone(),
+                                    format!("port `{}` is declared twice", name.text),
+                                )
+                                .label("second declaration"),
+                            );
                         }
                     }
                 }
                 Stmt::Sensor { kind, name, target } => {
                     let qualified = format!("{prefix}{}", name.text);
-                    if !scope.sensors.insert(name.text.clone()) || self.sensor_index.contains_key(&qualified) {
+                    if !scope.sensors.insert(name.text.clone())
+                        || self.sensor_index.contains_key(&qualified)
+                    {
                         self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{}` is declared twice", name.text))
                                 .label("second declaration")
@@ -955,10 +1269,19 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
-                    let sk = if kind.text == "De" { SensorKind::De } else { SensorKind::Df };
-                    let Some(j) = self.resolve_node(&scope, target, prefix, true) else { continue };
+                    let sk = if kind.text == "De" {
+                        SensorKind::De
+                    } else {
+                        SensorKind::Df
+                    };
+                    let Some(j) = self.resolve_node(&scope, target, prefix, true) else {
+                        continue;
+                    };
                     let jk = self.elements[j].kind;
-                    let ok = matches!((sk, jk), (SensorKind::De, Kind::Zero) | (SensorKind::Df, Kind::One));
+                    let ok = matches!(
+                        (sk, jk),
+                        (SensorKind::De, Kind::Zero) | (SensorKind::Df, Kind::One)
+                    );
                     if !ok {
                         let (want, reads) = match sk {
                             SensorKind::De => ("a 0-junction", "the common effort"),
@@ -988,8 +1311,12 @@ impl<'a> Cx<'a> {
                         let (Some(a), Some(b)) = (a, b) else { continue };
                         if a == b {
                             self.problems.push(
-                                Problem::error("bgfdi::bad-bond", from.span.start..t.span.end, format!("bond from `{}` to itself", from.text))
-                                    .label("both ends are the same node"),
+                                Problem::error(
+                                    "bgfdi::bad-bond",
+                                    from.span.start..t.span.end,
+                                    format!("bond from `{}` to itself", from.text),
+                                )
+                                .label("both ends are the same node"),
                             );
                             continue;
                         }
@@ -1011,7 +1338,13 @@ impl<'a> Cx<'a> {
 
     /// Resolve a node path in a scope: a local node, or `instance.port`. With `deep`, also a
     /// qualified inner name (`instance.node`), as sensors and faults may use.
-    fn resolve_node(&mut self, scope: &Scope, path: &Name, prefix: &str, deep: bool) -> Option<ElementId> {
+    fn resolve_node(
+        &mut self,
+        scope: &Scope,
+        path: &Name,
+        prefix: &str,
+        deep: bool,
+    ) -> Option<ElementId> {
         if let Some(&id) = scope.nodes.get(&path.text) {
             return Some(id);
         }
@@ -1027,23 +1360,43 @@ impl<'a> Cx<'a> {
                         return Some(id);
                     }
                 }
-                let inner = self.element_index.contains_key(&format!("{prefix}{}", path.text));
+                let inner = self
+                    .element_index
+                    .contains_key(&format!("{prefix}{}", path.text));
                 self.problems.push(
-                    Problem::error("bgfdi::port-mismatch", path.span.clone(), format!("instance `{inst}` has no port `{port}`"))
-                        .label(if inner { "an inner node, not a port" } else { "no such port" })
-                        .help(format!("ports of `{inst}`: {}", list(ports.keys().cloned()))),
+                    Problem::error(
+                        "bgfdi::port-mismatch",
+                        path.span.clone(),
+                        format!("instance `{inst}` has no port `{port}`"),
+                    )
+                    .label(if inner {
+                        "an inner node, not a port"
+                    } else {
+                        "no such port"
+                    })
+                    .help(format!(
+                        "ports of `{inst}`: {}",
+                        list(ports.keys().cloned())
+                    )),
                 );
                 return None;
             }
         }
         let sug = suggest(&path.text, scope.nodes.keys().map(|s| s.as_str()));
         self.problems.push(
-            Problem::error("bgfdi::unknown-node", path.span.clone(), format!("unknown node `{}`", path.text))
-                .label("no element, junction or port of this name here")
-                .help(match sug {
-                    Some(s) => format!("did you mean `{s}`?"),
-                    None => "declare it first, e.g. `1 j` for a junction or `R r1 = R_1` for an element".into(),
-                }),
+            Problem::error(
+                "bgfdi::unknown-node",
+                path.span.clone(),
+                format!("unknown node `{}`", path.text),
+            )
+            .label("no element, junction or port of this name here")
+            .help(match sug {
+                Some(s) => format!("did you mean `{s}`?"),
+                None => {
+                    "declare it first, e.g. `1 j` for a junction or `R r1 = R_1` for an element"
+                        .into()
+                }
+            }),
         );
         None
     }
@@ -1053,7 +1406,14 @@ impl<'a> Cx<'a> {
     }
 
     /// Convert and attach (or, with `replace`, return) the law of a 1-port element.
-    fn convert_law(&mut self, el: ElementId, law: &LawAst, env: Option<&HashMap<String, Id>>, prefix: &str, replace: bool) -> Option<Law> {
+    fn convert_law(
+        &mut self,
+        el: ElementId,
+        law: &LawAst,
+        env: Option<&HashMap<String, Id>>,
+        prefix: &str,
+        replace: bool,
+    ) -> Option<Law> {
         let kind = self.elements[el].kind;
         let ename = self.elements[el].name.clone();
         let (locals, time) = Self::law_ctx_parts(kind);
@@ -1073,16 +1433,28 @@ impl<'a> Cx<'a> {
                 match allowed.iter().find(|(n, _)| *n == o.text) {
                     Some((_, v)) => *v,
                     None => {
-                        let want = allowed.iter().map(|(n, _)| format!("`{n} = ...`")).collect::<Vec<_>>().join(" or ");
+                        let want = allowed
+                            .iter()
+                            .map(|(n, _)| format!("`{n} = ...`"))
+                            .collect::<Vec<_>>()
+                            .join(" or ");
                         let why = match kind {
                             Kind::C => " (a C gives its effort from its displacement q)",
                             Kind::I => " (an I gives its flow from its momentum p)",
                             _ => "",
                         };
                         self.problems.push(
-                            Problem::error("bgfdi::bad-law", o.span.clone(), format!("the law of {} `{ename}` cannot give `{}`", kind.keyword(), o.text))
-                                .label("wrong output variable")
-                                .help(format!("write {want}{why}")),
+                            Problem::error(
+                                "bgfdi::bad-law",
+                                o.span.clone(),
+                                format!(
+                                    "the law of {} `{ename}` cannot give `{}`",
+                                    kind.keyword(),
+                                    o.text
+                                ),
+                            )
+                            .label("wrong output variable")
+                            .help(format!("write {want}{why}")),
                         );
                         return None;
                     }
@@ -1165,13 +1537,19 @@ impl<'a> Cx<'a> {
             sensors: false,
             what: &what,
         };
-        let Some(id) = self.convert(expr, &ctx) else { return };
+        let Some(id) = self.convert(expr, &ctx) else {
+            return;
+        };
         if let Some(v) = self.nominal(id) {
             if !v.is_finite() || v == 0.0 {
                 self.problems.push(
-                    Problem::error("bgfdi::bad-value", expr.span(), format!("{} is {v}", capitalize(&what)))
-                        .label("must be finite and non-zero")
-                        .help("a zero modulus disconnects the two ports and cannot be inverted"),
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        expr.span(),
+                        format!("{} is {v}", capitalize(&what)),
+                    )
+                    .label("must be finite and non-zero")
+                    .help("a zero modulus disconnects the two ports and cannot be inverted"),
                 );
             }
         }
@@ -1185,14 +1563,28 @@ impl<'a> Cx<'a> {
             if el.kind.is_one_port() {
                 if n == 0 {
                     self.problems.push(
-                        Problem::error("bgfdi::dangling", el.span.clone(), format!("{} `{name}` is not connected", el.kind.keyword()))
-                            .label("no bond")
-                            .help(format!("connect it with a bond, e.g. `j -> {}`", short(name))),
+                        Problem::error(
+                            "bgfdi::dangling",
+                            el.span.clone(),
+                            format!("{} `{name}` is not connected", el.kind.keyword()),
+                        )
+                        .label("no bond")
+                        .help(format!(
+                            "connect it with a bond, e.g. `j -> {}`",
+                            short(name)
+                        )),
                     );
                 } else if n > 1 {
-                    let mut p = Problem::error("bgfdi::bad-bond", el.span.clone(), format!("{} `{name}` has {n} bonds, a one-port element takes exactly one", el.kind.keyword()))
-                        .label("one-port element")
-                        .help("connect several bonds through a junction (`0 j` or `1 j`)");
+                    let mut p = Problem::error(
+                        "bgfdi::bad-bond",
+                        el.span.clone(),
+                        format!(
+                            "{} `{name}` has {n} bonds, a one-port element takes exactly one",
+                            el.kind.keyword()
+                        ),
+                    )
+                    .label("one-port element")
+                    .help("connect several bonds through a junction (`0 j` or `1 j`)");
                     for b in &el.bonds {
                         p = p.also(self.bonds[*b].span.clone(), "bond here");
                     }
@@ -1254,9 +1646,13 @@ impl<'a> Cx<'a> {
         };
         if let Some(first) = names.get(&name.text) {
             self.problems.push(
-                Problem::error("bgfdi::duplicate", name.span.clone(), format!("fault `{}` is declared twice", name.text))
-                    .label("second declaration")
-                    .also(first.clone(), "first declared here"),
+                Problem::error(
+                    "bgfdi::duplicate",
+                    name.span.clone(),
+                    format!("fault `{}` is declared twice", name.text),
+                )
+                .label("second declaration")
+                .also(first.clone(), "first declared here"),
             );
             return None;
         }
@@ -1264,16 +1660,24 @@ impl<'a> Cx<'a> {
         let t = self.const_value(time, "a fault time")?;
         if !t.is_finite() || t < 0.0 {
             self.problems.push(
-                Problem::error("bgfdi::bad-value", time.span(), format!("fault `{}` starts at {t} s", name.text))
-                    .label("must be a finite time >= 0")
-                    .help("faults are steps in time: `fault NAME at 1.0 { ... }`"),
+                Problem::error(
+                    "bgfdi::bad-value",
+                    time.span(),
+                    format!("fault `{}` starts at {t} s", name.text),
+                )
+                .label("must be a finite time >= 0")
+                .help("faults are steps in time: `fault NAME at 1.0 { ... }`"),
             );
             return None;
         }
         let mut out = Vec::new();
         for c in changes {
             match c {
-                FaultStmt::Set { param, value } | FaultStmt::Scale { param, factor: value } => {
+                FaultStmt::Set { param, value }
+                | FaultStmt::Scale {
+                    param,
+                    factor: value,
+                } => {
                     let scale = matches!(c, FaultStmt::Scale { .. });
                     let Some(&pid) = self.param_index.get(&param.text) else {
                         let sug = suggest(&param.text, self.param_index.keys().map(|s| s.as_str()));
@@ -1287,20 +1691,36 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     };
-                    let Some(v) = self.const_value(value, "a fault value") else { continue };
+                    let Some(v) = self.const_value(value, "a fault value") else {
+                        continue;
+                    };
                     if !v.is_finite() {
-                        self.problems.push(Problem::error("bgfdi::bad-value", value.span(), format!("fault value is {}", describe_nonfinite(v))).label("not a finite number"));
+                        self.problems.push(
+                            Problem::error(
+                                "bgfdi::bad-value",
+                                value.span(),
+                                format!("fault value is {}", describe_nonfinite(v)),
+                            )
+                            .label("not a finite number"),
+                        );
                         continue;
                     }
                     out.push(if scale {
-                        FaultChange::ScaleParam { param: pid, factor: v }
+                        FaultChange::ScaleParam {
+                            param: pid,
+                            factor: v,
+                        }
                     } else {
-                        FaultChange::SetParam { param: pid, value: v }
+                        FaultChange::SetParam {
+                            param: pid,
+                            value: v,
+                        }
                     });
                 }
                 FaultStmt::Law { element, law } => {
                     let Some(&el) = self.element_index.get(&element.text) else {
-                        let sug = suggest(&element.text, self.element_index.keys().map(|s| s.as_str()));
+                        let sug =
+                            suggest(&element.text, self.element_index.keys().map(|s| s.as_str()));
                         self.problems.push(
                             Problem::error("bgfdi::unknown-node", element.span.clone(), format!("fault `{}` replaces the law of unknown element `{}`", name.text, element.text))
                                 .label("no such element")
@@ -1320,19 +1740,33 @@ impl<'a> Cx<'a> {
                         continue;
                     }
                     if let Some(l) = self.convert_law(el, law, None, "", true) {
-                        out.push(FaultChange::ReplaceLaw { element: el, law: l });
+                        out.push(FaultChange::ReplaceLaw {
+                            element: el,
+                            law: l,
+                        });
                     }
                 }
-                FaultStmt::Sensor { sensor, kind, value } => {
+                FaultStmt::Sensor {
+                    sensor,
+                    kind,
+                    value,
+                } => {
                     let Some(&sid) = self.sensor_index.get(&sensor.text) else {
-                        let sug = suggest(&sensor.text, self.sensor_index.keys().map(|s| s.as_str()));
+                        let sug =
+                            suggest(&sensor.text, self.sensor_index.keys().map(|s| s.as_str()));
                         self.problems.push(
-                            Problem::error("bgfdi::unknown-name", sensor.span.clone(), format!("unknown sensor `{}`", sensor.text))
-                                .label("no sensor of this name")
-                                .help(match sug {
-                                    Some(s) => format!("did you mean `{s}`?"),
-                                    None => format!("sensors: {}", list(self.sensor_index.keys().cloned())),
-                                }),
+                            Problem::error(
+                                "bgfdi::unknown-name",
+                                sensor.span.clone(),
+                                format!("unknown sensor `{}`", sensor.text),
+                            )
+                            .label("no sensor of this name")
+                            .help(match sug {
+                                Some(s) => format!("did you mean `{s}`?"),
+                                None => {
+                                    format!("sensors: {}", list(self.sensor_index.keys().cloned()))
+                                }
+                            }),
                         );
                         continue;
                     };
@@ -1340,7 +1774,14 @@ impl<'a> Cx<'a> {
                         Some(e) => match self.const_value(e, "a sensor fault value") {
                             Some(v) if v.is_finite() => Some(v),
                             Some(v) => {
-                                self.problems.push(Problem::error("bgfdi::bad-value", e.span(), format!("sensor fault value is {}", describe_nonfinite(v))).label("not a finite number"));
+                                self.problems.push(
+                                    Problem::error(
+                                        "bgfdi::bad-value",
+                                        e.span(),
+                                        format!("sensor fault value is {}", describe_nonfinite(v)),
+                                    )
+                                    .label("not a finite number"),
+                                );
                                 continue;
                             }
                             None => continue,
@@ -1350,9 +1791,13 @@ impl<'a> Cx<'a> {
                     let need = |cx: &mut Cx, v: Option<f64>| -> Option<f64> {
                         if v.is_none() {
                             cx.problems.push(
-                                Problem::error("bgfdi::bad-fault", kind.span.clone(), format!("sensor fault `{}` needs a value", kind.text))
-                                    .label("value missing")
-                                    .help(format!("e.g. `sensor {} {} 0.05`", sensor.text, kind.text)),
+                                Problem::error(
+                                    "bgfdi::bad-fault",
+                                    kind.span.clone(),
+                                    format!("sensor fault `{}` needs a value", kind.text),
+                                )
+                                .label("value missing")
+                                .help(format!("e.g. `sensor {} {} 0.05`", sensor.text, kind.text)),
                             );
                         }
                         v
@@ -1365,7 +1810,14 @@ impl<'a> Cx<'a> {
                         "noise" => match need(self, v) {
                             Some(s) if s >= 0.0 => Some(SensorFault::Noise(s)),
                             Some(s) => {
-                                self.problems.push(Problem::error("bgfdi::bad-value", kind.span.clone(), format!("noise standard deviation {s} is negative")).label("must be >= 0"));
+                                self.problems.push(
+                                    Problem::error(
+                                        "bgfdi::bad-value",
+                                        kind.span.clone(),
+                                        format!("noise standard deviation {s} is negative"),
+                                    )
+                                    .label("must be >= 0"),
+                                );
                                 None
                             }
                             None => None,
@@ -1380,7 +1832,10 @@ impl<'a> Cx<'a> {
                         }
                     };
                     if let Some(f) = f {
-                        out.push(FaultChange::Sensor { sensor: sid, fault: f });
+                        out.push(FaultChange::Sensor {
+                            sensor: sid,
+                            fault: f,
+                        });
                     }
                 }
             }
@@ -1438,22 +1893,35 @@ impl<'a> Cx<'a> {
             .iter()
             .flat_map(|f| f.changes.iter())
             .filter_map(|c| match c {
-                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => Some(*param),
+                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => {
+                    Some(*param)
+                }
                 _ => None,
             })
             .collect();
         for (i, p) in self.params.iter().enumerate() {
             if !used.contains(&Sym::Param(i)) && !faulted.contains(&i) {
                 self.problems.push(
-                    Problem::warning("bgfdi::unused", p.span.clone(), format!("parameter `{}` is never used", p.name))
-                        .label("unused")
-                        .help("remove it, or use it in a law"),
+                    Problem::warning(
+                        "bgfdi::unused",
+                        p.span.clone(),
+                        format!("parameter `{}` is never used", p.name),
+                    )
+                    .label("unused")
+                    .help("remove it, or use it in a law"),
                 );
             }
         }
         for (i, s) in self.signals.iter().enumerate() {
             if !used.contains(&Sym::Signal(i)) {
-                self.problems.push(Problem::warning("bgfdi::unused", s.span.clone(), format!("signal `{}` is never used", s.name)).label("unused"));
+                self.problems.push(
+                    Problem::warning(
+                        "bgfdi::unused",
+                        s.span.clone(),
+                        format!("signal `{}` is never used", s.name),
+                    )
+                    .label("unused"),
+                );
             }
         }
     }

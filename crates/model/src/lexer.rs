@@ -155,9 +155,13 @@ pub fn lex(src: &str, problems: &mut Vec<Problem>) -> Vec<Token> {
                         .label("this unit has no closing `]` on its line")
                         .help("write units in brackets, e.g. `param R = 1.5 [Ohm]`")
                 } else {
-                    Problem::error("bgfdi::syntax", span, format!("unexpected character `{}`", text.escape_debug()))
-                        .label("not part of the model language")
-                        .help("comments start with `#`; names use letters, digits and `_`")
+                    Problem::error(
+                        "bgfdi::syntax",
+                        span,
+                        format!("unexpected character `{}`", text.escape_debug()),
+                    )
+                    .label("not part of the model language")
+                    .help("comments start with `#`; names use letters, digits and `_`")
                 };
                 problems.push(p);
             }

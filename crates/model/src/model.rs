@@ -76,7 +76,8 @@ impl Kind {
     }
 
     /// Every element keyword, for hints.
-    pub const ELEMENT_KEYWORDS: &'static str = "Se, Sf, MSe, MSf, R, C, I, TF, MTF, GY, MGY (and 0, 1 for junctions)";
+    pub const ELEMENT_KEYWORDS: &'static str =
+        "Se, Sf, MSe, MSf, R, C, I, TF, MTF, GY, MGY (and 0, 1 for junctions)";
 
     /// Junctions.
     pub fn is_junction(self) -> bool {
@@ -84,7 +85,10 @@ impl Kind {
     }
     /// Elements with one power port.
     pub fn is_one_port(self) -> bool {
-        matches!(self, Kind::Se | Kind::Sf | Kind::MSe | Kind::MSf | Kind::R | Kind::C | Kind::I)
+        matches!(
+            self,
+            Kind::Se | Kind::Sf | Kind::MSe | Kind::MSf | Kind::R | Kind::C | Kind::I
+        )
     }
     /// TF, MTF, GY, MGY.
     pub fn is_two_port(self) -> bool {
@@ -172,15 +176,30 @@ pub struct Signal {
 pub enum SignalKind {
     Constant(f64),
     /// `initial` before `t0`, `initial + height` from `t0` on.
-    Step { t0: f64, height: f64, initial: f64 },
+    Step {
+        t0: f64,
+        height: f64,
+        initial: f64,
+    },
     /// Zero before `t0`, then `slope * (t - t0)`.
-    Ramp { t0: f64, slope: f64 },
+    Ramp {
+        t0: f64,
+        slope: f64,
+    },
     /// `offset + amplitude * sin(2 pi freq t + phase)`.
-    Sine { amplitude: f64, freq: f64, phase: f64, offset: f64 },
+    Sine {
+        amplitude: f64,
+        freq: f64,
+        phase: f64,
+        offset: f64,
+    },
     /// Piecewise-linear through `(t, value)` points, held constant outside.
     Table(Vec<(f64, f64)>),
     /// A column of a CSV file (path relative to the model file), linearly interpolated.
-    Csv { path: String, column: String },
+    Csv {
+        path: String,
+        column: String,
+    },
 }
 
 impl SignalKind {
@@ -198,7 +217,11 @@ impl SignalKind {
     pub fn value(&self, t: f64) -> f64 {
         match self {
             SignalKind::Constant(v) => *v,
-            SignalKind::Step { t0, height, initial } => {
+            SignalKind::Step {
+                t0,
+                height,
+                initial,
+            } => {
                 if t >= *t0 {
                     initial + height
                 } else {
@@ -333,7 +356,10 @@ pub enum FaultChange {
     /// The element's constitutive law is replaced.
     ReplaceLaw { element: ElementId, law: Law },
     /// A sensor fault applied to the measured signal.
-    Sensor { sensor: SensorId, fault: SensorFault },
+    Sensor {
+        sensor: SensorId,
+        fault: SensorFault,
+    },
 }
 
 /// Sensor faults.
@@ -388,7 +414,9 @@ impl Model {
             Sym::Time => "t".into(),
             Sym::Pi => "pi".into(),
             Sym::Local(v) => {
-                let is_i = owner.map(|o| self.elements[o].kind == Kind::I).unwrap_or(false);
+                let is_i = owner
+                    .map(|o| self.elements[o].kind == Kind::I)
+                    .unwrap_or(false);
                 match v {
                     PortVar::Effort => "e".into(),
                     PortVar::Flow => "f".into(),
@@ -406,7 +434,8 @@ impl Model {
 
     /// Print a model expression (a law, a modulus, a let) as text.
     pub fn display_expr(&self, id: Id, owner: Option<ElementId>) -> String {
-        self.pool.display(id, &|v| self.sym_name(self.syms[v as usize], owner))
+        self.pool
+            .display(id, &|v| self.sym_name(self.syms[v as usize], owner))
     }
 
     /// Find a parameter by name.

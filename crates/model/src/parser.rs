@@ -51,8 +51,12 @@ pub fn parse_expr_only(src: &str) -> (Option<Expr>, Vec<Problem>) {
     if e.is_some() && p.peek() != Tok::Eof {
         let t = p.cur();
         p.problems.push(
-            Problem::error("bgfdi::syntax", t.span(), format!("unexpected {} after the expression", t.tok.describe()))
-                .label("the expression ends before this"),
+            Problem::error(
+                "bgfdi::syntax",
+                t.span(),
+                format!("unexpected {} after the expression", t.tok.describe()),
+            )
+            .label("the expression ends before this"),
         );
     }
     (e, p.problems)
@@ -98,14 +102,22 @@ impl<'s> Parser<'s> {
         };
         let span = if t.tok == Tok::Eof || t.tok == Tok::Newline {
             // Point just after the previous token: that is where something is missing.
-            let prev_end = if self.pos > 0 { self.toks[self.pos - 1].end } else { 0 };
+            let prev_end = if self.pos > 0 {
+                self.toks[self.pos - 1].end
+            } else {
+                0
+            };
             prev_end..prev_end
         } else {
             t.span()
         };
         self.problems.push(
-            Problem::error("bgfdi::syntax", span, format!("expected {what}, found {found}"))
-                .label(format!("expected {what} here")),
+            Problem::error(
+                "bgfdi::syntax",
+                span,
+                format!("expected {what}, found {found}"),
+            )
+            .label(format!("expected {what} here")),
         );
         Err(())
     }
@@ -139,7 +151,10 @@ impl<'s> Parser<'s> {
             text.push_str(self.text(t));
             end = t.end;
         }
-        Ok(Name { text, span: start..end })
+        Ok(Name {
+            text,
+            span: start..end,
+        })
     }
 
     fn string(&mut self) -> Option<String> {
@@ -233,9 +248,13 @@ impl<'s> Parser<'s> {
                     });
                 }
                 self.problems.push(
-                    Problem::error("bgfdi::syntax", t.span(), format!("a statement cannot start with `{txt}`"))
-                        .label("unexpected number")
-                        .help("junctions are declared `0 name` or `1 name`"),
+                    Problem::error(
+                        "bgfdi::syntax",
+                        t.span(),
+                        format!("a statement cannot start with `{txt}`"),
+                    )
+                    .label("unexpected number")
+                    .help("junctions are declared `0 name` or `1 name`"),
                 );
                 Err(())
             }
@@ -265,9 +284,13 @@ impl<'s> Parser<'s> {
                             "a statement is a declaration (`param`, `signal`, an element such as `R r1 = R_1`, a junction `0 j`/`1 j`, a sensor `Df v on j`) or bonds `a -> b`"
                         };
                         self.problems.push(
-                            Problem::error("bgfdi::syntax", t.span(), format!("unexpected `{kw}` at the start of a statement"))
-                                .label("not a keyword, element kind or bond")
-                                .help(hint),
+                            Problem::error(
+                                "bgfdi::syntax",
+                                t.span(),
+                                format!("unexpected `{kw}` at the start of a statement"),
+                            )
+                            .label("not a keyword, element kind or bond")
+                            .help(hint),
                         );
                         Err(())
                     }
@@ -276,8 +299,15 @@ impl<'s> Parser<'s> {
             _ => {
                 self.bump();
                 self.problems.push(
-                    Problem::error("bgfdi::syntax", t.span(), format!("unexpected {} at the start of a statement", t.tok.describe()))
-                        .label("a statement cannot start here"),
+                    Problem::error(
+                        "bgfdi::syntax",
+                        t.span(),
+                        format!(
+                            "unexpected {} at the start of a statement",
+                            t.tok.describe()
+                        ),
+                    )
+                    .label("a statement cannot start here"),
                 );
                 Err(())
             }
@@ -390,7 +420,9 @@ impl<'s> Parser<'s> {
         if kind.text == "De" || kind.text == "Df" {
             let name = self.ident("a sensor name")?;
             if !self.at_keyword("on") {
-                return self.err_expected("`on` and the junction the sensor reads").map(|_| unreachable!());
+                return self
+                    .err_expected("`on` and the junction the sensor reads")
+                    .map(|_| unreachable!());
             }
             self.bump();
             let target = self.path("a junction")?;
@@ -452,7 +484,11 @@ impl<'s> Parser<'s> {
             self.expect(Tok::RParen, "`,` or `)`")?;
         }
         self.end_of_stmt()?;
-        Ok(Stmt::Use { name, submodel, args })
+        Ok(Stmt::Use {
+            name,
+            submodel,
+            args,
+        })
     }
 
     fn bond_stmt(&mut self) -> PResult<Stmt> {
@@ -465,9 +501,13 @@ impl<'s> Parser<'s> {
         if self.peek() == Tok::Arrow {
             let t = self.cur();
             self.problems.push(
-                Problem::error("bgfdi::syntax", t.span(), "bond chains `a -> b -> c` are not allowed")
-                    .label("second arrow")
-                    .help("write one line per source node: `a -> b` then `b -> c`"),
+                Problem::error(
+                    "bgfdi::syntax",
+                    t.span(),
+                    "bond chains `a -> b -> c` are not allowed",
+                )
+                .label("second arrow")
+                .help("write one line per source node: `a -> b` then `b -> c`"),
             );
             return Err(());
         }
@@ -494,7 +534,11 @@ impl<'s> Parser<'s> {
         self.depth += 1;
         if self.depth > MAX_DEPTH {
             let t = self.cur();
-            self.problems.push(Problem::error("bgfdi::syntax", t.span(), "blocks nested too deeply"));
+            self.problems.push(Problem::error(
+                "bgfdi::syntax",
+                t.span(),
+                "blocks nested too deeply",
+            ));
             return Err(());
         }
         let body = self.block(true);
@@ -513,7 +557,9 @@ impl<'s> Parser<'s> {
         self.bump();
         let name = self.ident("a fault name")?;
         if !self.at_keyword("at") {
-            return self.err_expected("`at` and the fault time in seconds").map(|_| unreachable!());
+            return self
+                .err_expected("`at` and the fault time in seconds")
+                .map(|_| unreachable!());
         }
         self.bump();
         let time = self.expr()?;
@@ -546,7 +592,11 @@ impl<'s> Parser<'s> {
             let element = self.path("the element whose law changes")?;
             let law = match self.law()? {
                 Some(l) => l,
-                None => return self.err_expected("`: e = ...` or `= value`").map(|_| unreachable!()),
+                None => {
+                    return self
+                        .err_expected("`: e = ...` or `= value`")
+                        .map(|_| unreachable!())
+                }
             };
             self.end_of_stmt()?;
             return Ok(FaultStmt::Law { element, law });
@@ -561,7 +611,11 @@ impl<'s> Parser<'s> {
                 Some(self.expr()?)
             };
             self.end_of_stmt()?;
-            return Ok(FaultStmt::Sensor { sensor, kind, value });
+            return Ok(FaultStmt::Sensor {
+                sensor,
+                kind,
+                value,
+            });
         }
         let param = self.path("a parameter, `law` or `sensor`")?;
         if self.eat(Tok::StarEq) {
@@ -574,7 +628,8 @@ impl<'s> Parser<'s> {
             self.end_of_stmt()?;
             return Ok(FaultStmt::Set { param, value });
         }
-        self.err_expected("`= value` or `*= factor`").map(|_| unreachable!())
+        self.err_expected("`= value` or `*= factor`")
+            .map(|_| unreachable!())
     }
 
     // ---- expressions ----
@@ -646,7 +701,11 @@ impl<'s> Parser<'s> {
             self.depth += 1;
             if self.depth > MAX_DEPTH {
                 let t = self.cur();
-                self.problems.push(Problem::error("bgfdi::syntax", t.span(), "expression nested too deeply"));
+                self.problems.push(Problem::error(
+                    "bgfdi::syntax",
+                    t.span(),
+                    "expression nested too deeply",
+                ));
                 self.depth -= 1;
                 return Err(());
             }
@@ -677,7 +736,11 @@ impl<'s> Parser<'s> {
                 match txt.parse::<f64>() {
                     Ok(v) => Ok(Expr::Num(v, t.span())),
                     Err(_) => {
-                        self.problems.push(Problem::error("bgfdi::syntax", t.span(), format!("`{txt}` is not a number")));
+                        self.problems.push(Problem::error(
+                            "bgfdi::syntax",
+                            t.span(),
+                            format!("`{txt}` is not a number"),
+                        ));
                         Err(())
                     }
                 }
@@ -764,6 +827,8 @@ mod tests {
     fn deep_nesting_is_an_error_not_a_crash() {
         let src = format!("let x = {}1{}", "(".repeat(5000), ")".repeat(5000));
         let (_, probs) = parse(&src);
-        assert!(probs.iter().any(|p| p.message.contains("nested too deeply")));
+        assert!(probs
+            .iter()
+            .any(|p| p.message.contains("nested too deeply")));
     }
 }

@@ -79,7 +79,9 @@ impl CausalityReport {
     /// No conflict, no non-preferred storage, no algebraic loop: explicit state equations
     /// exist (for integral preference).
     pub fn is_ok(&self) -> bool {
-        self.conflicts.is_empty() && self.non_preferred.is_empty() && self.algebraic_loops.is_empty()
+        self.conflicts.is_empty()
+            && self.non_preferred.is_empty()
+            && self.algebraic_loops.is_empty()
     }
 }
 
@@ -110,8 +112,16 @@ impl Causality {
             return None;
         }
         match el.kind {
-            Kind::Zero => el.bonds.iter().copied().find(|&b| self.effort_receiver[b] == junction),
-            Kind::One => el.bonds.iter().copied().find(|&b| self.effort_receiver[b] != junction),
+            Kind::Zero => el
+                .bonds
+                .iter()
+                .copied()
+                .find(|&b| self.effort_receiver[b] == junction),
+            Kind::One => el
+                .bonds
+                .iter()
+                .copied()
+                .find(|&b| self.effort_receiver[b] != junction),
             _ => None,
         }
     }
@@ -135,7 +145,11 @@ impl<'m> Scap<'m> {
 
     fn conflict(&mut self, element: ElementId, bonds: Vec<BondId>, message: String) {
         if self.conflicted.insert(element) {
-            self.conflicts.push(Conflict { element, bonds, message });
+            self.conflicts.push(Conflict {
+                element,
+                bonds,
+                message,
+            });
         }
     }
 
@@ -174,7 +188,12 @@ impl<'m> Scap<'m> {
     }
 
     fn unassigned(&self, n: ElementId) -> Vec<BondId> {
-        self.model.elements[n].bonds.iter().copied().filter(|&b| self.recv[b].is_none()).collect()
+        self.model.elements[n]
+            .bonds
+            .iter()
+            .copied()
+            .filter(|&b| self.recv[b].is_none())
+            .collect()
     }
 
     fn process(&mut self, n: ElementId) {
@@ -193,7 +212,11 @@ impl<'m> Scap<'m> {
                 } else {
                     self.assigned[n] - self.recv_here[n]
                 };
-                let (var, verb) = if el.kind == Kind::Zero { ("effort", "impose") } else { ("flow", "impose") };
+                let (var, verb) = if el.kind == Kind::Zero {
+                    ("effort", "impose")
+                } else {
+                    ("flow", "impose")
+                };
                 if strong > k {
                     let bonds: Vec<BondId> = el
                         .bonds
@@ -204,11 +227,22 @@ impl<'m> Scap<'m> {
                             None => false,
                         })
                         .collect();
-                    let who: Vec<String> = bonds.iter().map(|&b| format!("`{}`", self.name(self.model.bonds[b].other(n)))).collect();
+                    let who: Vec<String> = bonds
+                        .iter()
+                        .map(|&b| format!("`{}`", self.name(self.model.bonds[b].other(n))))
+                        .collect();
                     let msg = if k == 0 {
-                        format!("the {var} of junction `{}` is imposed by its sensor and also by {}", self.name(n), who.join(" and "))
+                        format!(
+                            "the {var} of junction `{}` is imposed by its sensor and also by {}",
+                            self.name(n),
+                            who.join(" and ")
+                        )
                     } else {
-                        format!("{} both {verb} the {var} of junction `{}`", who.join(" and "), self.name(n))
+                        format!(
+                            "{} both {verb} the {var} of junction `{}`",
+                            who.join(" and "),
+                            self.name(n)
+                        )
                     };
                     self.conflict(n, bonds, msg);
                     return;
@@ -307,7 +341,11 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         if el.kind.is_source() {
             if let Some(b) = one_bond(id) {
                 let other = model.bonds[b].other(id);
-                let r = if el.kind.is_effort_source() { other } else { id };
+                let r = if el.kind.is_effort_source() {
+                    other
+                } else {
+                    id
+                };
                 s.set(b, r, id);
             }
         }
@@ -343,7 +381,11 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         if let Some(b) = one_bond(id) {
             if s.recv[b].is_none() {
                 let other = model.bonds[b].other(id);
-                let gives_effort = el.law.as_ref().map(|l| l.output == PortVar::Effort).unwrap_or(true);
+                let gives_effort = el
+                    .law
+                    .as_ref()
+                    .map(|l| l.output == PortVar::Effort)
+                    .unwrap_or(true);
                 s.set(b, if gives_effort { other } else { id }, id);
                 s.run();
             }
@@ -361,7 +403,12 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         }
     }
 
-    let effort_receiver: Vec<ElementId> = s.recv.iter().enumerate().map(|(b, r)| r.unwrap_or(model.bonds[b].to)).collect();
+    let effort_receiver: Vec<ElementId> = s
+        .recv
+        .iter()
+        .enumerate()
+        .map(|(b, r)| r.unwrap_or(model.bonds[b].to))
+        .collect();
     let mut storage = BTreeMap::new();
     let mut non_preferred = Vec::new();
     for (id, el) in model.elements.iter().enumerate() {
@@ -374,7 +421,11 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
             Kind::C => !recv_here,
             _ => recv_here,
         };
-        let c = if integral { StorageCausality::Integral } else { StorageCausality::Derivative };
+        let c = if integral {
+            StorageCausality::Integral
+        } else {
+            StorageCausality::Derivative
+        };
         if integral != prefer_integral {
             non_preferred.push(id);
         }

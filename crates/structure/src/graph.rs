@@ -115,7 +115,11 @@ impl CausalGraph {
     /// Read every relation of `model` in the causality `c`.
     pub fn new(model: &Model, c: &Causality) -> CausalGraph {
         let mut rel: Vec<Relation> = Vec::new();
-        let mut push = |output: Var, inputs: Vec<Var>, rule: Rule, element: Option<ElementId>, algebraic: bool| {
+        let mut push = |output: Var,
+                        inputs: Vec<Var>,
+                        rule: Rule,
+                        element: Option<ElementId>,
+                        algebraic: bool| {
             rel.push(Relation {
                 output,
                 inputs,
@@ -126,7 +130,13 @@ impl CausalGraph {
         };
         for (i, l) in model.lets.iter().enumerate() {
             if let Some(v) = model.sym_var(Sym::Let(i)) {
-                push(Var::Sym(v), sym_inputs(model, l.expr), Rule::Let, None, true);
+                push(
+                    Var::Sym(v),
+                    sym_inputs(model, l.expr),
+                    Rule::Let,
+                    None,
+                    true,
+                );
             }
         }
         for (id, el) in model.elements.iter().enumerate() {
@@ -135,19 +145,41 @@ impl CausalGraph {
             match el.kind {
                 Kind::Se | Kind::MSe | Kind::Sf | Kind::MSf => {
                     let Some(law) = &el.law else { continue };
-                    let out = if el.kind.is_effort_source() { Var::Effort(b) } else { Var::Flow(b) };
-                    push(out, law_inputs(model, law.expr, b, id), Rule::Law, Some(id), true);
+                    let out = if el.kind.is_effort_source() {
+                        Var::Effort(b)
+                    } else {
+                        Var::Flow(b)
+                    };
+                    push(
+                        out,
+                        law_inputs(model, law.expr, b, id),
+                        Rule::Law,
+                        Some(id),
+                        true,
+                    );
                 }
                 Kind::R => {
                     let Some(law) = &el.law else { continue };
-                    let out = if recv_here { PortVar::Flow } else { PortVar::Effort };
+                    let out = if recv_here {
+                        PortVar::Flow
+                    } else {
+                        PortVar::Effort
+                    };
                     let (ov, iv) = match out {
                         PortVar::Effort => (Var::Effort(b), Var::Flow(b)),
                         _ => (Var::Flow(b), Var::Effort(b)),
                     };
                     let mut inputs = vec![iv];
-                    inputs.extend(law_inputs(model, law.expr, b, id).into_iter().filter(|v| *v != iv && *v != ov));
-                    let rule = if out == law.output { Rule::Law } else { Rule::InverseLaw };
+                    inputs.extend(
+                        law_inputs(model, law.expr, b, id)
+                            .into_iter()
+                            .filter(|v| *v != iv && *v != ov),
+                    );
+                    let rule = if out == law.output {
+                        Rule::Law
+                    } else {
+                        Rule::InverseLaw
+                    };
                     push(ov, inputs, rule, Some(id), true);
                 }
                 Kind::C | Kind::I => {
@@ -159,7 +191,11 @@ impl CausalGraph {
                     match c.storage.get(&id) {
                         Some(StorageCausality::Integral) => {
                             let mut inputs = vec![Var::State(id)];
-                            inputs.extend(law_inputs(model, law.expr, b, id).into_iter().filter(|v| *v != Var::State(id) && *v != gives));
+                            inputs.extend(
+                                law_inputs(model, law.expr, b, id)
+                                    .into_iter()
+                                    .filter(|v| *v != Var::State(id) && *v != gives),
+                            );
                             push(gives, inputs, Rule::Law, Some(id), true);
                             push(Var::Rate(id), vec![takes], Rule::Integrate, Some(id), true);
                         }
@@ -188,20 +224,68 @@ impl CausalGraph {
                     if el.kind.is_transformer() {
                         // e1 = m e2, f2 = m f1.
                         if c.effort_receiver[b2] == id {
-                            push(Var::Effort(a), with(Var::Effort(b2)), Rule::Scale { multiply: true }, Some(id), true);
-                            push(Var::Flow(b2), with(Var::Flow(a)), Rule::Scale { multiply: true }, Some(id), true);
+                            push(
+                                Var::Effort(a),
+                                with(Var::Effort(b2)),
+                                Rule::Scale { multiply: true },
+                                Some(id),
+                                true,
+                            );
+                            push(
+                                Var::Flow(b2),
+                                with(Var::Flow(a)),
+                                Rule::Scale { multiply: true },
+                                Some(id),
+                                true,
+                            );
                         } else {
-                            push(Var::Effort(b2), with(Var::Effort(a)), Rule::Scale { multiply: false }, Some(id), true);
-                            push(Var::Flow(a), with(Var::Flow(b2)), Rule::Scale { multiply: false }, Some(id), true);
+                            push(
+                                Var::Effort(b2),
+                                with(Var::Effort(a)),
+                                Rule::Scale { multiply: false },
+                                Some(id),
+                                true,
+                            );
+                            push(
+                                Var::Flow(a),
+                                with(Var::Flow(b2)),
+                                Rule::Scale { multiply: false },
+                                Some(id),
+                                true,
+                            );
                         }
                     } else {
                         // e1 = r f2, e2 = r f1.
                         if c.effort_receiver[a] != id {
-                            push(Var::Effort(a), with(Var::Flow(b2)), Rule::Scale { multiply: true }, Some(id), true);
-                            push(Var::Effort(b2), with(Var::Flow(a)), Rule::Scale { multiply: true }, Some(id), true);
+                            push(
+                                Var::Effort(a),
+                                with(Var::Flow(b2)),
+                                Rule::Scale { multiply: true },
+                                Some(id),
+                                true,
+                            );
+                            push(
+                                Var::Effort(b2),
+                                with(Var::Flow(a)),
+                                Rule::Scale { multiply: true },
+                                Some(id),
+                                true,
+                            );
                         } else {
-                            push(Var::Flow(b2), with(Var::Effort(a)), Rule::Scale { multiply: false }, Some(id), true);
-                            push(Var::Flow(a), with(Var::Effort(b2)), Rule::Scale { multiply: false }, Some(id), true);
+                            push(
+                                Var::Flow(b2),
+                                with(Var::Effort(a)),
+                                Rule::Scale { multiply: false },
+                                Some(id),
+                                true,
+                            );
+                            push(
+                                Var::Flow(a),
+                                with(Var::Effort(b2)),
+                                Rule::Scale { multiply: false },
+                                Some(id),
+                                true,
+                            );
                         }
                     }
                 }
@@ -212,31 +296,57 @@ impl CausalGraph {
                     if let Some(sensors) = c.inverted.get(&id) {
                         let first = sensors[0];
                         for &bb in &el.bonds {
-                            push(common(bb), vec![Var::Measured(first)], Rule::Equal, Some(id), true);
+                            push(
+                                common(bb),
+                                vec![Var::Measured(first)],
+                                Rule::Equal,
+                                Some(id),
+                                true,
+                            );
                         }
                         let signs = el.bonds.iter().map(|&bb| sign_at(model, id, bb)).collect();
-                        push(Var::Residual(first), el.bonds.iter().map(|&bb| other_var(bb)).collect(), Rule::Sum { signs }, Some(id), true);
+                        push(
+                            Var::Residual(first),
+                            el.bonds.iter().map(|&bb| other_var(bb)).collect(),
+                            Rule::Sum { signs },
+                            Some(id),
+                            true,
+                        );
                         for &k in &sensors[1..] {
                             push(
                                 Var::Residual(k),
                                 vec![Var::Measured(k), Var::Measured(first)],
-                                Rule::Sum { signs: vec![1.0, -1.0] },
+                                Rule::Sum {
+                                    signs: vec![1.0, -1.0],
+                                },
                                 Some(id),
                                 true,
                             );
                         }
                         continue;
                     }
-                    let Some(s) = c.strong_bond(model, id) else { continue };
+                    let Some(s) = c.strong_bond(model, id) else {
+                        continue;
+                    };
                     for &bb in &el.bonds {
                         if bb != s {
                             push(common(bb), vec![common(s)], Rule::Equal, Some(id), true);
                         }
                     }
                     let sigma_s = sign_at(model, id, s);
-                    let others: Vec<BondId> = el.bonds.iter().copied().filter(|&bb| bb != s).collect();
-                    let signs = others.iter().map(|&bb| -sigma_s * sign_at(model, id, bb)).collect();
-                    push(other_var(s), others.iter().map(|&bb| other_var(bb)).collect(), Rule::Sum { signs }, Some(id), true);
+                    let others: Vec<BondId> =
+                        el.bonds.iter().copied().filter(|&bb| bb != s).collect();
+                    let signs = others
+                        .iter()
+                        .map(|&bb| -sigma_s * sign_at(model, id, bb))
+                        .collect();
+                    push(
+                        other_var(s),
+                        others.iter().map(|&bb| other_var(bb)).collect(),
+                        Rule::Sum { signs },
+                        Some(id),
+                        true,
+                    );
                 }
             }
         }
@@ -247,8 +357,18 @@ impl CausalGraph {
             }
             let j = &model.elements[s.junction];
             if let Some(&b) = j.bonds.first() {
-                let v = if j.kind == Kind::Zero { Var::Effort(b) } else { Var::Flow(b) };
-                push(Var::Measured(k), vec![v], Rule::Equal, Some(s.junction), true);
+                let v = if j.kind == Kind::Zero {
+                    Var::Effort(b)
+                } else {
+                    Var::Flow(b)
+                };
+                push(
+                    Var::Measured(k),
+                    vec![v],
+                    Rule::Equal,
+                    Some(s.junction),
+                    true,
+                );
             }
         }
         CausalGraph::from_relations(rel)
@@ -307,12 +427,19 @@ impl CausalGraph {
 
     fn walk(&self, start: &[Var], forward: bool) -> BTreeSet<Var> {
         let mut seen = vec![false; self.nodes.len()];
-        let mut stack: Vec<usize> = start.iter().filter_map(|v| self.index.get(v).copied()).collect();
+        let mut stack: Vec<usize> = start
+            .iter()
+            .filter_map(|v| self.index.get(v).copied())
+            .collect();
         for &s in &stack {
             seen[s] = true;
         }
         while let Some(n) = stack.pop() {
-            let adj = if forward { &self.succ[n] } else { &self.pred[n] };
+            let adj = if forward {
+                &self.succ[n]
+            } else {
+                &self.pred[n]
+            };
             for &(m, _) in adj {
                 if !seen[m] {
                     seen[m] = true;
@@ -320,7 +447,11 @@ impl CausalGraph {
                 }
             }
         }
-        seen.iter().enumerate().filter(|(_, s)| **s).map(|(i, _)| self.nodes[i]).collect()
+        seen.iter()
+            .enumerate()
+            .filter(|(_, s)| **s)
+            .map(|(i, _)| self.nodes[i])
+            .collect()
     }
 
     /// Every variable on a causal path into any of `targets` (targets included): one
@@ -393,7 +524,8 @@ impl CausalGraph {
                                 break;
                             }
                         }
-                        let self_loop = comp.len() == 1 && self.succ[v].iter().any(|&(w, r)| w == v && alg(r));
+                        let self_loop =
+                            comp.len() == 1 && self.succ[v].iter().any(|&(w, r)| w == v && alg(r));
                         if comp.len() > 1 || self_loop {
                             let mut bonds = BTreeSet::new();
                             let mut elements = BTreeSet::new();
@@ -412,11 +544,29 @@ impl CausalGraph {
                             let involved: BTreeSet<ElementId> = self
                                 .relations
                                 .iter()
-                                .filter(|r| r.algebraic && self.index.get(&r.output).map(|o| inside.contains(o)).unwrap_or(false))
-                                .filter(|r| r.inputs.iter().any(|i| self.index.get(i).map(|x| inside.contains(x)).unwrap_or(false)))
+                                .filter(|r| {
+                                    r.algebraic
+                                        && self
+                                            .index
+                                            .get(&r.output)
+                                            .map(|o| inside.contains(o))
+                                            .unwrap_or(false)
+                                })
+                                .filter(|r| {
+                                    r.inputs.iter().any(|i| {
+                                        self.index
+                                            .get(i)
+                                            .map(|x| inside.contains(x))
+                                            .unwrap_or(false)
+                                    })
+                                })
                                 .filter_map(|r| r.element)
                                 .collect();
-                            let elements: Vec<ElementId> = if involved.is_empty() { elements.into_iter().collect() } else { involved.into_iter().collect() };
+                            let elements: Vec<ElementId> = if involved.is_empty() {
+                                elements.into_iter().collect()
+                            } else {
+                                involved.into_iter().collect()
+                            };
                             loops.push(AlgebraicLoop {
                                 bonds: bonds.into_iter().collect(),
                                 elements,
