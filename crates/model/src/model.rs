@@ -463,3 +463,28 @@ impl Model {
         self.params.iter().map(|p| p.value).collect()
     }
 }
+
+impl Model {
+    /// The model with the constitutive laws a fault replaces (parameter and sensor changes
+    /// are not applied: they are values, applied by the simulation at the fault time).
+    pub fn with_fault_laws(&self, fault: &Fault) -> Model {
+        let mut m = self.clone();
+        for c in &fault.changes {
+            if let FaultChange::ReplaceLaw { element, law } = c {
+                m.elements[*element].law = Some(law.clone());
+            }
+        }
+        m
+    }
+
+    /// Parameter values after a fault's parameter changes, starting from `values`.
+    pub fn apply_fault_params(&self, fault: &Fault, values: &mut [f64]) {
+        for c in &fault.changes {
+            match c {
+                FaultChange::SetParam { param, value } => values[*param] = *value,
+                FaultChange::ScaleParam { param, factor } => values[*param] *= *factor,
+                _ => {}
+            }
+        }
+    }
+}
