@@ -669,7 +669,7 @@ impl<'a> Cx<'a> {
             String::new()
         } else {
             format!(
-                "; this law may use its element's {}",
+                " (this law may also use its element's {})",
                 ctx.locals
                     .iter()
                     .filter(|(_, v)| Some(*v) != ctx.output)
@@ -1462,6 +1462,8 @@ impl<'a> Cx<'a> {
             }
         };
         let what = format!("the law of `{ename}`");
+        // The shorthand `= X` gives a coefficient: it cannot use the port variables.
+        let locals = if law.output.is_none() && !kind.is_source() { &[][..] } else { locals };
         let ctx = Ctx {
             locals,
             output: Some(output),
