@@ -218,7 +218,7 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
                 Err(p) => {
                     if let Some(e) = rel.element {
                         if reported.insert(e) {
-                            errors.push(p);
+                            errors.push(*p);
                         }
                     }
                     pool.num(f64::NAN)
@@ -280,7 +280,7 @@ fn build(
     pool: &mut Pool,
     rel: &bgfdi_structure::Relation,
     memo: &HashMap<Var, Id>,
-) -> Result<Id, Problem> {
+) -> Result<Id, Box<Problem>> {
     let get = |v: &Var| memo[v];
     match &rel.rule {
         Rule::Equal => Ok(get(&rel.inputs[0])),
@@ -352,26 +352,26 @@ fn build(
                 _ => (PortVar::Effort, f_in),
             };
             let Some(uv) = model.sym_var(Sym::Local(unknown)) else {
-                return Err(el_problem(
+                return Err(Box::new(el_problem(
                     model,
                     e,
                     "bgfdi::non-invertible",
                     format!("the law of `{}` does not depend on its {}, so the assigned causality cannot use it", el.name, if unknown == PortVar::Flow { "flow" } else { "effort" }),
                     "law cannot be inverted",
                     "write the law in the causality the graph needs, e.g. `R r : f = e / R_1` for conductance causality",
-                ));
+                )));
             };
             let affine = pool.is_affine_in(expr, uv);
             let a = pool.diff(expr, uv);
             if !affine || pool.as_num(a) == Some(0.0) {
-                return Err(el_problem(
+                return Err(Box::new(el_problem(
                     model,
                     e,
                     "bgfdi::non-invertible",
                     format!("the law of `{}` must be inverted for its causality, but it is not affine in its input", el.name),
                     "nonlinear law in the wrong causality",
                     "write the law in the form the causality needs (`f = g(e)` instead of `e = g(f)`), or change the graph so that the element takes its law's causality",
-                ));
+                )));
             }
             let zero = pool.num(0.0);
             let b0 = pool.substitute(&[expr], |v| if v == uv { Some(zero) } else { None })[0];
@@ -385,14 +385,14 @@ fn build(
                 solved
             })
         }
-        Rule::DerivativeLaw => Err(el_problem(
+        Rule::DerivativeLaw => Err(Box::new(el_problem(
             model,
             rel.element.unwrap_or(0),
             "bgfdi::derivative-causality",
             "derivative causality in the behavioural equations".into(),
             "derivative causality",
             "explicit state equations need integral causality",
-        )),
+        ))),
         Rule::Let => Ok(pool.num(f64::NAN)),
     }
 }

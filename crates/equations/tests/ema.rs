@@ -56,7 +56,14 @@ fn params(m: &Model, theta: &[f64]) -> P {
 /// Hand-written EMA in energy states [lambda, h, x_cr, p_r, x_cL, p_L].
 fn hand_rhs(p: &P, y: &[f64; 6], on: f64, backlash: bool) -> [f64; 6] {
     let n = p.p / (2.0 * std::f64::consts::PI);
-    let (i, w, xcr, vr, xcl, vl) = (y[0] / p.lw, y[1] / p.jm, y[2], y[3] / p.mr, y[4], y[5] / p.ml);
+    let (i, w, xcr, vr, xcl, vl) = (
+        y[0] / p.lw,
+        y[1] / p.jm,
+        y[2],
+        y[3] / p.mr,
+        y[4],
+        y[5] / p.ml,
+    );
     let dx = n * w - vr;
     let fcr = if backlash {
         let h = p.b / 2.0;
@@ -81,12 +88,24 @@ fn hand_rhs(p: &P, y: &[f64; 6], on: f64, backlash: bool) -> [f64; 6] {
     ]
 }
 
-const STATE_NAMES: [&str; 6] = ["em.lambda_w", "em.h_m", "mpt.x_cr", "mpt.p_r", "coupling.x_cL", "load.p_L"];
+const STATE_NAMES: [&str; 6] = [
+    "em.lambda_w",
+    "em.h_m",
+    "mpt.x_cr",
+    "mpt.p_r",
+    "coupling.x_cL",
+    "load.p_L",
+];
 
 fn order(e: &Equations) -> Vec<usize> {
     STATE_NAMES
         .iter()
-        .map(|n| e.states.iter().position(|s| s.name == *n).unwrap_or_else(|| panic!("state {n}")))
+        .map(|n| {
+            e.states
+                .iter()
+                .position(|s| s.name == *n)
+                .unwrap_or_else(|| panic!("state {n}"))
+        })
         .collect()
 }
 
@@ -150,7 +169,12 @@ fn check_against_hand(m: &Model, backlash: bool, seed: u64) {
         ];
         for k in 0..6 {
             let tol = 1e-13 * row_scale[k];
-            assert!((got[k] - want[k]).abs() <= tol, "row {k}: compiled {} vs hand {} at y={y:?}", got[k], want[k]);
+            assert!(
+                (got[k] - want[k]).abs() <= tol,
+                "row {k}: compiled {} vs hand {} at y={y:?}",
+                got[k],
+                want[k]
+            );
         }
     }
     if backlash {
@@ -197,7 +221,10 @@ fn jacobian_matches_finite_differences() {
                 // The nominal EMA is linear: central differences are exact up to the
                 // rounding of f, of relative size 1e-16 of its largest terms, over h.
                 let tol = 1e-9 * an.abs() + 1e-13 * (fp[i].abs() + fm[i].abs() + 1.0) / h;
-                assert!((fd - an).abs() <= tol, "J[{i}][{j}]: analytic {an} vs finite difference {fd}");
+                assert!(
+                    (fd - an).abs() <= tol,
+                    "J[{i}][{j}]: analytic {an} vs finite difference {fd}"
+                );
             }
         }
     }
@@ -225,6 +252,12 @@ fn outputs_are_the_flows_of_the_sensed_junctions() {
     assert_eq!(names, ["i_m", "omega_m", "v_r", "v_L"]);
     let want = [y[0] / p.lw, y[1] / p.jm, y[3] / p.mr, y[5] / p.ml];
     for k in 0..4 {
-        assert!((out[k] - want[k]).abs() <= 1e-15 * want[k].abs(), "{}: {} vs {}", names[k], out[k], want[k]);
+        assert!(
+            (out[k] - want[k]).abs() <= 1e-15 * want[k].abs(),
+            "{}: {} vs {}",
+            names[k],
+            out[k],
+            want[k]
+        );
     }
 }

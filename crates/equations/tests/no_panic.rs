@@ -7,10 +7,63 @@ use rand::{seq::SliceRandom, Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const TOKENS: &[&str] = &[
-    "->", "=", "*=", ":", ",", ".", "(", ")", "{", "}", "0", "1", "R", "C", "I", "Se", "Sf", "TF", "GY", "MSe", "De",
-    "Df", "on", "param", "let", "signal", "submodel", "use", "port", "fault", "at", "law", "sensor", "state", "init",
-    "e", "f", "q", "p", "t", "pi", "1e999", "0/0", "-", "^", "if(", "deadzone(", "\"", "[", "#", "\n", "em.elec",
-    "mpt.rod", "k_cr", "x", "step(0)", ";",
+    "->",
+    "=",
+    "*=",
+    ":",
+    ",",
+    ".",
+    "(",
+    ")",
+    "{",
+    "}",
+    "0",
+    "1",
+    "R",
+    "C",
+    "I",
+    "Se",
+    "Sf",
+    "TF",
+    "GY",
+    "MSe",
+    "De",
+    "Df",
+    "on",
+    "param",
+    "let",
+    "signal",
+    "submodel",
+    "use",
+    "port",
+    "fault",
+    "at",
+    "law",
+    "sensor",
+    "state",
+    "init",
+    "e",
+    "f",
+    "q",
+    "p",
+    "t",
+    "pi",
+    "1e999",
+    "0/0",
+    "-",
+    "^",
+    "if(",
+    "deadzone(",
+    "\"",
+    "[",
+    "#",
+    "\n",
+    "em.elec",
+    "mpt.rod",
+    "k_cr",
+    "x",
+    "step(0)",
+    ";",
 ];
 
 fn mutate(rng: &mut ChaCha8Rng, src: &str) -> String {
@@ -59,7 +112,9 @@ fn mutate(rng: &mut ChaCha8Rng, src: &str) -> String {
 }
 
 fn run_pipeline(src: &str) {
-    let Ok(model) = bgfdi_model::parse_model("mutant.bg", src) else { return };
+    let Ok(model) = bgfdi_model::parse_model("mutant.bg", src) else {
+        return;
+    };
     let c = bgfdi_structure::assign_causality(&model, &Default::default());
     let _ = bgfdi_structure::CausalGraph::new(&model, &c);
     let d = bgfdi_structure::assign_causality(
@@ -96,5 +151,8 @@ fn mutated_models_never_panic() {
         }
     }
     // Both accepted and rejected inputs were exercised.
-    assert!(accepted > 100 && accepted < 2900, "accepted {accepted} of 3000");
+    assert!(
+        accepted > 100 && accepted < 2900,
+        "accepted {accepted} of 3000"
+    );
 }

@@ -771,7 +771,7 @@ impl<'a> Cx<'a> {
             }),
             "table" if nums.is_empty() && strs.is_empty() && !pairs.is_empty() => {
                 for w in pairs.windows(2) {
-                    if !(w[1].0 .0 > w[0].0 .0) {
+                    if w[1].0 .0.partial_cmp(&w[0].0 .0) != Some(std::cmp::Ordering::Greater) {
                         self.problems.push(
                             Problem::error(
                                 "bgfdi::signal",
@@ -1463,7 +1463,11 @@ impl<'a> Cx<'a> {
         };
         let what = format!("the law of `{ename}`");
         // The shorthand `= X` gives a coefficient: it cannot use the port variables.
-        let locals = if law.output.is_none() && !kind.is_source() { &[][..] } else { locals };
+        let locals = if law.output.is_none() && !kind.is_source() {
+            &[][..]
+        } else {
+            locals
+        };
         let ctx = Ctx {
             locals,
             output: Some(output),

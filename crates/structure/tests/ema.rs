@@ -1,7 +1,9 @@
 //! Causality and causal paths of the EMA.
 
 use bgfdi_model::{Model, Sym};
-use bgfdi_structure::{assign_causality, CausalGraph, CausalityOptions, Preference, StorageCausality, Var};
+use bgfdi_structure::{
+    assign_causality, CausalGraph, CausalityOptions, Preference, StorageCausality, Var,
+};
 
 fn ema() -> Model {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg");
@@ -42,7 +44,10 @@ fn causal_paths_by_reachability() {
     let anc = g.ancestors(&[Var::Measured(i_m)]);
     assert!(anc.contains(&Var::State(winding)));
     assert!(anc.contains(&param_var(&m, "L_w")));
-    assert!(!anc.contains(&param_var(&m, "R_w")), "i = lambda / L_w does not involve R_w");
+    assert!(
+        !anc.contains(&param_var(&m, "R_w")),
+        "i = lambda / L_w does not involve R_w"
+    );
     // The rate of the load momentum depends on F_aer and on the coupling, not on the motor.
     let load = m.element("load.mass").unwrap();
     let anc = g.ancestors(&[Var::Rate(load)]);
@@ -69,8 +74,15 @@ fn diagnostic_causality_keeps_the_compliances_integral() {
         },
     );
     assert!(c.report.conflicts.is_empty(), "{:?}", c.report.conflicts);
-    let names = |v: &[usize]| v.iter().map(|&e| m.elements[e].name.clone()).collect::<Vec<_>>();
-    assert_eq!(names(&c.report.non_preferred), ["mpt.spring", "coupling.spring"]);
+    let names = |v: &[usize]| {
+        v.iter()
+            .map(|&e| m.elements[e].name.clone())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        names(&c.report.non_preferred),
+        ["mpt.spring", "coupling.spring"]
+    );
     for (&e, sc) in &c.storage {
         let expect = if m.elements[e].kind == bgfdi_model::Kind::C {
             StorageCausality::Integral
