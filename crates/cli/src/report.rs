@@ -126,18 +126,27 @@ pub fn causality_json(m: &Model, c: &Causality) -> serde_json::Value {
     })
 }
 
+/// `1 bond`, `2 bonds`.
+pub fn plural(n: usize, what: &str) -> String {
+    if n == 1 {
+        format!("1 {what}")
+    } else {
+        format!("{n} {what}s")
+    }
+}
+
 /// Text causality report.
 pub fn causality_text(m: &Model, c: &Causality) -> String {
     let mut s = String::new();
     let n_j = m.elements.iter().filter(|e| e.kind.is_junction()).count();
     s.push_str(&format!(
-        "model {}: {} elements, {} junctions, {} bonds, {} sensors, {} fault modes\n",
+        "model {}: {}, {}, {}, {}, {}\n",
         m.name,
-        m.elements.len() - n_j,
-        n_j,
-        m.bonds.len(),
-        m.sensors.len(),
-        m.faults.len()
+        plural(m.elements.len() - n_j, "element"),
+        plural(n_j, "junction"),
+        plural(m.bonds.len(), "bond"),
+        plural(m.sensors.len(), "sensor"),
+        plural(m.faults.len(), "fault mode")
     ));
     let pref = match c.options.preference {
         Preference::Integral => "integral",

@@ -98,18 +98,42 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
         }
         out.push(p);
     }
-    if c.options.preference == bgfdi_structure::Preference::Integral {
+    if c.options.preference == bgfdi_structure::Preference::Integral
+        && !c.report.non_preferred.is_empty()
+    {
+        let graph = CausalGraph::new(model, c);
         for &e in &c.report.non_preferred {
             let el = &model.elements[e];
-            let other = if el.kind == Kind::C { "C" } else { "I" };
+            // The storage elements whose states fix this one's input, by causal paths.
+            let input = graph
+                .relations
+                .iter()
+                .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
+                .map(|r| r.inputs[0]);
+            let mut on: Vec<String> = input
+                .map(|v| graph.ancestors(&[v]))
+                .unwrap_or_default()
+                .into_iter()
+                .filter_map(|v| match v {
+                    Var::State(s) if s != e => Some(format!("`{}`", model.elements[s].name)),
+                    _ => None,
+                })
+                .collect();
+            on.sort();
+            let (what, by) = if on.is_empty() {
+                ("its sources".to_string(), "the sources".to_string())
+            } else {
+                (on.join(", "), on.join(", "))
+            };
             out.push(el_problem(
                 model,
                 e,
                 "bgfdi::derivative-causality",
-                format!("{} `{}` is forced into derivative causality (dependent storage)", el.kind.keyword(), el.name),
-                "its state depends on other states",
+                format!("{} `{}` is forced into derivative causality (dependent storage): its state is fixed by {what}", el.kind.keyword(), el.name),
+                "not an independent state",
                 &format!(
-                    "its energy variable is fixed by its neighbours, so it is not an independent state; add compliance or resistance between it and the storage it depends on, or merge it with that {other} element"
+                    "add a compliance or resistance between `{}` and {by}, or merge it with the storage it depends on into one element",
+                    el.name
                 ),
             ));
         }

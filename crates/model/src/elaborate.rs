@@ -30,8 +30,10 @@ struct Scope {
     instances: HashMap<String, (BTreeMap<String, ElementId>, Range<usize>)>,
     /// Ports of this scope (when it is a submodel body).
     ports: BTreeMap<String, ElementId>,
-    /// Local sensor names.
-    sensors: HashSet<String>,
+    /// Local sensor names and where they were declared.
+    sensors: HashMap<String, Range<usize>>,
+    /// Names whose declaration failed (already reported): references to them are silent.
+    failed: HashSet<String>,
 }
 
 struct Cx<'a> {
@@ -56,6 +58,11 @@ struct Cx<'a> {
     pending: Vec<Pending<'a>>,
     pending_modulus: Vec<(ElementId, &'a ast::Expr, HashMap<String, Id>)>,
     pending_init: Vec<(ElementId, &'a ast::Expr)>,
+    /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
+    tainted: HashSet<ElementId>,
+    /// A bond named an unknown node: an unconnected element is then most likely the one
+    /// that bond meant, so "not connected" is not reported on top.
+    dropped_bond: bool,
 }
 
 /// Locals allowed in a law, by element kind, as (name, variable).
@@ -116,6 +123,8 @@ pub fn elaborate(
         pending: Vec::new(),
         pending_modulus: Vec::new(),
         pending_init: Vec::new(),
+        tainted: HashSet::new(),
+        dropped_bond: false,
     };
     let _ = cx.src;
     let mut model_name: Option<(String, Option<String>, Range<usize>)> = None;
@@ -306,7 +315,13 @@ pub fn elaborate(
         );
     }
 
-    cx.warn_unused(&fault_list);
+    if !cx
+        .problems
+        .iter()
+        .any(|p| p.severity == crate::Severity::Error)
+    {
+        cx.warn_unused(&fault_list);
+    }
 
     let (name, description) = match model_name {
         Some((n, d, _)) => (n, d),
@@ -473,10 +488,23 @@ impl<'a> Cx<'a> {
         walk_names(e, &mut |n: &Name| {
             if n.text != "pi" {
                 ok = false;
+                let help = if n.text == "t" {
+                    "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source"
+                } else {
+                    "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`"
+                };
                 self.problems.push(
-                    Problem::error("bgfdi::not-constant", n.span.clone(), format!("{} must be a number, but it uses `{}`", capitalize(ctx.what), n.text))
-                        .label("not a constant")
-                        .help("write a number here (arithmetic and `pi` are allowed); derived quantities go in `let NAME = EXPR`"),
+                    Problem::error(
+                        "bgfdi::not-constant",
+                        n.span.clone(),
+                        format!(
+                            "{} must be a number, but it uses `{}`",
+                            capitalize(ctx.what),
+                            n.text
+                        ),
+                    )
+                    .label("not a constant")
+                    .help(help),
                 );
             }
         });
@@ -491,6 +519,10 @@ impl<'a> Cx<'a> {
         let vars = self.pool.vars(id);
         for v in &vars {
             match self.syms[*v as usize] {
+                // A parameter already reported as bad gives no value here, so that nothing
+                // downstream reports it a second time.
+                Sym::Param(i) if !self.params[i].value.is_finite() => return None,
+                Sym::Let(i) if !self.let_values[i].is_finite() => return None,
                 Sym::Param(_) | Sym::Let(_) | Sym::Pi => {}
                 _ => return None,
             }
@@ -894,7 +926,14 @@ impl<'a> Cx<'a> {
                         let kws = [
                             "param", "let", "signal", "submodel", "fault", "port", "use", "model",
                         ];
-                        let help = if let Some(k) = suggest(&kind.text, kws.into_iter()) {
+                        let kw_sug = suggest(&kind.text, kws.into_iter());
+                        let dist = |o: &Option<String>| {
+                            o.as_deref()
+                                .map(|x| distance(&kind.text, x))
+                                .unwrap_or(usize::MAX)
+                        };
+                        scope.failed.insert(name.text.clone());
+                        let help = if let (Some(k), true) = (&kw_sug, dist(&kw_sug) < dist(&sug)) {
                             format!("did you mean the keyword `{k}`?")
                         } else if let Some(s) = sug {
                             format!(
@@ -922,9 +961,9 @@ impl<'a> Cx<'a> {
                                     "bgfdi::bad-attribute",
                                     st.span.clone(),
                                     format!(
-                                        "`{}` is a {} and has no state",
+                                        "`{}` is {} and has no state",
                                         name.text,
-                                        k.keyword()
+                                        with_article(k)
                                     ),
                                 )
                                 .label("`state` is only for C and I elements"),
@@ -936,9 +975,9 @@ impl<'a> Cx<'a> {
                                     "bgfdi::bad-attribute",
                                     i.span(),
                                     format!(
-                                        "`{}` is a {} and has no initial value",
+                                        "`{}` is {} and has no initial value",
                                         name.text,
-                                        k.keyword()
+                                        with_article(k)
                                     ),
                                 )
                                 .label("`init` is only for C and I elements"),
@@ -973,18 +1012,22 @@ impl<'a> Cx<'a> {
                     match (k.is_two_port(), law) {
                         (_, None) => {
                             let example = match k {
-                                Kind::Se | Kind::MSe => "Se U : e = U_0 * on   (or `Se U = U_0`)",
-                                Kind::Sf | Kind::MSf => "Sf Q : f = Q_0 * on   (or `Sf Q = Q_0`)",
+                                Kind::Se | Kind::MSe => {
+                                    "`Se U = U_0 * on` (or `Se U : e = U_0 * on`)"
+                                }
+                                Kind::Sf | Kind::MSf => {
+                                    "`Sf Q = Q_0 * on` (or `Sf Q : f = Q_0 * on`)"
+                                }
                                 Kind::R => {
-                                    "R r1 = R_1   (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`"
+                                    "`R r1 = R_1` (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`"
                                 }
                                 Kind::C => {
-                                    "C c1 = C_1   (linear, e = q / C_1) or `C c1 : e = k * q`"
+                                    "`C c1 = C_1` (linear, e = q / C_1) or `C c1 : e = k * q`"
                                 }
                                 Kind::I => {
-                                    "I m1 = M_1   (linear, f = p / M_1) or `I m1 : f = p / M_1`"
+                                    "`I m1 = M_1` (linear, f = p / M_1) or `I m1 : f = p / M_1`"
                                 }
-                                _ => "TF screw = n   (the modulus)",
+                                _ => "`TF screw = n` (the modulus)",
                             };
                             self.problems.push(
                                 Problem::error(
@@ -1002,7 +1045,7 @@ impl<'a> Cx<'a> {
                                     ),
                                 )
                                 .label("no law given")
-                                .help(format!("for example `{example}`")),
+                                .help(format!("for example {example}")),
                             );
                         }
                         (true, Some(l)) => {
@@ -1074,6 +1117,8 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
+                    // Until it is instantiated, references to it are follow-ons.
+                    scope.failed.insert(name.text.clone());
                     let Some(def) = self.submodels.get(&submodel.text).copied() else {
                         let sug =
                             suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
@@ -1205,6 +1250,7 @@ impl<'a> Cx<'a> {
                         false,
                     );
                     stack.pop();
+                    scope.failed.remove(&name.text);
                     scope
                         .instances
                         .insert(name.text.clone(), (inner.ports, name.span.clone()));
@@ -1259,16 +1305,24 @@ impl<'a> Cx<'a> {
                 }
                 Stmt::Sensor { kind, name, target } => {
                     let qualified = format!("{prefix}{}", name.text);
-                    if !scope.sensors.insert(name.text.clone())
-                        || self.sensor_index.contains_key(&qualified)
-                    {
+                    if let Some(first) = scope.sensors.get(&name.text) {
                         self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{}` is declared twice", name.text))
+                                .label("second declaration")
+                                .also(first.clone(), "first declared here")
+                                .help("every sensor needs its own name: it names the measured signal and its residual"),
+                        );
+                        continue;
+                    }
+                    if self.sensor_index.contains_key(&qualified) {
+                        self.problems.push(
+                            Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{qualified}` is declared twice"))
                                 .label("second declaration")
                                 .help("every sensor needs its own name: it names the measured signal and its residual"),
                         );
                         continue;
                     }
+                    scope.sensors.insert(name.text.clone(), name.span.clone());
                     let sk = if kind.text == "De" {
                         SensorKind::De
                     } else {
@@ -1308,7 +1362,15 @@ impl<'a> Cx<'a> {
                     let a = self.resolve_node(&scope, from, prefix, false);
                     for t in to {
                         let b = self.resolve_node(&scope, t, prefix, false);
-                        let (Some(a), Some(b)) = (a, b) else { continue };
+                        let (Some(a), Some(b)) = (a, b) else {
+                            // The bond is dropped: its other end is not also reported as
+                            // unconnected.
+                            for e in [a, b].into_iter().flatten() {
+                                self.tainted.insert(e);
+                            }
+                            self.dropped_bond = true;
+                            continue;
+                        };
                         if a == b {
                             self.problems.push(
                                 Problem::error(
@@ -1347,6 +1409,10 @@ impl<'a> Cx<'a> {
     ) -> Option<ElementId> {
         if let Some(&id) = scope.nodes.get(&path.text) {
             return Some(id);
+        }
+        let head = path.text.split('.').next().unwrap_or("");
+        if scope.failed.contains(head) {
+            return None;
         }
         if let Some((inst, port)) = path.text.split_once('.') {
             if let Some((ports, _)) = scope.instances.get(inst) {
@@ -1564,6 +1630,9 @@ impl<'a> Cx<'a> {
 
     fn check_graph(&mut self) {
         for (id, el) in self.elements.iter().enumerate() {
+            if self.tainted.contains(&id) || (self.dropped_bond && el.bonds.is_empty()) {
+                continue;
+            }
             let n = el.bonds.len();
             let name = &el.name;
             if el.kind.is_one_port() {
@@ -1960,6 +2029,15 @@ fn capitalize(s: &str) -> String {
 
 fn short(name: &str) -> &str {
     name.rsplit('.').next().unwrap_or(name)
+}
+
+/// `an R element`, `a C element`.
+fn with_article(k: Kind) -> String {
+    let an = matches!(
+        k,
+        Kind::R | Kind::I | Kind::Se | Kind::Sf | Kind::MSe | Kind::MSf | Kind::MTF | Kind::MGY
+    );
+    format!("{} {} element", if an { "an" } else { "a" }, k.keyword())
 }
 
 fn describe_kind(k: Kind) -> String {

@@ -42,6 +42,11 @@ pub use model::*;
 /// path as the user typed it).
 pub fn parse_model(name: &str, src: &str) -> Result<Model, Diagnostics> {
     let (file, mut problems) = parser::parse(src);
+    // A file with syntax errors is not elaborated: its names and bonds are incomplete, and
+    // every semantic message would be a follow-on of the syntax error.
+    if problems.iter().any(|p| p.severity == Severity::Error) {
+        return Err(Diagnostics::new(name, src, problems));
+    }
     let model = elaborate::elaborate(name, src, &file, &mut problems);
     let diags = Diagnostics::new(name, src, problems);
     if diags.has_errors() {

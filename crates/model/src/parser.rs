@@ -530,7 +530,7 @@ impl<'s> Parser<'s> {
             }
             self.expect(Tok::RParen, "`,` or `)`")?;
         }
-        self.expect(Tok::LBrace, "`{` opening the submodel body")?;
+        let open = self.expect(Tok::LBrace, "`{` opening the submodel body")?;
         self.depth += 1;
         if self.depth > MAX_DEPTH {
             let t = self.cur();
@@ -543,6 +543,9 @@ impl<'s> Parser<'s> {
         }
         let body = self.block(true);
         self.depth -= 1;
+        if self.peek() == Tok::Eof {
+            return self.unclosed(open, "submodel");
+        }
         let close = self.expect(Tok::RBrace, "`}` closing the submodel")?;
         self.end_of_stmt()?;
         Ok(Stmt::Submodel {
@@ -564,7 +567,7 @@ impl<'s> Parser<'s> {
         self.bump();
         let time = self.expr()?;
         let description = self.string();
-        self.expect(Tok::LBrace, "`{` opening the list of changes")?;
+        let open = self.expect(Tok::LBrace, "`{` opening the list of changes")?;
         let mut changes = Vec::new();
         loop {
             while self.eat(Tok::Newline) {}
@@ -576,6 +579,9 @@ impl<'s> Parser<'s> {
                 Err(()) => self.recover(),
             }
         }
+        if self.peek() == Tok::Eof {
+            return self.unclosed(open, "fault");
+        }
         self.expect(Tok::RBrace, "`}` closing the fault")?;
         self.end_of_stmt()?;
         Ok(Stmt::Fault {
@@ -584,6 +590,19 @@ impl<'s> Parser<'s> {
             description,
             changes,
         })
+    }
+
+    fn unclosed<T>(&mut self, open: Token, what: &str) -> PResult<T> {
+        self.problems.push(
+            Problem::error(
+                "bgfdi::syntax",
+                open.span(),
+                format!("this {what} block is never closed"),
+            )
+            .label("`{` opened here")
+            .help(format!("close the {what} with `}}` on a line of its own")),
+        );
+        Err(())
     }
 
     fn fault_change(&mut self) -> PResult<FaultStmt> {

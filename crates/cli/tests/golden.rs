@@ -1,0 +1,226 @@
+//! Golden-file tests of `bgfdi check` and `bgfdi equations` on the EMA model and the
+//! textbook models of `tests/models/`: text and JSON outputs are compared with
+//! `tests/golden/<stem>.<command>.<txt|json>` (run with `BLESS=1` to rewrite them after a
+//! deliberate change, then read the diff).
+
+mod common;
+
+use common::{bgfdi, golden, texts};
+use serde_json::Value;
+
+/// Run `bgfdi <command> <model> [--format json]`: (exit code, stdout, stderr).
+fn run(command: &str, model: &str, json: bool) -> (Option<i32>, String, String) {
+    let mut args = vec![command, model];
+    if json {
+        args.extend(["--format", "json"]);
+    }
+    let o = bgfdi(&args);
+    let (out, err) = texts(&o);
+    (o.status.code(), out, err)
+}
+
+/// A model that gives explicit equations: `check` and `equations`, text and JSON, all exit
+/// 0 without any message on stderr and match their golden files.
+fn golden_ok(stem: &str, model: &str) {
+    for (command, json, ext) in [
+        ("check", false, "check.txt"),
+        ("check", true, "check.json"),
+        ("equations", false, "equations.txt"),
+        ("equations", true, "equations.json"),
+    ] {
+        let (code, out, err) = run(command, model, json);
+        assert_eq!(
+            code,
+            Some(0),
+            "bgfdi {command} {model} (json: {json}) failed:\n{err}"
+        );
+        assert!(
+            err.is_empty(),
+            "bgfdi {command} {model} (json: {json}) wrote to stderr:\n{err}"
+        );
+        if json {
+            serde_json::from_str::<Value>(&out).unwrap_or_else(|e| {
+                panic!("bgfdi {command} {model} --format json is not JSON: {e}\n{out}")
+            });
+        }
+        golden(&format!("{stem}.{ext}"), &out);
+    }
+}
+
+/// A model without explicit equations: `check` (text and JSON) and `equations` (text and
+/// JSON) exit 1; `check` still prints its report (golden), the diagnostics on stderr are
+/// golden and name every element in `names`; `equations` prints nothing on stdout.
+fn golden_refused(stem: &str, model: &str, names: &[&str]) {
+    let (code, out, check_err) = run("check", model, false);
+    assert_eq!(
+        code,
+        Some(1),
+        "bgfdi check {model} should exit 1:\n{check_err}"
+    );
+    golden(&format!("{stem}.check.txt"), &out);
+    golden(&format!("{stem}.check.stderr.txt"), &check_err);
+
+    let (code, out, err) = run("check", model, true);
+    assert_eq!(
+        code,
+        Some(1),
+        "bgfdi check {model} --format json should exit 1:\n{err}"
+    );
+    let v: Value = serde_json::from_str(&out).expect("check --format json prints JSON");
+    assert_eq!(v["ok"], Value::Bool(false));
+    golden(&format!("{stem}.check.json"), &out);
+    assert_eq!(err, check_err, "check: the JSON format changes stdout only");
+
+    let (code, out, eq_err) = run("equations", model, false);
+    assert_eq!(
+        code,
+        Some(1),
+        "bgfdi equations {model} should exit 1:\n{eq_err}"
+    );
+    assert!(out.is_empty(), "equations printed something:\n{out}");
+    golden(&format!("{stem}.equations.stderr.txt"), &eq_err);
+
+    let (code, out, err) = run("equations", model, true);
+    assert_eq!(
+        code,
+        Some(1),
+        "bgfdi equations {model} --format json should exit 1:\n{err}"
+    );
+    assert!(
+        out.is_empty(),
+        "equations --format json printed something:\n{out}"
+    );
+    assert_eq!(
+        err, eq_err,
+        "equations: the JSON format changes stdout only"
+    );
+
+    for (what, err) in [("check", &check_err), ("equations", &eq_err)] {
+        assert!(
+            err.contains(model),
+            "{what} stderr does not locate the problem in {model}:\n{err}"
+        );
+        for name in names {
+            assert!(
+                err.contains(&format!("`{name}`")),
+                "{what} stderr does not name `{name}`:\n{err}"
+            );
+        }
+    }
+}
+
+#[test]
+fn ema() {
+    golden_ok("ema", "models/ema.bg");
+}
+
+#[test]
+fn rc() {
+    golden_ok("rc", "tests/models/rc.bg");
+}
+
+#[test]
+fn rlc() {
+    golden_ok("rlc", "tests/models/rlc.bg");
+}
+
+#[test]
+fn mass_spring_damper() {
+    golden_ok("mass_spring_damper", "tests/models/mass_spring_damper.bg");
+}
+
+#[test]
+fn dc_motor() {
+    golden_ok("dc_motor", "tests/models/dc_motor.bg");
+}
+
+#[test]
+fn two_tank() {
+    golden_ok("two_tank", "tests/models/two_tank.bg");
+}
+
+#[test]
+fn derivative_causality() {
+    let model = "tests/models/derivative_causality.bg";
+    golden_refused("derivative_causality", model, &["flywheel"]);
+    let (_, out, _) = run("check", model, true);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["non_preferred"], serde_json::json!(["flywheel"]));
+    assert_eq!(v["algebraic_loops"], serde_json::json!([]));
+    assert_eq!(v["conflicts"], serde_json::json!([]));
+    let storage: Vec<(&str, &str)> = v["storage"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["element"].as_str().unwrap(),
+                s["causality"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(storage, [("rotor", "integral"), ("flywheel", "derivative")]);
+}
+
+#[test]
+fn algebraic_loop() {
+    let model = "tests/models/algebraic_loop.bg";
+    golden_refused("algebraic_loop", model, &["r1", "r2", "r3"]);
+    let (_, out, _) = run("check", model, true);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["non_preferred"], serde_json::json!([]));
+    assert_eq!(v["conflicts"], serde_json::json!([]));
+    let loops = v["algebraic_loops"].as_array().unwrap();
+    assert_eq!(loops.len(), 1, "{out}");
+    let elements: Vec<&str> = loops[0]["elements"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    for name in ["r1", "r2", "r3", "feed", "node", "branch"] {
+        assert!(
+            elements.contains(&name),
+            "loop misses `{name}`: {elements:?}"
+        );
+    }
+    assert!(
+        !elements.contains(&"capacitor"),
+        "the loop has no storage: {elements:?}"
+    );
+}
+
+#[test]
+fn ema_json_contents() {
+    let (code, out, err) = run("check", "models/ema.bg", true);
+    assert_eq!(code, Some(0), "{err}");
+    let v: Value = serde_json::from_str(&out).expect("check --format json prints JSON");
+    assert_eq!(v["ok"], Value::Bool(true));
+    assert_eq!(v["bonds"].as_array().expect("bonds").len(), 22);
+    let storage = v["storage"].as_array().expect("storage");
+    assert_eq!(storage.len(), 6);
+    for s in storage {
+        assert_eq!(s["causality"], "integral", "{s}");
+    }
+
+    let (code, out, err) = run("equations", "models/ema.bg", true);
+    assert_eq!(code, Some(0), "{err}");
+    let v: Value = serde_json::from_str(&out).expect("equations --format json prints JSON");
+    let states: Vec<&str> = v["equations"]
+        .as_array()
+        .expect("equations")
+        .iter()
+        .map(|e| e["state"].as_str().expect("state name"))
+        .collect();
+    assert_eq!(
+        states,
+        [
+            "em.lambda_w",
+            "em.h_m",
+            "mpt.x_cr",
+            "mpt.p_r",
+            "coupling.x_cL",
+            "load.p_L"
+        ]
+    );
+}
