@@ -541,27 +541,17 @@ impl CausalGraph {
                             }
                             // Keep only elements whose relations are in the loop.
                             let inside: BTreeSet<usize> = comp.iter().copied().collect();
-                            let involved: BTreeSet<ElementId> = self
-                                .relations
-                                .iter()
-                                .filter(|r| {
-                                    r.algebraic
-                                        && self
-                                            .index
-                                            .get(&r.output)
-                                            .map(|o| inside.contains(o))
-                                            .unwrap_or(false)
-                                })
-                                .filter(|r| {
-                                    r.inputs.iter().any(|i| {
-                                        self.index
-                                            .get(i)
-                                            .map(|x| inside.contains(x))
-                                            .unwrap_or(false)
-                                    })
-                                })
-                                .filter_map(|r| r.element)
-                                .collect();
+                            // Only the edges inside the component: O(edges of the loop).
+                            let mut involved: BTreeSet<ElementId> = BTreeSet::new();
+                            for &w in &comp {
+                                for &(from, r) in &self.pred[w] {
+                                    if alg(r) && inside.contains(&from) {
+                                        if let Some(e) = self.relations[r].element {
+                                            involved.insert(e);
+                                        }
+                                    }
+                                }
+                            }
                             let elements: Vec<ElementId> = if involved.is_empty() {
                                 elements.into_iter().collect()
                             } else {
