@@ -1,1 +1,317 @@
-//! Simulation (in progress).
+//! Simulation of bond graphs: the compiled equations of `bgfdi-equations`, integrated with a
+//! stiff, error-controlled solver, with fault injection and measured (noisy, faulty) sensors.
+//!
+//! The principal function is [`simulate`], configured by [`SimOptions`], returning a
+//! [`SimResult`] sampled at a fixed rate by dense output.
+//!
+//! * **Solver**: diffsol's ESDIRK34 by default (TR-BDF2 and BDF selectable), with the
+//!   compiled sparse Jacobian supplying the Jacobian-vector products the implicit methods
+//!   need. See `docs/numerics.md` for the choice.
+//! * **Events**: integration restarts at every known discontinuity in time (signal steps,
+//!   ramp starts, table points, the fault time), and at every zero crossing of a switching
+//!   function of a nonsmooth law (arguments of comparisons, `abs`, `sign`, `min`, `max`,
+//!   `sat`, `deadzone`), located by the solver's root finding.
+//! * **Faults**: at `t_f`, parameter changes take effect, replaced laws switch the
+//!   equations (same states), sensor faults (bias, gain, drift, stuck, noise) apply to the
+//!   measured signals.
+//! * **Noise**: white Gaussian, standard deviation `noise × |y_ss|` per sensor, where `y_ss` is
+//!   the sensor's value at the nominal equilibrium (inputs held at their final values), from
+//!   a ChaCha8 stream seeded with `seed` (stable across runs and platforms).
+//!
+//! ```
+//! use bgfdi_sim::{simulate, SimOptions};
+//! let src = "param R = 1\nparam C = 1\nsignal on = step(0)\nSe U = on\nR r = R\nC c = C state q\n1 j\nU -> j\nj -> r, c\nDf i on j\n";
+//! let model = bgfdi_model::parse_model("rc.bg", src).unwrap();
+//! let run = simulate(&model, &SimOptions { t_end: 1.0, rate: 100.0, ..Default::default() }).unwrap();
+//! let q = run.column("q").unwrap();
+//! // q(t) = C U (1 - exp(-t / (R C)))
+//! assert!((q[100] - (1.0 - (-1.0f64).exp())).abs() < 1e-5);
+//! ```
+
+mod integrate;
+mod measure;
+
+pub use integrate::Method;
+
+use bgfdi_equations::{derive_equations, Compiled, EquationError, Equations};
+use bgfdi_model::{Fault, Model, SignalKind};
+
+/// Options of a simulation.
+#[derive(Clone, Debug)]
+pub struct SimOptions {
+    /// End time in seconds (the run starts at 0).
+    pub t_end: f64,
+    /// Output sample rate in Hz (samples at `k / rate`, `k = 0 ..= t_end * rate`).
+    pub rate: f64,
+    /// Fault mode to inject (by name), or none.
+    pub fault: Option<String>,
+    /// Sensor noise: standard deviation as a fraction of each sensor's nominal
+    /// steady-state magnitude (0 for none).
+    pub noise: f64,
+    /// Seed of the noise stream.
+    pub seed: u64,
+    pub method: Method,
+    pub rtol: f64,
+    pub atol: f64,
+    /// Largest number of internal steps per segment between events.
+    pub max_steps: usize,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        SimOptions {
+            t_end: 2.0,
+            rate: 10_000.0,
+            fault: None,
+            noise: 0.0,
+            seed: 0,
+            method: Method::Esdirk34,
+            rtol: 1e-6,
+            atol: 1e-9,
+            max_steps: 10_000_000,
+        }
+    }
+}
+
+/// Counters of a run.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct SimStats {
+    pub steps: usize,
+    pub segments: usize,
+    /// Zero crossings of switching functions located (nonsmooth laws).
+    pub switches: usize,
+    pub error_test_failures: usize,
+}
+
+/// A sampled simulation: sensors (as measured) then states, at fixed times.
+#[derive(Clone, Debug)]
+pub struct SimResult {
+    pub t: Vec<f64>,
+    pub sensor_names: Vec<String>,
+    /// Measured sensor signals, `sensors[k][i]` at `t[i]`.
+    pub sensors: Vec<Vec<f64>>,
+    /// True (noise-free, fault-free) sensor signals.
+    pub sensors_true: Vec<Vec<f64>>,
+    pub state_names: Vec<String>,
+    pub states: Vec<Vec<f64>>,
+    /// Noise standard deviation used per sensor (absolute).
+    pub noise_sigma: Vec<f64>,
+    /// Fault time, if a fault was injected.
+    pub fault_time: Option<f64>,
+    pub stats: SimStats,
+}
+
+impl SimResult {
+    /// A column by name: a sensor (measured) or a state.
+    pub fn column(&self, name: &str) -> Option<&[f64]> {
+        if let Some(k) = self.sensor_names.iter().position(|n| n == name) {
+            return Some(&self.sensors[k]);
+        }
+        self.state_names
+            .iter()
+            .position(|n| n == name)
+            .map(|k| self.states[k].as_slice())
+    }
+
+    /// CSV text: header `t,<sensors>,<states>`, one row per sample, numbers in shortest
+    /// round-trip form.
+    pub fn to_csv(&self) -> String {
+        let mut s =
+            String::with_capacity(self.t.len() * 16 * (1 + self.sensors.len() + self.states.len()));
+        s.push('t');
+        for n in self.sensor_names.iter().chain(&self.state_names) {
+            s.push(',');
+            s.push_str(n);
+        }
+        s.push('\n');
+        let mut buf = ryu_like::Buffer::new();
+        for i in 0..self.t.len() {
+            s.push_str(buf.format(self.t[i]));
+            for col in self.sensors.iter().chain(&self.states) {
+                s.push(',');
+                s.push_str(buf.format(col[i]));
+            }
+            s.push('\n');
+        }
+        s
+    }
+}
+
+mod ryu_like {
+    /// Shortest round-trip formatting through `std`'s `Display` (which is exact).
+    pub struct Buffer(String);
+    impl Buffer {
+        pub fn new() -> Buffer {
+            Buffer(String::new())
+        }
+        pub fn format(&mut self, v: f64) -> &str {
+            use std::fmt::Write;
+            self.0.clear();
+            let _ = write!(self.0, "{v}");
+            &self.0
+        }
+    }
+}
+
+/// Why a simulation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("{0}")]
+    Equations(#[from] EquationError),
+    #[error("unknown fault mode `{name}`; the model's fault modes are: {known}")]
+    UnknownFault { name: String, known: String },
+    #[error("bad options: {0}")]
+    Options(String),
+    #[error("signal `{0}` reads a CSV file: load its data first (not supported by this version)")]
+    CsvSignal(String),
+    #[error("the solver failed at t = {time:.9} s: {message}\n  state: {state}\n  hint: {hint}")]
+    Solver {
+        time: f64,
+        message: String,
+        state: String,
+        hint: String,
+    },
+    #[error("the state became {what} at t = {time:.9} s\n  state: {state}\n  hint: {hint}")]
+    NonFinite {
+        time: f64,
+        what: &'static str,
+        state: String,
+        hint: String,
+    },
+}
+
+/// One prepared system: compiled equations and the parameter values in force.
+pub(crate) struct Phase {
+    pub sys: Compiled,
+    pub theta: Vec<f64>,
+}
+
+/// Compiled nominal and faulty systems for a model and options.
+pub(crate) struct Prepared {
+    pub eqs: Equations,
+    pub nominal: Phase,
+    pub faulty: Option<(f64, Phase, Fault)>,
+    pub signals: Vec<SignalKind>,
+    pub events: Vec<f64>,
+}
+
+fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
+    if !(opts.t_end.is_finite() && opts.t_end > 0.0) {
+        return Err(SimError::Options(format!(
+            "--t-end must be a positive time, got {}",
+            opts.t_end
+        )));
+    }
+    if !(opts.rate.is_finite() && opts.rate > 0.0) {
+        return Err(SimError::Options(format!(
+            "--rate must be positive, got {}",
+            opts.rate
+        )));
+    }
+    if opts.t_end * opts.rate > 1e9 {
+        return Err(SimError::Options(format!(
+            "{} samples requested ({} s at {} Hz): more than a billion",
+            opts.t_end * opts.rate,
+            opts.t_end,
+            opts.rate
+        )));
+    }
+    if !(opts.rtol > 0.0 && opts.rtol < 1.0 && opts.atol > 0.0 && opts.atol.is_finite()) {
+        return Err(SimError::Options(format!(
+            "tolerances must be positive (rtol < 1), got rtol {} atol {}",
+            opts.rtol, opts.atol
+        )));
+    }
+    if !(opts.noise >= 0.0 && opts.noise.is_finite()) {
+        return Err(SimError::Options(format!(
+            "--noise must be a fraction >= 0, got {}",
+            opts.noise
+        )));
+    }
+    for s in &model.signals {
+        if matches!(s.kind, SignalKind::Csv { .. }) {
+            return Err(SimError::CsvSignal(s.name.clone()));
+        }
+    }
+    let eqs = derive_equations(model)?;
+    let nominal = Phase {
+        sys: eqs.compile(),
+        theta: model.nominal_values(),
+    };
+    let faulty = match &opts.fault {
+        None => None,
+        Some(name) => {
+            let Some(f) = model.fault(name) else {
+                let known: Vec<&str> = model.faults.iter().map(|f| f.name.as_str()).collect();
+                return Err(SimError::UnknownFault {
+                    name: name.clone(),
+                    known: if known.is_empty() {
+                        "none".into()
+                    } else {
+                        known.join(", ")
+                    },
+                });
+            };
+            let fm = model.with_fault_laws(f);
+            let feqs = derive_equations(&fm)?;
+            let mut theta = model.nominal_values();
+            model.apply_fault_params(f, &mut theta);
+            Some((
+                f.time,
+                Phase {
+                    sys: feqs.compile(),
+                    theta,
+                },
+                f.clone(),
+            ))
+        }
+    };
+    let mut events: Vec<f64> = model
+        .signals
+        .iter()
+        .flat_map(|s| s.kind.event_times())
+        .collect();
+    if let Some((tf, _, _)) = &faulty {
+        events.push(*tf);
+    }
+    events.retain(|t| *t > 0.0 && *t < opts.t_end);
+    events.sort_by(|a, b| a.total_cmp(b));
+    events.dedup();
+    Ok(Prepared {
+        eqs,
+        nominal,
+        faulty,
+        signals: model.signals.iter().map(|s| s.kind.clone()).collect(),
+        events,
+    })
+}
+
+/// Simulate `model` from its initial state (every state at its `init` value) to
+/// `opts.t_end`. See the crate documentation.
+pub fn simulate(model: &Model, opts: &SimOptions) -> Result<SimResult, SimError> {
+    let prep = prepare(model, opts)?;
+    let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
+    let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
+    let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
+    let run = integrate::run(&prep, &x0, &times, opts)?;
+    let mut sensors_true = run.outputs;
+    let sigma = if opts.noise > 0.0 {
+        measure::noise_sigmas(&prep, opts.noise, opts.t_end)
+    } else {
+        vec![0.0; sensors_true.len()]
+    };
+    let fault = prep.faulty.as_ref().map(|(_, _, f)| f);
+    let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed);
+    sensors_true.shrink_to_fit();
+    Ok(SimResult {
+        t: times,
+        sensor_names: prep.eqs.outputs.iter().map(|o| o.name.clone()).collect(),
+        sensors,
+        sensors_true,
+        state_names: prep.eqs.states.iter().map(|s| s.name.clone()).collect(),
+        states: run.states,
+        noise_sigma: sigma,
+        fault_time: prep.faulty.as_ref().map(|f| f.0),
+        stats: run.stats,
+    })
+}

@@ -1,0 +1,450 @@
+//! Integration over segments between events, with root-located switching of nonsmooth laws
+//! and dense output at the sample times.
+
+use crate::{Phase, Prepared, SimError, SimOptions, SimStats};
+use bgfdi_expr::{Func, Id, Node, Pool, Tape};
+use bgfdi_model::SignalKind;
+use diffsol::{
+    NalgebraLU, NalgebraMat, NalgebraVec, OdeBuilder, OdeEquations, OdeSolverMethod,
+    OdeSolverStopReason, Vector,
+};
+use std::cell::RefCell;
+
+type M = NalgebraMat<f64>;
+type LS = NalgebraLU<f64>;
+type V = NalgebraVec<f64>;
+
+/// Integration method.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Method {
+    /// ESDIRK34: L-stable, stiffly accurate, 4 stages, order 3 with an embedded order-2
+    /// error estimate. The default (see docs/numerics.md).
+    #[default]
+    Esdirk34,
+    /// TR-BDF2: trapezoidal stage then BDF2, order 2, L-stable.
+    TrBdf2,
+    /// Variable-order BDF (orders 1-5). Not the default: its numerical damping keeps false
+    /// oscillations on lightly damped modes (see docs/numerics.md).
+    Bdf,
+}
+
+impl Method {
+    /// Parse a method name as written on the command line.
+    pub fn from_name(s: &str) -> Option<Method> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "esdirk34" => Method::Esdirk34,
+            "trbdf2" | "tr-bdf2" | "tr_bdf2" => Method::TrBdf2,
+            "bdf" => Method::Bdf,
+            _ => return None,
+        })
+    }
+
+    /// The method's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Esdirk34 => "esdirk34",
+            Method::TrBdf2 => "trbdf2",
+            Method::Bdf => "bdf",
+        }
+    }
+}
+
+/// Result of the integration: samples of outputs and states.
+pub(crate) struct RunOut {
+    pub outputs: Vec<Vec<f64>>,
+    pub states: Vec<Vec<f64>>,
+    pub stats: SimStats,
+}
+
+/// Switching functions of a system's nonsmooth laws: where one crosses zero, a law changes
+/// branch and the integration restarts.
+pub(crate) struct Switching {
+    tape: Tape,
+    n: usize,
+}
+
+/// The switching functions of the compiled right-hand side: `a - b` of every comparison
+/// and `min`/`max`, the argument of `abs`/`sign`, `x - lo`, `x - hi` of `sat`, `x - h`,
+/// `x + h` of `deadzone`, and an `if` condition that is not itself a comparison.
+pub(crate) fn switching(sys: &bgfdi_equations::Compiled) -> Option<Switching> {
+    let mut pool: Pool = sys.pool.clone();
+    let order = pool.reachable(&sys.rate_roots);
+    let mut roots: Vec<Id> = Vec::new();
+    for id in order {
+        match pool.node(id) {
+            Node::Cmp(_, a, b) => roots.push(pool.sub(a, b)),
+            Node::Call1(Func::Abs | Func::Sign, a) => roots.push(a),
+            Node::Call2(Func::Min | Func::Max, a, b) => roots.push(pool.sub(a, b)),
+            Node::Call2(Func::Deadzone, a, h) => {
+                roots.push(pool.sub(a, h));
+                roots.push(pool.add(a, h));
+            }
+            Node::Call3(Func::Sat, x, lo, hi) => {
+                roots.push(pool.sub(x, lo));
+                roots.push(pool.sub(x, hi));
+            }
+            Node::Call3(Func::If, c, _, _) => {
+                if !matches!(pool.node(c), Node::Cmp(..)) {
+                    roots.push(c);
+                }
+            }
+            _ => {}
+        }
+    }
+    // Constant switching functions never cross.
+    roots.retain(|&r| pool.as_num(r).is_none());
+    roots.sort_unstable();
+    roots.dedup();
+    if roots.is_empty() {
+        return None;
+    }
+    Some(Switching {
+        n: roots.len(),
+        tape: Tape::compile(&pool, &roots),
+    })
+}
+
+fn eval_signals(signals: &[SignalKind], t: f64, u: &mut [f64]) {
+    for (v, s) in u.iter_mut().zip(signals) {
+        *v = s.value(t);
+    }
+}
+
+fn state_text(names: &[String], x: &[f64]) -> String {
+    names
+        .iter()
+        .zip(x)
+        .map(|(n, v)| format!("{n} = {v:.6e}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Sampling of outputs and states into the result arrays.
+struct Sink<'p> {
+    times: &'p [f64],
+    next: usize,
+    outputs: Vec<Vec<f64>>,
+    states: Vec<Vec<f64>>,
+}
+
+impl Sink<'_> {
+    fn emit(
+        &mut self,
+        phase: &Phase,
+        signals: &[SignalKind],
+        t_sig: f64,
+        x: &[f64],
+        y: &mut [f64],
+        u: &mut [f64],
+        ws: &mut bgfdi_equations::Workspace,
+    ) {
+        let t = self.times[self.next];
+        eval_signals(signals, t_sig, u);
+        phase.sys.outputs(t, x, &phase.theta, u, y, ws);
+        for (col, v) in self.outputs.iter_mut().zip(y.iter()) {
+            col.push(*v);
+        }
+        for (col, v) in self.states.iter_mut().zip(x) {
+            col.push(*v);
+        }
+        self.next += 1;
+    }
+}
+
+/// Integrate over every segment between events.
+pub(crate) fn run(
+    prep: &Prepared,
+    x0: &[f64],
+    times: &[f64],
+    opts: &SimOptions,
+) -> Result<RunOut, SimError> {
+    let n = x0.len();
+    let n_out = prep.nominal.sys.n_outputs;
+    let names: Vec<String> = prep.eqs.states.iter().map(|s| s.name.clone()).collect();
+    let mut sink = Sink {
+        times,
+        next: 0,
+        outputs: vec![Vec::with_capacity(times.len()); n_out],
+        states: vec![Vec::with_capacity(times.len()); n],
+    };
+    let mut stats = SimStats::default();
+    let mut bounds = vec![0.0];
+    bounds.extend(prep.events.iter().copied());
+    bounds.push(opts.t_end);
+    let switch_nominal = switching(&prep.nominal.sys);
+    let switch_faulty = prep.faulty.as_ref().and_then(|(_, p, _)| switching(&p.sys));
+    let mut x = x0.to_vec();
+    let mut y = vec![0.0; n_out];
+    let mut u = vec![0.0; prep.signals.len()];
+    for w in bounds.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if b <= a {
+            continue;
+        }
+        let (phase, sw) = match &prep.faulty {
+            Some((tf, p, _)) if a >= *tf => (p, switch_faulty.as_ref()),
+            _ => (&prep.nominal, switch_nominal.as_ref()),
+        };
+        stats.segments += 1;
+        let mut ws = phase.sys.workspace();
+        // The sample at the segment start (only the very first one is not yet emitted).
+        while sink.next < times.len()
+            && times[sink.next] <= a + 1e-12 * (1.0 + a.abs())
+            && times[sink.next] < b
+        {
+            sink.emit(phase, &prep.signals, a, &x, &mut y, &mut u, &mut ws);
+        }
+        let mut t = a;
+        while t < b {
+            let (t_new, x_new) = segment(
+                phase,
+                sw,
+                &prep.signals,
+                t,
+                b,
+                &x,
+                opts,
+                &mut sink,
+                &names,
+                &mut stats,
+            )?;
+            t = t_new;
+            x = x_new;
+            if t < b {
+                stats.switches += 1;
+            }
+        }
+    }
+    // The last sample (t_end) if rounding left it out.
+    if sink.next < times.len() {
+        let phase = match &prep.faulty {
+            Some((tf, p, _)) if opts.t_end >= *tf => p,
+            _ => &prep.nominal,
+        };
+        let mut ws = phase.sys.workspace();
+        while sink.next < times.len() {
+            sink.emit(
+                phase,
+                &prep.signals,
+                opts.t_end,
+                &x,
+                &mut y,
+                &mut u,
+                &mut ws,
+            );
+        }
+    }
+    Ok(RunOut {
+        outputs: sink.outputs,
+        states: sink.states,
+        stats,
+    })
+}
+
+/// Integrate from `a` towards `b`; returns early (time past a located switching point, and
+/// the state there) when a switching function crosses zero.
+#[allow(clippy::too_many_arguments)]
+fn segment(
+    phase: &Phase,
+    sw: Option<&Switching>,
+    signals: &[SignalKind],
+    a: f64,
+    b: f64,
+    x0: &[f64],
+    opts: &SimOptions,
+    sink: &mut Sink,
+    names: &[String],
+    stats: &mut SimStats,
+) -> Result<(f64, Vec<f64>), SimError> {
+    let n = x0.len();
+    let sys = &phase.sys;
+    let theta = &phase.theta;
+    // Signals are evaluated left-continuously at the segment end: a step at `b` belongs to
+    // the next segment.
+    let b_left = b.next_down();
+    let clamp = move |t: f64| t.clamp(a, b_left);
+    let ws = RefCell::new(sys.workspace());
+    let u = RefCell::new(vec![0.0; signals.len()]);
+    let jvals = RefCell::new(vec![0.0; sys.jac_pattern.len()]);
+    let pattern = sys.jac_pattern.clone();
+    let rhs = |x: &[f64], _p: &[f64], t: f64, dx: &mut [f64]| {
+        let mut u = u.borrow_mut();
+        eval_signals(signals, clamp(t), &mut u);
+        sys.rhs(t, x, theta, &u, dx, &mut ws.borrow_mut());
+    };
+    let jac = |x: &[f64], _p: &[f64], t: f64, v: &[f64], jv: &mut [f64]| {
+        let mut u = u.borrow_mut();
+        eval_signals(signals, clamp(t), &mut u);
+        let mut vals = jvals.borrow_mut();
+        sys.jacobian(t, x, theta, &u, &mut vals, &mut ws.borrow_mut());
+        jv.iter_mut().for_each(|e| *e = 0.0);
+        for (k, &(i, j)) in pattern.iter().enumerate() {
+            jv[i] += vals[k] * v[j];
+        }
+    };
+    let n_roots = sw.map(|s| s.n).unwrap_or(1);
+    let root_in = RefCell::new(vec![0.0; 1 + n + theta.len() + signals.len()]);
+    let root_regs = RefCell::new(sw.map(|s| s.tape.registers()).unwrap_or_default());
+    let root = |x: &[f64], _p: &[f64], t: f64, g: &mut [f64]| match sw {
+        None => g.iter_mut().for_each(|v| *v = 1.0),
+        Some(s) => {
+            let mut inp = root_in.borrow_mut();
+            inp[0] = t;
+            inp[1..1 + n].copy_from_slice(x);
+            inp[1 + n..1 + n + theta.len()].copy_from_slice(theta);
+            let mut uu = u.borrow_mut();
+            eval_signals(signals, clamp(t), &mut uu);
+            inp[1 + n + theta.len()..].copy_from_slice(&uu);
+            s.tape.eval(&inp, &mut root_regs.borrow_mut(), g);
+        }
+    };
+    let x_init = x0.to_vec();
+    let problem = OdeBuilder::<M>::new()
+        .t0(a)
+        .rtol(opts.rtol)
+        .atol(vec![opts.atol; n])
+        .rhs_implicit(rhs, jac)
+        .init(move |_p, _t, y| y.copy_from_slice(&x_init), n)
+        .root(root, n_roots)
+        .build()
+        .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
+    let outcome = match opts.method {
+        Method::Esdirk34 => {
+            let mut s = problem
+                .esdirk34::<LS>()
+                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
+            s.config_mut().maximum_number_timesteps = opts.max_steps;
+            drive(&mut s, phase, signals, a, b, sink, names, stats)
+        }
+        Method::TrBdf2 => {
+            let mut s = problem
+                .tr_bdf2::<LS>()
+                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
+            s.config_mut().maximum_number_timesteps = opts.max_steps;
+            drive(&mut s, phase, signals, a, b, sink, names, stats)
+        }
+        Method::Bdf => {
+            let mut s = problem
+                .bdf::<LS>()
+                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
+            s.config_mut().maximum_number_timesteps = opts.max_steps;
+            drive(&mut s, phase, signals, a, b, sink, names, stats)
+        }
+    };
+    outcome
+}
+
+fn solver_error(t: f64, x: &[f64], names: &[String], msg: &str) -> SimError {
+    let hint = if msg.to_ascii_lowercase().contains("step") {
+        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try --method esdirk34, looser --rtol/--atol, or check the parameters of the fault"
+    } else {
+        "check the model's parameters and the tolerances (--rtol, --atol)"
+    };
+    SimError::Solver {
+        time: t,
+        message: msg.to_string(),
+        state: state_text(names, x),
+        hint: hint.to_string(),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn drive<'a, Eqn, S>(
+    s: &mut S,
+    phase: &Phase,
+    signals: &[SignalKind],
+    a: f64,
+    b: f64,
+    sink: &mut Sink,
+    names: &[String],
+    stats: &mut SimStats,
+) -> Result<(f64, Vec<f64>), SimError>
+where
+    Eqn: OdeEquations<T = f64, V = V, M = M> + 'a,
+    S: OdeSolverMethod<'a, Eqn>,
+{
+    let n = names.len();
+    let b_left = b.next_down();
+    let mut ws = phase.sys.workspace();
+    let mut y = vec![0.0; phase.sys.n_outputs];
+    let mut u = vec![0.0; signals.len()];
+    let mut xs = vec![0.0; n];
+    let mut v = s.state().y.clone();
+    let cur = |s: &S| -> Vec<f64> { (0..n).map(|i| s.state().y.get_index(i)).collect() };
+    if let Err(e) = s.set_stop_time(b) {
+        return Err(solver_error(a, &cur(s), names, &e.to_string()));
+    }
+    let start_steps = s.get_statistics().number_of_steps;
+    let start_fail = s.get_statistics().number_of_error_test_failures;
+    let result = loop {
+        let reason = match s.step() {
+            Ok(r) => r,
+            Err(e) => {
+                let t = s.state().t;
+                break Err(solver_error(t, &cur(s), names, &e.to_string()));
+            }
+        };
+        let t_now = s.state().t;
+        let x_now = cur(s);
+        if let Some(bad) = x_now.iter().position(|v| !v.is_finite()) {
+            break Err(SimError::NonFinite {
+                time: t_now,
+                what: if x_now[bad].is_nan() { "NaN" } else { "infinite" },
+                state: state_text(names, &x_now),
+                hint: format!(
+                    "state `{}` blew up: check the parameters (a zero mass or compliance, a huge gain) and the fault's values",
+                    names[bad]
+                ),
+            });
+        }
+        let until = match reason {
+            OdeSolverStopReason::RootFound(tr, _) => tr,
+            _ => t_now,
+        };
+        // Dense output for the samples up to `until` (inclusive at the segment end).
+        while sink.next < sink.times.len() {
+            let ts = sink.times[sink.next];
+            let in_range = if matches!(reason, OdeSolverStopReason::TstopReached) {
+                ts <= b + 1e-12 * (1.0 + b.abs())
+            } else {
+                ts <= until
+            };
+            if !in_range || ts > b + 1e-12 * (1.0 + b.abs()) {
+                break;
+            }
+            if ts >= t_now {
+                xs.copy_from_slice(&x_now);
+            } else if s.interpolate_inplace(ts, &mut v).is_err() {
+                break;
+            } else {
+                for (i, xv) in xs.iter_mut().enumerate() {
+                    *xv = v.get_index(i);
+                }
+            }
+            sink.emit(phase, signals, ts.min(b_left), &xs, &mut y, &mut u, &mut ws);
+        }
+        match reason {
+            OdeSolverStopReason::TstopReached => break Ok((b, x_now)),
+            OdeSolverStopReason::RootFound(tr, _) => {
+                // Restart just past the switching point, from the interpolated state, so
+                // that the next step starts on the law's new branch.
+                let eps = 1e-12 * (1.0 + tr.abs());
+                let t_restart = (tr + eps).min(t_now).min(b);
+                let x_r = if t_restart >= t_now {
+                    x_now
+                } else {
+                    match s.interpolate_inplace(t_restart, &mut v) {
+                        Ok(()) => (0..n).map(|i| v.get_index(i)).collect(),
+                        Err(_) => x_now,
+                    }
+                };
+                break Ok((if t_restart >= b { b } else { t_restart }, x_r));
+            }
+            OdeSolverStopReason::InternalTimestep => {}
+        }
+    };
+    let st = s.get_statistics();
+    stats.steps += st.number_of_steps - start_steps;
+    stats.error_test_failures += st.number_of_error_test_failures - start_fail;
+    result
+}
