@@ -83,10 +83,8 @@ pub(crate) fn switching(sys: &bgfdi_equations::Compiled) -> Option<Switching> {
                 roots.push(pool.sub(x, lo));
                 roots.push(pool.sub(x, hi));
             }
-            Node::Call3(Func::If, c, _, _) => {
-                if !matches!(pool.node(c), Node::Cmp(..)) {
-                    roots.push(c);
-                }
+            Node::Call3(Func::If, c, _, _) if !matches!(pool.node(c), Node::Cmp(..)) => {
+                roots.push(c)
             }
             _ => {}
         }
@@ -128,6 +126,7 @@ struct Sink<'p> {
 }
 
 impl Sink<'_> {
+    #[allow(clippy::too_many_arguments)]
     fn emit(
         &mut self,
         phase: &Phase,

@@ -78,11 +78,9 @@ pub(crate) fn measured(
                 continue;
             };
             let col = &mut out[*sensor];
+            // Stuck without a value: held at the first sample at or after the fault time.
             let held = match fault {
-                SensorFault::Stuck(None) => col
-                    .get(start.saturating_sub(1).max(0))
-                    .copied()
-                    .or(col.get(start).copied()),
+                SensorFault::Stuck(None) => col.get(start).copied(),
                 _ => None,
             };
             for i in start..col.len() {
