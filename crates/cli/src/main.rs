@@ -3,6 +3,7 @@
 
 mod files;
 mod report;
+mod simulate;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
@@ -17,6 +18,8 @@ use std::process::ExitCode;
 ///   bgfdi equations models/ema.bg      print the state and output equations
 ///
 ///   bgfdi draw models/ema.bg --out ema.svg
+///
+///   bgfdi simulate models/ema.bg --fault backlash --noise 0.01 --out run.csv --plot run.svg
 #[derive(Parser, Debug)]
 #[command(name = "bgfdi", version, about, long_about, propagate_version = true)]
 struct Cli {
@@ -68,6 +71,50 @@ enum Command {
         #[arg(long)]
         derivative: bool,
     },
+    /// Simulate the model (optionally with a fault and sensor noise) and write the sampled
+    /// signals as CSV: column `t`, one column per sensor (as measured), then the states.
+    ///
+    /// The solver is diffsol's ESDIRK34 (L-stable, error-controlled, see docs/numerics.md);
+    /// integration restarts at input steps and at the fault time, and nonsmooth laws switch
+    /// at located zero crossings. Output samples come from the solver's dense output.
+    Simulate {
+        /// The model file (.bg).
+        model: PathBuf,
+        /// End time in seconds.
+        #[arg(long, default_value_t = 2.0)]
+        t_end: f64,
+        /// Output sample rate in Hz.
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        /// Fault mode to inject (one of the model's `fault` blocks), at its time.
+        #[arg(long)]
+        fault: Option<String>,
+        /// Sensor noise: standard deviation as a fraction of each sensor's nominal
+        /// steady-state value (0.01 = 1 %).
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
+        /// Seed of the noise generator (same seed, same noise, bit for bit).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Integration method: esdirk34, trbdf2 or bdf.
+        #[arg(long, default_value = "esdirk34")]
+        method: String,
+        /// Relative tolerance.
+        #[arg(long, default_value_t = 1e-6)]
+        rtol: f64,
+        /// Absolute tolerance.
+        #[arg(long, default_value_t = 1e-9)]
+        atol: f64,
+        /// Output CSV file.
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Also plot the sensor signals (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Overwrite existing output files.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 /// Output formats of `check` and `equations`.
@@ -109,6 +156,33 @@ fn run(cli: Cli) -> ExitCode {
             force,
             derivative,
         } => report::draw(&model, &out, force, derivative),
+        Command::Simulate {
+            model,
+            t_end,
+            rate,
+            fault,
+            noise,
+            seed,
+            method,
+            rtol,
+            atol,
+            out,
+            plot,
+            force,
+        } => simulate::run(simulate::SimulateArgs {
+            model,
+            t_end,
+            rate,
+            fault,
+            noise,
+            seed,
+            method,
+            rtol,
+            atol,
+            out,
+            plot,
+            force,
+        }),
     };
     match result {
         Ok(code) => code,

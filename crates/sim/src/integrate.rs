@@ -156,6 +156,7 @@ pub(crate) fn run(
     x0: &[f64],
     times: &[f64],
     opts: &SimOptions,
+    progress: &mut dyn FnMut(f64),
 ) -> Result<RunOut, SimError> {
     let n = x0.len();
     let n_out = prep.nominal.sys.n_outputs;
@@ -206,6 +207,7 @@ pub(crate) fn run(
                 &mut sink,
                 &names,
                 &mut stats,
+                progress,
             )?;
             t = t_new;
             x = x_new;
@@ -254,6 +256,7 @@ fn segment(
     sink: &mut Sink,
     names: &[String],
     stats: &mut SimStats,
+    progress: &mut dyn FnMut(f64),
 ) -> Result<(f64, Vec<f64>), SimError> {
     let n = x0.len();
     let sys = &phase.sys;
@@ -313,21 +316,21 @@ fn segment(
                 .esdirk34::<LS>()
                 .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
             s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats)
+            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
         }
         Method::TrBdf2 => {
             let mut s = problem
                 .tr_bdf2::<LS>()
                 .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
             s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats)
+            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
         }
         Method::Bdf => {
             let mut s = problem
                 .bdf::<LS>()
                 .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
             s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats)
+            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
         }
     };
     outcome
@@ -357,6 +360,7 @@ fn drive<'a, Eqn, S>(
     sink: &mut Sink,
     names: &[String],
     stats: &mut SimStats,
+    progress: &mut dyn FnMut(f64),
 ) -> Result<(f64, Vec<f64>), SimError>
 where
     Eqn: OdeEquations<T = f64, V = V, M = M> + 'a,
@@ -384,6 +388,7 @@ where
             }
         };
         let t_now = s.state().t;
+        progress(t_now);
         let x_now = cur(s);
         if let Some(bad) = x_now.iter().position(|v| !v.is_finite()) {
             break Err(SimError::NonFinite {

@@ -289,11 +289,20 @@ fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
 /// Simulate `model` from its initial state (every state at its `init` value) to
 /// `opts.t_end`. See the crate documentation.
 pub fn simulate(model: &Model, opts: &SimOptions) -> Result<SimResult, SimError> {
+    simulate_with_progress(model, opts, &mut |_| {})
+}
+
+/// [`simulate`], calling `progress(t)` after every internal step (for progress bars).
+pub fn simulate_with_progress(
+    model: &Model,
+    opts: &SimOptions,
+    progress: &mut dyn FnMut(f64),
+) -> Result<SimResult, SimError> {
     let prep = prepare(model, opts)?;
     let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
-    let run = integrate::run(&prep, &x0, &times, opts)?;
+    let run = integrate::run(&prep, &x0, &times, opts, progress)?;
     let mut sensors_true = run.outputs;
     let sigma = if opts.noise > 0.0 {
         measure::noise_sigmas(&prep, opts.noise, opts.t_end)
