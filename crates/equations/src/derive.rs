@@ -168,9 +168,8 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         return Err(EquationError { problems });
     }
     let graph = CausalGraph::new(model, c);
-    let defs = graph.definitions();
     let n_syms = model.syms.len();
-    let mut pool = model.pool.clone();
+    let pool = model.pool.clone();
 
     let mut states = Vec::new();
     let mut state_of: HashMap<ElementId, usize> = HashMap::new();
@@ -185,72 +184,22 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         }
     }
 
-    let mut memo: HashMap<Var, Id> = HashMap::new();
-    let mut errors: Vec<Problem> = Vec::new();
-    let mut reported: HashSet<ElementId> = HashSet::new();
-
+    let mut ex = Expander::new(model, &graph, pool);
     let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
     roots.extend((0..model.sensors.len()).map(Var::Measured));
-
+    let leaf = |v: Var, pool: &mut Pool| match v {
+        Var::State(el) => Some(pool.var((n_syms + state_of.get(&el).copied().unwrap_or(0)) as u32)),
+        Var::Sym(k) => Some(pool.var(k)),
+        _ => None,
+    };
     for root in roots {
-        let mut stack: Vec<(Var, bool)> = vec![(root, false)];
-        let mut in_progress: HashSet<Var> = HashSet::new();
-        while let Some((v, expanded)) = stack.pop() {
-            if memo.contains_key(&v) {
-                continue;
-            }
-            match v {
-                Var::State(el) => {
-                    let i = state_of.get(&el).copied().unwrap_or(0);
-                    let id = pool.var((n_syms + i) as u32);
-                    memo.insert(v, id);
-                    continue;
-                }
-                Var::Sym(k) => {
-                    let id = pool.var(k);
-                    memo.insert(v, id);
-                    continue;
-                }
-                _ => {}
-            }
-            let Some(&ri) = defs.get(&v) else {
-                // Undefined variable: only possible in an inconsistent graph, already
-                // reported by the causality report.
-                let z = pool.num(f64::NAN);
-                memo.insert(v, z);
-                continue;
-            };
-            let rel = &graph.relations[ri];
-            if !expanded {
-                if !in_progress.insert(v) {
-                    // A cycle the loop search did not report (cannot happen for a
-                    // consistent causality); bail out with a NaN rather than loop.
-                    let z = pool.num(f64::NAN);
-                    memo.insert(v, z);
-                    continue;
-                }
-                stack.push((v, true));
-                for i in &rel.inputs {
-                    if !memo.contains_key(i) {
-                        stack.push((*i, false));
-                    }
-                }
-                continue;
-            }
-            let id = match build(model, &mut pool, rel, &memo) {
-                Ok(id) => id,
-                Err(p) => {
-                    if let Some(e) = rel.element {
-                        if reported.insert(e) {
-                            errors.push(*p);
-                        }
-                    }
-                    pool.num(f64::NAN)
-                }
-            };
-            memo.insert(v, id);
-        }
+        ex.expand(root, &leaf, &mut |pool, rel, memo| {
+            relation_expr(model, pool, rel, memo)
+        });
     }
+    let Expander {
+        pool, memo, errors, ..
+    } = ex;
     if !errors.is_empty() {
         return Err(EquationError { problems: errors });
     }
@@ -299,7 +248,103 @@ fn own_sign(model: &Model, el: ElementId, bond: usize) -> f64 {
     }
 }
 
-fn build(
+/// Expands causal relations into expressions: a memoized, iterative (explicit stack)
+/// substitution of every relation's inputs, from the roots asked for down to the leaves.
+pub struct Expander<'g> {
+    pub model: &'g Model,
+    pub graph: &'g CausalGraph,
+    defs: HashMap<Var, usize>,
+    pub pool: Pool,
+    /// Expression of every variable expanded so far.
+    pub memo: HashMap<Var, Id>,
+    /// Problems met (one per element).
+    pub errors: Vec<Problem>,
+    reported: HashSet<ElementId>,
+}
+
+/// How [`Expander::expand`] builds a relation's output from its inputs' expressions.
+pub type RuleFn<'r> = dyn FnMut(&mut Pool, &bgfdi_structure::Relation, &HashMap<Var, Id>) -> Result<Id, Box<Problem>>
+    + 'r;
+
+impl<'g> Expander<'g> {
+    /// An expander writing into `pool` (normally a clone of the model's pool, whose
+    /// variables are the model's symbols).
+    pub fn new(model: &'g Model, graph: &'g CausalGraph, pool: Pool) -> Expander<'g> {
+        Expander {
+            model,
+            graph,
+            defs: graph.definitions(),
+            pool,
+            memo: HashMap::new(),
+            errors: Vec::new(),
+            reported: HashSet::new(),
+        }
+    }
+
+    /// Expand `root`. `leaf(v)` gives the expression of a variable with no relation (states,
+    /// symbols, imposed measurements); `rule` builds a relation's output from its inputs'
+    /// expressions ([`relation_expr`] for the standard rules).
+    pub fn expand(
+        &mut self,
+        root: Var,
+        leaf: &dyn Fn(Var, &mut Pool) -> Option<Id>,
+        rule: &mut RuleFn,
+    ) -> Id {
+        let mut stack: Vec<(Var, bool)> = vec![(root, false)];
+        let mut in_progress: HashSet<Var> = HashSet::new();
+        while let Some((v, expanded)) = stack.pop() {
+            if self.memo.contains_key(&v) {
+                continue;
+            }
+            if let Some(id) = leaf(v, &mut self.pool) {
+                self.memo.insert(v, id);
+                continue;
+            }
+            let Some(&ri) = self.defs.get(&v) else {
+                // Undefined variable: only possible in an inconsistent graph, already
+                // reported by the causality report.
+                let z = self.pool.num(f64::NAN);
+                self.memo.insert(v, z);
+                continue;
+            };
+            let rel = &self.graph.relations[ri];
+            if !expanded {
+                if !in_progress.insert(v) {
+                    // A cycle the loop search did not report (cannot happen for a
+                    // consistent causality); bail out with a NaN rather than loop.
+                    let z = self.pool.num(f64::NAN);
+                    self.memo.insert(v, z);
+                    continue;
+                }
+                stack.push((v, true));
+                for i in &rel.inputs {
+                    if !self.memo.contains_key(i) {
+                        stack.push((*i, false));
+                    }
+                }
+                continue;
+            }
+            let id = match rule(&mut self.pool, rel, &self.memo) {
+                Ok(id) => id,
+                Err(p) => {
+                    if let Some(e) = rel.element {
+                        if self.reported.insert(e) {
+                            self.errors.push(*p);
+                        }
+                    }
+                    self.pool.num(f64::NAN)
+                }
+            };
+            self.memo.insert(v, id);
+        }
+        self.memo[&root]
+    }
+}
+
+/// The expression of a relation's output from its inputs' expressions in `memo`, for every
+/// rule but [`Rule::DerivativeLaw`] (which needs derivatives of signals: the diagnosis layer
+/// handles it) and [`Rule::Let`] (lets stay symbolic).
+pub fn relation_expr(
     model: &Model,
     pool: &mut Pool,
     rel: &bgfdi_structure::Relation,
