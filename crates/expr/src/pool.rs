@@ -261,6 +261,12 @@ impl Pool {
         if a == b {
             return self.num(1.0);
         }
+        // x / (1 / c) = x c
+        if let Node::Div(one, c) = self.node(b) {
+            if self.is(one, 1.0) {
+                return self.mul(a, c);
+            }
+        }
         match (self.node(a), self.node(b)) {
             (Node::Neg(x), Node::Neg(y)) => return self.div(x, y),
             (Node::Neg(x), _) => {

@@ -1,0 +1,455 @@
+//! The Diagnostic Bond Graph: derived from the behavioural model by inverting every sensor
+//! into a source of its measured variable and putting storage elements in preferred
+//! derivative causality; one virtual residual sink per sensor evaluates the junction law
+//! the inverted sensor over-determines — an analytical redundancy relation (ARR),
+//! obtained here numerically-ready as an expression, never typed by hand.
+
+use bgfdi_equations::{relation_expr, Expander};
+use bgfdi_expr::{Id, Pool, Tape};
+use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
+use bgfdi_structure::{
+    assign_causality, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
+    StorageCausality, Var,
+};
+use std::collections::HashMap;
+
+/// A storage element that stays in integral causality in the DBG (e.g. a compliance
+/// between two measured velocities): its state is integrated from measured signals.
+#[derive(Clone, Debug)]
+pub struct IntegralState {
+    pub element: ElementId,
+    pub name: String,
+    /// `d state / dt`, an expression of the DBG pool.
+    pub rate: Id,
+}
+
+/// The analytical redundancy relation a residual sink evaluates.
+#[derive(Clone, Debug)]
+pub struct Residual {
+    pub sensor: SensorId,
+    /// `r_<sensor>`.
+    pub name: String,
+    /// The sensor's junction.
+    pub junction: ElementId,
+    /// `De*` (flow residual of a 0-junction is read by a virtual Df*) or `Df*`: the virtual
+    /// detector kind, as the paper names them.
+    pub sink: &'static str,
+    pub expr: Id,
+    /// The relation uses an integrated state: it is evaluated in moving-window form.
+    pub uses_integral: bool,
+}
+
+/// The Diagnostic Bond Graph of a model, with its residual relations.
+///
+/// Variables of [`DiagnosticBondGraph::pool`]: `v < n_syms` are the model's symbols
+/// (parameters, lets, signals, time, pi); then, for `k` over sensors, the measured value
+/// `y_k`, its derivative `dy_k`; then the integrated states `q_i`; then, for `j` over
+/// signals, the signal derivatives `du_j`.
+#[derive(Clone, Debug)]
+pub struct DiagnosticBondGraph {
+    pub causality: Causality,
+    pub graph: CausalGraph,
+    pub pool: Pool,
+    pub n_syms: usize,
+    pub n_sensors: usize,
+    pub integral: Vec<IntegralState>,
+    pub residuals: Vec<Residual>,
+    names: Vec<String>,
+}
+
+/// Why the DBG cannot give numerical residuals.
+#[derive(Clone, Debug)]
+pub struct DbgError {
+    pub problems: Vec<Problem>,
+}
+
+impl std::fmt::Display for DbgError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m: Vec<&str> = self.problems.iter().map(|p| p.message.as_str()).collect();
+        write!(f, "cannot derive the residuals: {}", m.join("; "))
+    }
+}
+
+impl std::error::Error for DbgError {}
+
+/// Index helpers for the DBG pool's variables.
+#[derive(Clone, Copy, Debug)]
+pub struct Layout {
+    pub n_syms: usize,
+    pub n_sensors: usize,
+    pub n_integral: usize,
+}
+
+impl Layout {
+    pub fn y(&self, k: usize) -> u32 {
+        (self.n_syms + k) as u32
+    }
+    pub fn dy(&self, k: usize) -> u32 {
+        (self.n_syms + self.n_sensors + k) as u32
+    }
+    pub fn q(&self, i: usize) -> u32 {
+        (self.n_syms + 2 * self.n_sensors + i) as u32
+    }
+    pub fn du(&self, j: usize) -> u32 {
+        (self.n_syms + 2 * self.n_sensors + self.n_integral + j) as u32
+    }
+}
+
+impl DiagnosticBondGraph {
+    /// Derive the DBG of `model`.
+    pub fn derive(model: &Model) -> Result<DiagnosticBondGraph, DbgError> {
+        let causality = assign_causality(
+            model,
+            &CausalityOptions {
+                preference: Preference::Derivative,
+                invert_sensors: true,
+            },
+        );
+        let mut problems = Vec::new();
+        if model.sensors.is_empty() {
+            problems.push(
+                Problem::error(
+                    "bgfdi::no-sensors",
+                    0..0,
+                    "the model has no sensors, so there is no residual",
+                )
+                .label("no De or Df")
+                .help("add sensors: `Df v on some_1_junction`, `De p on some_0_junction`"),
+            );
+        }
+        for k in &causality.report.conflicts {
+            problems.push(
+                Problem::error(
+                    "bgfdi::dbg-conflict",
+                    model.elements[k.element].span.clone(),
+                    format!("causal conflict in the Diagnostic Bond Graph at `{}`: {}", model.elements[k.element].name, k.message),
+                )
+                .label("conflict with the inverted sensors")
+                .help("a sensor placed where a source already imposes the variable gives a trivial or inconsistent relation: move or remove it"),
+            );
+        }
+        for l in &causality.report.algebraic_loops {
+            let e = l.elements.first().copied().unwrap_or(0);
+            problems.push(
+                Problem::error("bgfdi::dbg-loop", model.elements[e].span.clone(), "algebraic loop in the Diagnostic Bond Graph")
+                    .label("in the loop")
+                    .help("residuals through an algebraic loop need an implicit solve, which bgfdi does not do yet"),
+            );
+        }
+        if !problems.is_empty() {
+            return Err(DbgError { problems });
+        }
+        let graph = CausalGraph::new(model, &causality);
+        let ns = model.sensors.len();
+        let integral_elements: Vec<ElementId> = causality
+            .storage
+            .iter()
+            .filter(|(_, c)| **c == StorageCausality::Integral)
+            .map(|(e, _)| *e)
+            .collect();
+        let layout = Layout {
+            n_syms: model.syms.len(),
+            n_sensors: ns,
+            n_integral: integral_elements.len(),
+        };
+        let q_index: HashMap<ElementId, usize> = integral_elements
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (*e, i))
+            .collect();
+        let sensor_of_junction = |v: Var| v;
+        let _ = sensor_of_junction;
+        let leaf = |v: Var, pool: &mut Pool| match v {
+            Var::Measured(k) => Some(pool.var(layout.y(k))),
+            Var::State(el) => q_index.get(&el).map(|&i| pool.var(layout.q(i))),
+            Var::Sym(s) => Some(pool.var(s)),
+            _ => None,
+        };
+        let mut ex = Expander::new(model, &graph, model.pool.clone());
+        let mut rule = |pool: &mut Pool,
+                        rel: &Relation,
+                        memo: &HashMap<Var, Id>|
+         -> Result<Id, Box<Problem>> {
+            if rel.rule == Rule::DerivativeLaw {
+                derivative_law(model, pool, rel, memo, &layout, &integral_elements)
+            } else {
+                relation_expr(model, pool, rel, memo)
+            }
+        };
+        // Rates of the integrated states first: the chain rule of derivative laws uses them.
+        let mut integral = Vec::new();
+        for &e in &integral_elements {
+            let rate = ex.expand(Var::Rate(e), &leaf, &mut rule);
+            let el = &model.elements[e];
+            integral.push(IntegralState {
+                element: e,
+                name: el.state.clone().unwrap_or_else(|| el.name.clone()),
+                rate,
+            });
+        }
+        let mut residuals = Vec::new();
+        for (k, s) in model.sensors.iter().enumerate() {
+            let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
+            residuals.push((k, s, expr));
+        }
+        if !ex.errors.is_empty() {
+            return Err(DbgError {
+                problems: ex.errors,
+            });
+        }
+        let pool = ex.pool;
+        let q_vars: Vec<u32> = (0..integral.len()).map(|i| layout.q(i)).collect();
+        let residuals = residuals
+            .into_iter()
+            .map(|(k, s, expr)| {
+                let vars = pool.vars(expr);
+                Residual {
+                    sensor: k,
+                    name: format!("r_{}", s.name),
+                    junction: s.junction,
+                    sink: if model.elements[s.junction].kind == Kind::One {
+                        "De*"
+                    } else {
+                        "Df*"
+                    },
+                    expr,
+                    uses_integral: vars.iter().any(|v| q_vars.contains(v)),
+                }
+            })
+            .collect();
+        let mut names: Vec<String> = model
+            .syms
+            .iter()
+            .map(|s| model.sym_name(*s, None))
+            .collect();
+        names.extend(model.sensors.iter().map(|s| s.name.clone()));
+        names.extend(model.sensors.iter().map(|s| format!("d({})/dt", s.name)));
+        names.extend(integral.iter().map(|q| q.name.clone()));
+        names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
+        Ok(DiagnosticBondGraph {
+            causality,
+            graph,
+            pool,
+            n_syms: layout.n_syms,
+            n_sensors: ns,
+            integral,
+            residuals,
+            names,
+        })
+    }
+
+    /// The variable layout of [`DiagnosticBondGraph::pool`].
+    pub fn layout(&self) -> Layout {
+        Layout {
+            n_syms: self.n_syms,
+            n_sensors: self.n_sensors,
+            n_integral: self.integral.len(),
+        }
+    }
+
+    /// Print an expression of the DBG pool.
+    pub fn display(&self, id: Id) -> String {
+        self.pool.display(id, &|v| self.names[v as usize].clone())
+    }
+
+    /// The ARR of residual `k` as text: `r_i_m = ...`.
+    pub fn arr_text(&self, k: usize) -> String {
+        format!(
+            "{} = {}",
+            self.residuals[k].name,
+            self.display(self.residuals[k].expr)
+        )
+    }
+
+    /// Storage elements forced to stay integral (reported: their states integrate measured
+    /// signals).
+    pub fn forced_integral(&self) -> Vec<ElementId> {
+        self.integral.iter().map(|q| q.element).collect()
+    }
+
+    /// Compile the residuals and integrated-state rates into tapes. Input layout:
+    /// `[t, y (ns), dy (ns), q (nq), θ (np), u (nsig), du (nsig)]`.
+    pub fn compile(&self, model: &Model) -> CompiledDbg {
+        let lay = self.layout();
+        let ns = self.n_sensors;
+        let nq = self.integral.len();
+        let np = model.params.len();
+        let nsig = model.signals.len();
+        let base_theta = 1 + 2 * ns + nq;
+        let base_u = base_theta + np;
+        let base_du = base_u + nsig;
+        let mut target = Pool::new();
+        let mut let_ids: Vec<Id> = Vec::new();
+        let map = |t: &mut Pool, v: u32, let_ids: &[Id]| -> Id {
+            let v = v as usize;
+            if v < lay.n_syms {
+                return match model.syms[v] {
+                    Sym::Time => t.var(0),
+                    Sym::Param(j) => t.var((base_theta + j) as u32),
+                    Sym::Signal(j) => t.var((base_u + j) as u32),
+                    Sym::Pi => t.num(std::f64::consts::PI),
+                    Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
+                    Sym::Local(_) | Sym::Sensor(_) => t.num(f64::NAN),
+                };
+            }
+            // y, dy and q sit in that order right after t; the signal derivatives at the end.
+            let r = v - lay.n_syms;
+            if r < 2 * ns + nq {
+                t.var((1 + r) as u32)
+            } else {
+                t.var((base_du + (r - 2 * ns - nq)) as u32)
+            }
+        };
+        for l in &model.lets {
+            let id = model
+                .pool
+                .export(&[l.expr], &mut target, |t, v| map(t, v, &let_ids))[0];
+            let_ids.push(id);
+        }
+        let res: Vec<Id> = self.residuals.iter().map(|r| r.expr).collect();
+        let rates: Vec<Id> = self.integral.iter().map(|q| q.rate).collect();
+        let res_t = self
+            .pool
+            .export(&res, &mut target, |t, v| map(t, v, &let_ids));
+        let rate_t = self
+            .pool
+            .export(&rates, &mut target, |t, v| map(t, v, &let_ids));
+        CompiledDbg {
+            residuals: Tape::compile(&target, &res_t),
+            rates: Tape::compile(&target, &rate_t),
+            n_sensors: ns,
+            n_integral: nq,
+            n_params: np,
+            n_signals: nsig,
+            windowed: self.residuals.iter().map(|r| r.uses_integral).collect(),
+        }
+    }
+}
+
+/// Tapes of the residuals and of the integrated states' rates.
+#[derive(Clone, Debug)]
+pub struct CompiledDbg {
+    pub residuals: Tape,
+    pub rates: Tape,
+    pub n_sensors: usize,
+    pub n_integral: usize,
+    pub n_params: usize,
+    pub n_signals: usize,
+    /// Residuals evaluated in moving-window form.
+    pub windowed: Vec<bool>,
+}
+
+impl CompiledDbg {
+    /// Length of the tapes' input vector.
+    pub fn n_inputs(&self) -> usize {
+        1 + 2 * self.n_sensors + self.n_integral + self.n_params + 2 * self.n_signals
+    }
+}
+
+/// `d/dt` of a storage element's state in derivative causality: the law inverted for the
+/// state (it must be affine in it), then differentiated along time by the chain rule over
+/// measured signals (→ their filtered derivatives), integrated states (→ their rates) and
+/// signals (→ their derivatives).
+fn derivative_law(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &Relation,
+    memo: &HashMap<Var, Id>,
+    lay: &Layout,
+    integral: &[ElementId],
+) -> Result<Id, Box<Problem>> {
+    let e = rel.element.expect("derivative law belongs to an element");
+    let el = &model.elements[e];
+    let law = el.law.as_ref().expect("validated storage has a law");
+    let b = el.bonds[0];
+    let s = if model.bonds[b].to == e { 1.0 } else { -1.0 };
+    let fail = |msg: String, help: &str| {
+        Box::new(
+            Problem::error("bgfdi::dbg-derivative", el.span.clone(), msg)
+                .label("derivative causality in the DBG")
+                .help(help.to_string()),
+        )
+    };
+    let Some(qv) = model.sym_var(Sym::Local(PortVar::State)) else {
+        return Err(fail(
+            format!("the law of `{}` does not use its state", el.name),
+            "a storage law gives e = Φ(q) or f = Φ(p)",
+        ));
+    };
+    let other_local = match law.output {
+        PortVar::Effort => PortVar::Flow,
+        _ => PortVar::Effort,
+    };
+    let law_vars = pool.vars(law.expr);
+    if model
+        .sym_var(Sym::Local(other_local))
+        .map(|v| law_vars.contains(&v))
+        .unwrap_or(false)
+    {
+        return Err(fail(
+            format!("the law of `{}` uses its port flow/effort besides its state, so it cannot be inverted for derivative causality", el.name),
+            "write the nominal law as a function of the state only",
+        ));
+    }
+    if !pool.is_affine_in(law.expr, qv) {
+        return Err(fail(
+            format!("the law of `{}` is not affine in its state, so derivative causality cannot invert it", el.name),
+            "nonlinear storage laws in derivative causality are not supported yet",
+        ));
+    }
+    let a = pool.diff(law.expr, qv);
+    if pool.as_num(a) == Some(0.0) {
+        return Err(fail(
+            format!("the law of `{}` does not depend on its state", el.name),
+            "check the law",
+        ));
+    }
+    let zero = pool.num(0.0);
+    let b0 = pool.substitute(&[law.expr], |v| if v == qv { Some(zero) } else { None })[0];
+    // The known port variable (what the junction imposes), in element convention.
+    let known = memo[&rel.inputs[0]];
+    let y = if law.output == PortVar::Flow && s < 0.0 {
+        pool.neg(known)
+    } else {
+        known
+    };
+    let num = pool.sub(y, b0);
+    let state = pool.div(num, a);
+    // Time derivative by the chain rule.
+    let vars = pool.vars(state);
+    let mut acc = pool.num(0.0);
+    for v in vars {
+        let vu = v as usize;
+        let factor = if vu >= lay.n_syms && vu < lay.n_syms + lay.n_sensors {
+            let k = vu - lay.n_syms;
+            Some(pool.var(lay.dy(k)))
+        } else if vu >= lay.n_syms + 2 * lay.n_sensors
+            && vu < lay.n_syms + 2 * lay.n_sensors + lay.n_integral
+        {
+            let i = vu - lay.n_syms - 2 * lay.n_sensors;
+            memo.get(&Var::Rate(integral[i])).copied()
+        } else if vu < lay.n_syms {
+            match model.syms[vu] {
+                Sym::Signal(j) => Some(pool.var(lay.du(j))),
+                Sym::Time => Some(pool.num(1.0)),
+                _ => None,
+            }
+        } else {
+            return Err(fail(
+                format!("`{}` in derivative causality needs a second derivative of a measured signal", el.name),
+                "a chain of storage elements in derivative causality is not supported: place a sensor closer to it",
+            ));
+        };
+        if let Some(fct) = factor {
+            let d = pool.diff(state, v);
+            let term = pool.mul(d, fct);
+            acc = pool.add(acc, term);
+        }
+    }
+    // Back to the bond's convention: an I gives its effort, a C its flow (signed).
+    Ok(if law.output == PortVar::Effort && s < 0.0 {
+        pool.neg(acc)
+    } else {
+        acc
+    })
+}

@@ -1,0 +1,270 @@
+//! The Fault Signature Matrix, from causal paths in the Diagnostic Bond Graph.
+//!
+//! Component `j` is in residual `i`'s signature iff `j`'s node reaches residual `i`'s node in
+//! the DBG's signal-flow graph: one backward traversal per residual, O(V + E) each — paths
+//! are never listed. Components are the parameters the nominal model's laws use (directly
+//! or through lets) and the sensors (a sensor fault corrupts the value it imposes).
+
+use crate::dbg::DiagnosticBondGraph;
+use bgfdi_model::{Model, Sym};
+use bgfdi_structure::Var;
+use std::collections::{HashMap, HashSet};
+
+/// What kind of component a row is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ComponentKind {
+    Parameter,
+    Sensor,
+}
+
+/// One row of the FSM.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Component {
+    pub name: String,
+    pub subsystem: String,
+    #[serde(skip)]
+    pub kind: ComponentKind,
+    /// 0/1 per residual.
+    pub signature: Vec<u8>,
+    /// At least one residual is sensitive (the paper's D, monitorability M).
+    pub detectable: bool,
+    /// No other component has the same signature (the paper's I).
+    pub isolable: bool,
+}
+
+/// The Fault Signature Matrix.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct FaultSignatureMatrix {
+    /// Residual names, in sensor order.
+    pub residuals: Vec<String>,
+    pub components: Vec<Component>,
+}
+
+impl FaultSignatureMatrix {
+    /// Derive the FSM of a model from its DBG.
+    pub fn derive(model: &Model, dbg: &DiagnosticBondGraph) -> FaultSignatureMatrix {
+        let g = &dbg.graph;
+        let ancestors: Vec<HashSet<Var>> = (0..model.sensors.len())
+            .map(|k| g.ancestors(&[Var::Residual(k)]).into_iter().collect())
+            .collect();
+        let used: HashSet<Var> = g.vars().iter().copied().collect();
+        let users = Users::new(dbg);
+        let mut components = Vec::new();
+        for (i, p) in model.params.iter().enumerate() {
+            let Some(v) = model.sym_var(Sym::Param(i)) else {
+                continue;
+            };
+            let node = Var::Sym(v);
+            if !used.contains(&node) {
+                continue; // not part of the nominal model (e.g. only used by a fault law)
+            }
+            let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
+            components.push(Component {
+                name: p.name.clone(),
+                subsystem: users.subsystem(model, node),
+                kind: ComponentKind::Parameter,
+                signature,
+                detectable: false,
+                isolable: false,
+            });
+        }
+        for (k, s) in model.sensors.iter().enumerate() {
+            let node = Var::Measured(k);
+            let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
+            components.push(Component {
+                name: s.name.clone(),
+                subsystem: "sensors".into(),
+                kind: ComponentKind::Sensor,
+                signature,
+                detectable: false,
+                isolable: false,
+            });
+        }
+        let sigs: Vec<Vec<u8>> = components.iter().map(|c| c.signature.clone()).collect();
+        for (j, c) in components.iter_mut().enumerate() {
+            c.detectable = c.signature.contains(&1);
+            c.isolable = c.detectable
+                && sigs
+                    .iter()
+                    .enumerate()
+                    .all(|(o, s)| o == j || *s != c.signature);
+        }
+        FaultSignatureMatrix {
+            residuals: dbg.residuals.iter().map(|r| r.name.clone()).collect(),
+            components,
+        }
+    }
+
+    /// Components whose signature equals the coherence vector (none for an all-zero one).
+    pub fn candidates(&self, coherence: &[u8]) -> Vec<String> {
+        if coherence.iter().all(|&c| c == 0) {
+            return Vec::new();
+        }
+        self.components
+            .iter()
+            .filter(|c| c.signature == coherence)
+            .map(|c| c.name.clone())
+            .collect()
+    }
+
+    /// The signature predicted for a set of faulty components: the union (OR) of theirs.
+    pub fn predicted(&self, components: &[String]) -> Vec<u8> {
+        let mut s = vec![0u8; self.residuals.len()];
+        for c in &self.components {
+            if components.contains(&c.name) {
+                for (a, b) in s.iter_mut().zip(&c.signature) {
+                    *a |= *b;
+                }
+            }
+        }
+        s
+    }
+
+    /// A component by name.
+    pub fn component(&self, name: &str) -> Option<&Component> {
+        self.components.iter().find(|c| c.name == name)
+    }
+
+    /// Aligned text table.
+    pub fn to_table(&self) -> String {
+        let wn = self
+            .components
+            .iter()
+            .map(|c| c.name.len())
+            .max()
+            .unwrap_or(9)
+            .max(9);
+        let ws = self
+            .components
+            .iter()
+            .map(|c| c.subsystem.len())
+            .max()
+            .unwrap_or(9)
+            .max(9);
+        let wr: Vec<usize> = self.residuals.iter().map(|r| r.len().max(3)).collect();
+        let mut s = format!("{:<ws$}  {:<wn$}", "subsystem", "component");
+        for (r, w) in self.residuals.iter().zip(&wr) {
+            s.push_str(&format!("  {r:>w$}"));
+        }
+        s.push_str("  D  I\n");
+        let mut last = String::new();
+        for c in &self.components {
+            let sub = if c.subsystem == last {
+                String::new()
+            } else {
+                c.subsystem.clone()
+            };
+            last = c.subsystem.clone();
+            s.push_str(&format!("{:<ws$}  {:<wn$}", sub, c.name));
+            for (v, w) in c.signature.iter().zip(&wr) {
+                s.push_str(&format!("  {v:>w$}"));
+            }
+            s.push_str(&format!("  {}  {}\n", c.detectable as u8, c.isolable as u8));
+        }
+        s
+    }
+
+    /// Markdown table.
+    pub fn to_markdown(&self) -> String {
+        let mut s = String::from("| subsystem | component |");
+        for r in &self.residuals {
+            s.push_str(&format!(" {r} |"));
+        }
+        s.push_str(" D | I |\n|---|---|");
+        for _ in &self.residuals {
+            s.push_str("---|");
+        }
+        s.push_str("---|---|\n");
+        for c in &self.components {
+            s.push_str(&format!("| {} | {} |", c.subsystem, c.name));
+            for v in &c.signature {
+                s.push_str(&format!(" {v} |"));
+            }
+            s.push_str(&format!(
+                " {} | {} |\n",
+                c.detectable as u8, c.isolable as u8
+            ));
+        }
+        s
+    }
+
+    /// CSV: `subsystem,component,<residuals>,D,I`.
+    pub fn to_csv(&self) -> String {
+        let mut s = format!("subsystem,component,{},D,I\n", self.residuals.join(","));
+        for c in &self.components {
+            let sig: Vec<String> = c.signature.iter().map(|v| v.to_string()).collect();
+            s.push_str(&format!(
+                "{},{},{},{},{}\n",
+                c.subsystem,
+                c.name,
+                sig.join(","),
+                c.detectable as u8,
+                c.isolable as u8
+            ));
+        }
+        s
+    }
+
+    /// JSON: `{"residuals": [...], "components": [{"name", "subsystem", "signature",
+    /// "detectable", "isolable"}]}`.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("FSM serialises")
+    }
+}
+
+/// For each variable, the first element (in model order) whose relation reads it, and the
+/// lets that read it: one pass over the relations.
+struct Users {
+    element: HashMap<Var, usize>,
+    lets: HashMap<Var, Vec<Var>>,
+}
+
+impl Users {
+    fn new(dbg: &DiagnosticBondGraph) -> Users {
+        let mut element: HashMap<Var, usize> = HashMap::new();
+        let mut lets: HashMap<Var, Vec<Var>> = HashMap::new();
+        for r in &dbg.graph.relations {
+            for &v in &r.inputs {
+                match r.element {
+                    Some(e) => {
+                        let x = element.entry(v).or_insert(e);
+                        *x = (*x).min(e);
+                    }
+                    None => lets.entry(v).or_default().push(r.output),
+                }
+            }
+        }
+        Users { element, lets }
+    }
+
+    /// The subsystem of a parameter: the instance of the first element whose relation uses
+    /// it, directly or through lets (the element's name for top-level elements).
+    fn subsystem(&self, model: &Model, node: Var) -> String {
+        let mut frontier = vec![node];
+        let mut seen: HashSet<Var> = HashSet::new();
+        let mut best: Option<usize> = None;
+        while let Some(v) = frontier.pop() {
+            if !seen.insert(v) {
+                continue;
+            }
+            if let Some(&e) = self.element.get(&v) {
+                best = Some(best.map_or(e, |b| b.min(e)));
+            }
+            if let Some(ls) = self.lets.get(&v) {
+                frontier.extend(ls.iter().copied());
+            }
+        }
+        match best {
+            Some(e) => {
+                let el = &model.elements[e];
+                if el.subsystem.is_empty() {
+                    el.name.clone()
+                } else {
+                    el.subsystem.clone()
+                }
+            }
+            None => String::new(),
+        }
+    }
+}

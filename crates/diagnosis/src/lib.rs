@@ -1,0 +1,251 @@
+//! Model-based fault detection and isolation on bond graphs, after the method of the paper
+//! (Diagnostic Bond Graph, numerical residuals, Fault Signature Matrix from causal paths).
+//!
+//! The principal type is [`Diagnoser`], built from a validated model: it derives the
+//! [`DiagnosticBondGraph`] (sensors inverted into sources, storage in preferred derivative
+//! causality, one residual sink per sensor), the [`FaultSignatureMatrix`] by reachability,
+//! and compiles the residuals for a streaming [`ResidualGenerator`]. [`Thresholds`] are
+//! calibrated from fault-free noisy runs; [`decide`] turns residuals into alarms, the
+//! coherence vector and the fault candidates.
+//!
+//! ```
+//! # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
+//! let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+//! let d = bgfdi_diagnosis::Diagnoser::new(&model, &src, Default::default()).unwrap();
+//! // The motor speed sensor is isolable, as in the paper's Table 1; so is v_r, whose derived
+//! // signature includes r_v_L (r_v_L = k_cL x_cL + R_cL (v_r - v_L) - M_L dv_L/dt - F_aer
+//! // reads v_r), where the paper's table has a 0.
+//! let isolable: Vec<&str> = d.fsm.components.iter().filter(|c| c.isolable).map(|c| c.name.as_str()).collect();
+//! assert_eq!(isolable, ["omega_m", "v_r"]);
+//! ```
+
+mod campaign;
+mod dbg;
+mod decide;
+mod fsm;
+mod residual;
+
+pub use campaign::*;
+pub use dbg::*;
+pub use decide::*;
+pub use fsm::*;
+pub use residual::*;
+
+use bgfdi_model::{FaultChange, Model};
+use bgfdi_sim::{SimOptions, SimResult};
+use sha2::{Digest, Sha256};
+
+/// Everything needed to diagnose one model.
+pub struct Diagnoser {
+    pub model: Model,
+    pub dbg: DiagnosticBondGraph,
+    pub compiled: CompiledDbg,
+    pub fsm: FaultSignatureMatrix,
+    pub settings: ResidualSettings,
+    /// SHA-256 of the model source text.
+    pub model_hash: String,
+}
+
+/// Hex SHA-256 of a model's source.
+pub fn model_hash(src: &str) -> String {
+    let d = Sha256::digest(src.as_bytes());
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl Diagnoser {
+    /// Derive the DBG and FSM of `model` (whose source text `src` is hashed to tie
+    /// thresholds to it).
+    pub fn new(
+        model: &Model,
+        src: &str,
+        settings: ResidualSettings,
+    ) -> Result<Diagnoser, DbgError> {
+        let dbg = DiagnosticBondGraph::derive(model)?;
+        let compiled = dbg.compile(model);
+        let fsm = FaultSignatureMatrix::derive(model, &dbg);
+        Ok(Diagnoser {
+            model: model.clone(),
+            dbg,
+            compiled,
+            fsm,
+            settings,
+            model_hash: model_hash(src),
+        })
+    }
+
+    /// Known input events (steps, table points): the residual filters are blanked after them.
+    pub fn input_events(&self) -> Vec<f64> {
+        self.model
+            .signals
+            .iter()
+            .flat_map(|s| s.kind.event_times())
+            .collect()
+    }
+
+    /// A residual generator for samples `h` apart.
+    pub fn generator(&self, h: f64) -> ResidualGenerator {
+        ResidualGenerator::new(
+            &self.compiled,
+            &self.model.nominal_values(),
+            &self.settings,
+            h,
+        )
+    }
+
+    /// Residuals of a record: times `t` (uniform), measured signals `y[k][i]`.
+    pub fn residuals(&self, t: &[f64], y: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let h = if t.len() > 1 { t[1] - t[0] } else { 1.0 };
+        let mut g = self.generator(h);
+        let signals = &self.model.signals;
+        let first = t.first().copied().unwrap_or(0.0);
+        let u_of_t = |ti: f64, u: &mut [f64]| {
+            // The record's first sample sees the inputs just before it (the plant was at
+            // rest before the record started).
+            let at = if ti == first { ti.next_down() } else { ti };
+            for (v, s) in u.iter_mut().zip(signals) {
+                *v = s.kind.value(at);
+            }
+        };
+        residuals_of_record(&mut g, t, y, &u_of_t, signals.len())
+    }
+
+    /// Blanking for a record starting at `t0`.
+    pub fn blanking(&self, t0: f64) -> Blanking {
+        Blanking::new(&self.settings, t0, &self.input_events())
+    }
+
+    /// The components a fault mode changes: the parameters it sets or scales, the
+    /// parameters of the elements whose laws it replaces, the sensors it faults.
+    pub fn fault_components(&self, fault: &str) -> Vec<String> {
+        let Some(f) = self.model.fault(fault) else {
+            return Vec::new();
+        };
+        let m = &self.model;
+        let mut out: Vec<String> = Vec::new();
+        for c in &f.changes {
+            match c {
+                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => {
+                    out.push(m.params[*param].name.clone())
+                }
+                FaultChange::Sensor { sensor, .. } => out.push(m.sensors[*sensor].name.clone()),
+                FaultChange::ReplaceLaw { element, .. } => {
+                    if let Some(l) = &m.elements[*element].law {
+                        for v in m.pool.vars(l.expr) {
+                            if let bgfdi_model::Sym::Param(p) = m.syms[v as usize] {
+                                out.push(m.params[p].name.clone());
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out.retain(|c| self.fsm.component(c).is_some());
+        out.sort();
+        out.dedup();
+        out
+    }
+
+    /// Simulate a scenario (fault or normal) with noise, for calibration and campaigns.
+    pub fn simulate(
+        &self,
+        fault: Option<&str>,
+        noise: f64,
+        seed: u64,
+        t_end: f64,
+        rate: f64,
+    ) -> Result<SimResult, bgfdi_sim::SimError> {
+        bgfdi_sim::simulate(
+            &self.model,
+            &SimOptions {
+                t_end,
+                rate,
+                fault: fault.map(|s| s.to_string()),
+                noise,
+                seed,
+                ..Default::default()
+            },
+        )
+    }
+
+    /// Residuals and decision for one simulated or recorded run.
+    pub fn evaluate(
+        &self,
+        t: &[f64],
+        y: &[Vec<f64>],
+        th: &Thresholds,
+    ) -> (Vec<Vec<f64>>, Decision) {
+        let r = self.residuals(t, y);
+        let b = self.blanking(t.first().copied().unwrap_or(0.0));
+        let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
+        let d = decide(t, &r, &thr, &th.decision, &b, &self.fsm);
+        (r, d)
+    }
+}
+
+/// One residual's threshold.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ResidualThreshold {
+    pub name: String,
+    pub threshold: f64,
+    /// Largest fault-free excursion seen in calibration.
+    pub max_excursion: f64,
+}
+
+/// Calibrated thresholds, tied to the model (name and hash) and to the residual and
+/// decision settings they were calibrated with.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Thresholds {
+    pub model: String,
+    pub model_hash: String,
+    pub residual_settings: ResidualSettings,
+    pub decision: DecisionSettings,
+    /// Rule: `threshold = margin × largest |r| over all fault-free runs, after warm-up`.
+    pub rule: String,
+    pub margin: f64,
+    pub runs: usize,
+    pub noise: f64,
+    pub t_end: f64,
+    pub rate: f64,
+    pub residuals: Vec<ResidualThreshold>,
+}
+
+/// Why a thresholds file cannot be used.
+#[derive(Debug)]
+pub struct ThresholdMismatch(pub String);
+
+impl std::fmt::Display for ThresholdMismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ThresholdMismatch {}
+
+impl Thresholds {
+    /// Refuse thresholds calibrated for another model or other settings.
+    pub fn check(&self, d: &Diagnoser) -> Result<(), ThresholdMismatch> {
+        if self.model != d.model.name || self.model_hash != d.model_hash {
+            return Err(ThresholdMismatch(format!(
+                "these thresholds were calibrated for model `{}` (hash {}…), not for `{}` (hash {}…): run `bgfdi calibrate` for this model",
+                self.model,
+                &self.model_hash[..12.min(self.model_hash.len())],
+                d.model.name,
+                &d.model_hash[..12]
+            )));
+        }
+        if self.residual_settings != d.settings {
+            return Err(ThresholdMismatch(format!(
+                "these thresholds were calibrated with residual settings {:?}, not {:?}: recalibrate or use the same settings",
+                self.residual_settings, d.settings
+            )));
+        }
+        let names: Vec<&str> = d.dbg.residuals.iter().map(|r| r.name.as_str()).collect();
+        let theirs: Vec<&str> = self.residuals.iter().map(|r| r.name.as_str()).collect();
+        if names != theirs {
+            return Err(ThresholdMismatch(format!(
+                "the thresholds name residuals {theirs:?}, the model has {names:?}"
+            )));
+        }
+        Ok(())
+    }
+}
