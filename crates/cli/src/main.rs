@@ -1,6 +1,8 @@
 //! `bgfdi`: the command line. Only glue: it reads files, calls the library crates, prints
 //! and writes results, and turns failures into exit codes.
 
+mod demo;
+mod diagnose;
 mod files;
 mod report;
 mod simulate;
@@ -70,6 +72,10 @@ enum Command {
         /// Draw in preferred derivative causality.
         #[arg(long)]
         derivative: bool,
+        /// Draw the Diagnostic Bond Graph: sensors inverted into sources, storage in
+        /// preferred derivative causality.
+        #[arg(long)]
+        dbg: bool,
     },
     /// Simulate the model (optionally with a fault and sensor noise) and write the sampled
     /// signals as CSV: column `t`, one column per sensor (as measured), then the states.
@@ -115,6 +121,144 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Derive the Diagnostic Bond Graph and print its analytical redundancy relations.
+    ///
+    /// Every sensor is inverted into a source of its measured variable, storage elements
+    /// take preferred derivative causality (those the structure keeps integral are
+    /// reported: their states are integrated from measured signals), and one virtual
+    /// residual sink per sensor evaluates the junction law the sensor over-determines.
+    Dbg {
+        model: PathBuf,
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
+    },
+    /// Fault Signature Matrix from causal paths in the DBG, with detectability (D) and
+    /// isolability (I) indices.
+    Fsm {
+        model: PathBuf,
+        #[arg(long, value_enum, default_value_t = diagnose::FsmFormat::Table)]
+        format: diagnose::FsmFormat,
+    },
+    /// Compute the residuals of a measurement file (a `t` column and one column per
+    /// sensor, as `bgfdi simulate` writes, or a recorded file of the same shape).
+    Residuals {
+        model: PathBuf,
+        #[arg(long)]
+        measurements: PathBuf,
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Also plot them (.svg or .png), with thresholds if given.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Thresholds file from `bgfdi calibrate` (drawn on the plot).
+        #[arg(long)]
+        thresholds: Option<PathBuf>,
+        #[command(flatten)]
+        residual: diagnose::ResidualArgs,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Calibrate one threshold per residual from fault-free noisy simulations.
+    ///
+    /// Rule: threshold = margin × the largest |r| seen over all runs, after the warm-up
+    /// (five filter time constants plus one window after the start and after input steps).
+    /// The file names the model and its hash, and is refused for anything else.
+    Calibrate {
+        model: PathBuf,
+        #[command(flatten)]
+        cal: diagnose::CalArgs,
+        /// Sensor noise of the calibration runs (fraction of each sensor's steady state).
+        #[arg(long, default_value_t = 0.01)]
+        noise: f64,
+        #[arg(long, default_value_t = 2.0)]
+        t_end: f64,
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        #[command(flatten)]
+        residual: diagnose::ResidualArgs,
+        #[arg(long, short)]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Detect and isolate: simulate a fault (or read a recorded file), compute residuals,
+    /// raise alarms (threshold + persistence), print the coherence vector and the fault
+    /// candidates (components whose signature equals it).
+    Diagnose {
+        model: PathBuf,
+        /// Fault mode to simulate (normal operation when absent).
+        #[arg(long)]
+        fault: Option<String>,
+        #[arg(long, default_value_t = 0.01)]
+        noise: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 2.0)]
+        t_end: f64,
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        /// Thresholds file (calibrated on the fly from --runs runs when absent).
+        #[arg(long)]
+        thresholds: Option<PathBuf>,
+        /// Diagnose a recorded measurement file instead of a simulation.
+        #[arg(long)]
+        measurements: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = diagnose::DiagFormat::Text)]
+        format: diagnose::DiagFormat,
+        /// Plot the residuals with their thresholds (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        #[command(flatten)]
+        cal: diagnose::CalArgs,
+        #[command(flatten)]
+        residual: diagnose::ResidualArgs,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Monte-Carlo campaign: every fault mode and normal operation over seeds, in
+    /// parallel; detection, false-alarm, delay and isolation rates per fault.
+    Campaign {
+        model: PathBuf,
+        #[arg(long, default_value_t = 100)]
+        runs: usize,
+        #[arg(long, default_value_t = 0.01)]
+        noise: f64,
+        #[arg(long, default_value_t = 2.0)]
+        t_end: f64,
+        #[arg(long, default_value_t = 10_000.0)]
+        rate: f64,
+        /// Only these fault modes (default: all).
+        #[arg(long)]
+        fault: Vec<String>,
+        #[arg(long)]
+        thresholds: Option<PathBuf>,
+        /// Folder for campaign.md and campaign.csv.
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        cal: diagnose::CalArgs,
+        #[command(flatten)]
+        residual: diagnose::ResidualArgs,
+        #[arg(long)]
+        force: bool,
+    },
+    /// The EMA study of the paper, end to end, into a report folder (index.md and
+    /// index.html with drawings, the FSM beside the paper's, response and residual plots of
+    /// every scenario, the Table 3 summary and the campaign metrics).
+    Demo {
+        /// The model (default models/ema.bg).
+        #[arg(long, default_value = "models/ema.bg")]
+        model: PathBuf,
+        /// Output folder.
+        #[arg(long, short, default_value = "report")]
+        out: PathBuf,
+        /// Campaign runs per scenario.
+        #[arg(long, default_value_t = 100)]
+        runs: usize,
+        /// Replace an existing report folder's files.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 /// Output formats of `check` and `equations`.
@@ -155,7 +299,97 @@ fn run(cli: Cli) -> ExitCode {
             out,
             force,
             derivative,
-        } => report::draw(&model, &out, force, derivative),
+            dbg,
+        } => report::draw(&model, &out, force, derivative, dbg),
+        Command::Dbg { model, format } => diagnose::dbg(&model, format == Format::Json),
+        Command::Fsm { model, format } => diagnose::fsm(&model, format),
+        Command::Residuals {
+            model,
+            measurements,
+            out,
+            plot,
+            thresholds,
+            residual,
+            force,
+        } => diagnose::residuals_cmd(
+            &model,
+            &residual,
+            &measurements,
+            &out,
+            plot.as_deref(),
+            thresholds.as_deref(),
+            force,
+        ),
+        Command::Calibrate {
+            model,
+            cal,
+            noise,
+            t_end,
+            rate,
+            residual,
+            out,
+            force,
+        } => diagnose::calibrate_cmd(&model, &residual, &cal, noise, t_end, rate, &out, force),
+        Command::Diagnose {
+            model,
+            fault,
+            noise,
+            seed,
+            t_end,
+            rate,
+            thresholds,
+            measurements,
+            format,
+            plot,
+            cal,
+            residual,
+            force,
+        } => diagnose::diagnose_cmd(
+            &model,
+            &residual,
+            &cal,
+            fault.as_deref(),
+            noise,
+            seed,
+            t_end,
+            rate,
+            thresholds.as_deref(),
+            measurements.as_deref(),
+            format,
+            plot.as_deref(),
+            force,
+        ),
+        Command::Campaign {
+            model,
+            runs,
+            noise,
+            t_end,
+            rate,
+            fault,
+            thresholds,
+            out,
+            cal,
+            residual,
+            force,
+        } => diagnose::campaign_cmd(
+            &model,
+            &residual,
+            &cal,
+            runs,
+            noise,
+            t_end,
+            rate,
+            &fault,
+            thresholds.as_deref(),
+            out.as_ref(),
+            force,
+        ),
+        Command::Demo {
+            model,
+            out,
+            runs,
+            force,
+        } => demo::run(&model, &out, runs, force),
         Command::Simulate {
             model,
             t_end,

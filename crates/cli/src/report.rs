@@ -284,7 +284,7 @@ pub fn equations(path: &Path, json_out: bool) -> Result<ExitCode> {
 }
 
 /// `bgfdi draw`.
-pub fn draw(path: &Path, out: &Path, force: bool, derivative: bool) -> Result<ExitCode> {
+pub fn draw(path: &Path, out: &Path, force: bool, derivative: bool, dbg: bool) -> Result<ExitCode> {
     let ext = out
         .extension()
         .and_then(|e| e.to_str())
@@ -303,7 +303,17 @@ pub fn draw(path: &Path, out: &Path, force: bool, derivative: bool) -> Result<Ex
     let Some(l) = load(path)? else {
         return Ok(ExitCode::from(1));
     };
-    let c = causality_for(&l.model, derivative);
+    let c = if dbg {
+        assign_causality(
+            &l.model,
+            &CausalityOptions {
+                preference: Preference::Derivative,
+                invert_sensors: true,
+            },
+        )
+    } else {
+        causality_for(&l.model, derivative)
+    };
     let text = if ext == "svg" {
         bgfdi_draw::svg(&l.model, &c)
     } else {

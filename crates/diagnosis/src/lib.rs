@@ -23,12 +23,14 @@ mod campaign;
 mod dbg;
 mod decide;
 mod fsm;
+mod record;
 mod residual;
 
 pub use campaign::*;
 pub use dbg::*;
 pub use decide::*;
 pub use fsm::*;
+pub use record::*;
 pub use residual::*;
 
 use bgfdi_model::{FaultChange, Model};

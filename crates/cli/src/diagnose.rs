@@ -1,0 +1,651 @@
+//! Diagnosis commands: `dbg`, `fsm`, `residuals`, `calibrate`, `diagnose`, `campaign`.
+
+use crate::files;
+use crate::report::{load, print_diagnostics, Loaded};
+use anyhow::{bail, Context, Result};
+use bgfdi_diagnosis::{
+    calibrate, campaign, parse_record, CalibrationOptions, CampaignOptions, Decision,
+    DecisionSettings, Diagnoser, ResidualSettings, ScenarioMetrics, Thresholds,
+};
+use bgfdi_model::Diagnostics;
+use bgfdi_plot::{render, Figure, Format, Panel, Series};
+use serde_json::json;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Residual settings given on the command line.
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct ResidualArgs {
+    /// Cut-off of the residual filter [Hz] (every signal of a relation passes through it).
+    #[arg(long, default_value_t = 100.0)]
+    pub filter_hz: f64,
+    /// Window of the moving-window form of relations with integrated states [s].
+    #[arg(long, default_value_t = 0.05)]
+    pub window: f64,
+}
+
+impl ResidualArgs {
+    pub fn settings(&self) -> Result<ResidualSettings> {
+        if !(self.filter_hz > 0.0 && self.filter_hz.is_finite()) {
+            bail!("--filter-hz must be positive, got {}", self.filter_hz);
+        }
+        if !(self.window > 0.0 && self.window.is_finite()) {
+            bail!("--window must be positive, got {}", self.window);
+        }
+        Ok(ResidualSettings {
+            filter_hz: self.filter_hz,
+            window_s: self.window,
+            ..Default::default()
+        })
+    }
+}
+
+/// Load a model and derive its diagnoser; `Ok(None)` after printing problems.
+pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Loaded, Diagnoser)>> {
+    let Some(l) = load(path)? else {
+        return Ok(None);
+    };
+    match Diagnoser::new(&l.model, &l.src, settings) {
+        Ok(d) => Ok(Some((l, d))),
+        Err(e) => {
+            print_diagnostics(&Diagnostics::new(&l.name, &l.src, e.problems));
+            Ok(None)
+        }
+    }
+}
+
+/// `bgfdi dbg`.
+pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
+    let Some((l, d)) = diagnoser(path, ResidualSettings::default())? else {
+        return Ok(ExitCode::from(1));
+    };
+    let m = &l.model;
+    let c = &d.dbg.causality;
+    if json_out {
+        let mut v = crate::report::causality_json(m, c);
+        v["model"] = json!(m.name);
+        v["inverted_sensors"] = json!(m
+            .sensors
+            .iter()
+            .map(|s| json!({
+                "sensor": s.name,
+                "source": if s.kind == bgfdi_model::SensorKind::Df { "SSf" } else { "SSe" },
+                "junction": m.elements[s.junction].name,
+            }))
+            .collect::<Vec<_>>());
+        v["integral_states"] = json!(d.dbg.integral.iter().map(|q| json!({"state": q.name, "element": m.elements[q.element].name, "rate": d.dbg.display(q.rate)})).collect::<Vec<_>>());
+        v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| json!({
+            "name": r.name, "sink": r.sink, "junction": m.elements[r.junction].name,
+            "arr": d.dbg.display(r.expr), "moving_window": r.uses_integral, "text": d.dbg.arr_text(k),
+        })).collect::<Vec<_>>());
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!("Diagnostic Bond Graph of {}: sensors inverted into sources, storage in preferred derivative causality", m.name);
+    println!();
+    println!("inverted sensors (each a signal source imposing its measured variable, with a residual sink):");
+    for (k, s) in m.sensors.iter().enumerate() {
+        let (src, sink) = if s.kind == bgfdi_model::SensorKind::Df {
+            ("SSf", "De*")
+        } else {
+            ("SSe", "Df*")
+        };
+        println!(
+            "  {:<10} {src} on {:<18} residual sink {sink} {}",
+            s.name, m.elements[s.junction].name, d.dbg.residuals[k].name
+        );
+    }
+    println!();
+    println!("storage causality:");
+    for (&e, sc) in &c.storage {
+        let el = &m.elements[e];
+        let how = match sc {
+            bgfdi_structure::StorageCausality::Integral => {
+                "integral (forced: its flow is fixed by measured signals; its state is integrated)"
+            }
+            bgfdi_structure::StorageCausality::Derivative => "derivative",
+        };
+        println!("  {:<3} {:<20} {how}", el.kind.keyword(), el.name);
+    }
+    if !d.dbg.integral.is_empty() {
+        println!();
+        println!("integrated states:");
+        for q in &d.dbg.integral {
+            println!("  d({})/dt = {}", q.name, d.dbg.display(q.rate));
+        }
+    }
+    println!();
+    println!("analytical redundancy relations (evaluated numerically from measured signals):");
+    for (k, r) in d.dbg.residuals.iter().enumerate() {
+        let form = if r.uses_integral {
+            "   [moving-window form]"
+        } else {
+            ""
+        };
+        println!("  {}{form}", d.dbg.arr_text(k));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// FSM output formats.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FsmFormat {
+    Table,
+    Markdown,
+    Csv,
+    Json,
+}
+
+/// `bgfdi fsm`.
+pub fn fsm(path: &Path, format: FsmFormat) -> Result<ExitCode> {
+    let Some((_, d)) = diagnoser(path, ResidualSettings::default())? else {
+        return Ok(ExitCode::from(1));
+    };
+    let f = &d.fsm;
+    match format {
+        FsmFormat::Table => print!("{}", f.to_table()),
+        FsmFormat::Markdown => print!("{}", f.to_markdown()),
+        FsmFormat::Csv => print!("{}", f.to_csv()),
+        FsmFormat::Json => println!("{}", f.to_json()),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
+    let text = files::read_text(path)?;
+    let th: Thresholds = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "`{}` is not a thresholds file written by `bgfdi calibrate`",
+            path.display()
+        )
+    })?;
+    th.check(d)
+        .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))?;
+    Ok(th)
+}
+
+fn progress_bar(n: usize, what: &str) -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let pb = indicatif::ProgressBar::new(n as u64);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} ({{elapsed}}, eta {{eta}})"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    Some(pb)
+}
+
+/// Calibrate thresholds (shared by `calibrate`, `diagnose` and `campaign` when no file is
+/// given).
+pub fn calibrate_thresholds(d: &Diagnoser, o: &CalibrationOptions) -> Result<Thresholds> {
+    let pb = progress_bar(o.runs, "calibrating");
+    let tick = || {
+        if let Some(p) = &pb {
+            p.inc(1);
+        }
+    };
+    let th = calibrate(d, o, &tick).map_err(|e| anyhow::anyhow!("calibration failed: {e}"))?;
+    if let Some(p) = pb {
+        p.finish_and_clear();
+    }
+    Ok(th)
+}
+
+/// Options shared by the calibration paths.
+#[derive(Clone, Copy, Debug, clap::Args)]
+pub struct CalArgs {
+    /// Number of fault-free noisy runs.
+    #[arg(long, default_value_t = 20)]
+    pub runs: usize,
+    /// Threshold = margin × largest fault-free excursion.
+    #[arg(long, default_value_t = 1.5)]
+    pub margin: f64,
+    /// A residual must stay above its threshold this long to alarm [s].
+    #[arg(long, default_value_t = 0.002)]
+    pub persistence: f64,
+}
+
+fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<CalibrationOptions> {
+    if c.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    if !(c.margin >= 1.0 && c.margin.is_finite()) {
+        bail!("--margin must be >= 1, got {}", c.margin);
+    }
+    if !(c.persistence >= 0.0 && c.persistence.is_finite()) {
+        bail!("--persistence must be >= 0, got {}", c.persistence);
+    }
+    Ok(CalibrationOptions {
+        runs: c.runs,
+        noise,
+        t_end,
+        rate,
+        margin: c.margin,
+        decision: DecisionSettings {
+            persistence_s: c.persistence,
+        },
+        ..Default::default()
+    })
+}
+
+/// `bgfdi calibrate`.
+#[allow(clippy::too_many_arguments)]
+pub fn calibrate_cmd(
+    path: &Path,
+    ra: &ResidualArgs,
+    ca: &CalArgs,
+    noise: f64,
+    t_end: f64,
+    rate: f64,
+    out: &Path,
+    force: bool,
+) -> Result<ExitCode> {
+    if out.exists() && !force {
+        bail!("`{}` exists; pass --force to overwrite it", out.display());
+    }
+    let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
+        return Ok(ExitCode::from(1));
+    };
+    let th = calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?;
+    files::write_atomic(out, serde_json::to_string_pretty(&th)?.as_bytes(), force)?;
+    for r in &th.residuals {
+        eprintln!(
+            "  {:<12} threshold {:.4e} (largest fault-free |r| {:.4e})",
+            r.name, r.threshold, r.max_excursion
+        );
+    }
+    eprintln!("wrote {} ({})", out.display(), th.rule);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Residual plot: one panel per residual with its thresholds, the fault time marked.
+pub fn residual_figure<'a>(
+    title: String,
+    t: &'a [f64],
+    names: &[String],
+    r: &'a [Vec<f64>],
+    thresholds: Option<&Thresholds>,
+    fault_time: Option<f64>,
+) -> Figure<'a> {
+    let panels = names
+        .iter()
+        .enumerate()
+        .map(|(k, n)| Panel {
+            title: n.clone(),
+            series: vec![Series::new(n.clone(), &r[k])],
+            hlines: thresholds
+                .map(|th| vec![(th.residuals[k].threshold, "threshold".to_string())])
+                .unwrap_or_default(),
+        })
+        .collect();
+    Figure {
+        title,
+        t,
+        panels,
+        vlines: fault_time
+            .map(|t| vec![(t, format!("fault at {t} s"))])
+            .unwrap_or_default(),
+    }
+}
+
+fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let Some(fmt) = Format::from_extension(ext) else {
+        bail!(
+            "cannot tell the plot format from `{}`: use .svg or .png",
+            path.display()
+        );
+    };
+    files::write_atomic(path, &render(fig, fmt)?, force)
+}
+
+fn residuals_csv(t: &[f64], names: &[String], r: &[Vec<f64>]) -> String {
+    let mut s = format!("t,{}\n", names.join(","));
+    for i in 0..t.len() {
+        s.push_str(&format!("{}", t[i]));
+        for col in r {
+            s.push_str(&format!(",{}", col[i]));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
+    let text = files::read_text(path)?;
+    let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
+    parse_record(&text, &names, d.settings.min_rate_hz())
+        .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
+}
+
+/// `bgfdi residuals`.
+pub fn residuals_cmd(
+    path: &Path,
+    ra: &ResidualArgs,
+    measurements: &Path,
+    out: &Path,
+    plot: Option<&Path>,
+    thresholds: Option<&Path>,
+    force: bool,
+) -> Result<ExitCode> {
+    for p in std::iter::once(out).chain(plot) {
+        if p.exists() && !force {
+            bail!("`{}` exists; pass --force to overwrite it", p.display());
+        }
+    }
+    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+        return Ok(ExitCode::from(1));
+    };
+    let rec = load_record(measurements, &d)?;
+    let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
+    let r = d.residuals(&rec.t, &rec.y);
+    let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
+    files::write_atomic(out, residuals_csv(&rec.t, &names, &r).as_bytes(), force)?;
+    eprintln!(
+        "wrote {} ({} samples, filter {} Hz, delay {:.1} ms, warm-up {:.1} ms)",
+        out.display(),
+        rec.t.len(),
+        d.settings.filter_hz,
+        1e3 * d.settings.filter_delay_s(),
+        1e3 * d.settings.warmup_s()
+    );
+    if let Some(p) = plot {
+        let fig = residual_figure(
+            format!("{}: residuals of {}", l.model.name, measurements.display()),
+            &rec.t,
+            &names,
+            &r,
+            th.as_ref(),
+            None,
+        );
+        write_plot(p, &fig, force)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Output formats of `diagnose`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DiagFormat {
+    Text,
+    Json,
+}
+
+/// `bgfdi diagnose`.
+#[allow(clippy::too_many_arguments)]
+pub fn diagnose_cmd(
+    path: &Path,
+    ra: &ResidualArgs,
+    ca: &CalArgs,
+    fault: Option<&str>,
+    noise: f64,
+    seed: u64,
+    t_end: f64,
+    rate: f64,
+    thresholds: Option<&Path>,
+    measurements: Option<&Path>,
+    format: DiagFormat,
+    plot: Option<&Path>,
+    force: bool,
+) -> Result<ExitCode> {
+    if let Some(p) = plot {
+        if p.exists() && !force {
+            bail!("`{}` exists; pass --force to overwrite it", p.display());
+        }
+    }
+    if measurements.is_some() && fault.is_some() {
+        bail!(
+            "--fault simulates a fault; --measurements diagnoses a recorded file: give one of them"
+        );
+    }
+    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+        return Ok(ExitCode::from(1));
+    };
+    if let Some(f) = fault {
+        if d.model.fault(f).is_none() {
+            let known: Vec<&str> = d.model.faults.iter().map(|f| f.name.as_str()).collect();
+            bail!(
+                "unknown fault mode `{f}`; the model's fault modes are: {}",
+                known.join(", ")
+            );
+        }
+    }
+    let th = match thresholds {
+        Some(p) => read_thresholds(p, &d)?,
+        None => {
+            eprintln!(
+                "no --thresholds given: calibrating from {} fault-free runs at {} noise",
+                ca.runs,
+                noise.max(0.01)
+            );
+            calibrate_thresholds(&d, &cal_options(ca, noise.max(0.01), t_end, rate)?)?
+        }
+    };
+    let (t, y, fault_time) = match measurements {
+        Some(p) => {
+            let rec = load_record(p, &d)?;
+            (rec.t, rec.y, None)
+        }
+        None => {
+            let run = d
+                .simulate(fault, noise, seed, t_end, rate)
+                .map_err(|e| anyhow::anyhow!("simulation failed: {e}"))?;
+            (run.t, run.sensors, run.fault_time)
+        }
+    };
+    let (r, dec) = d.evaluate(&t, &y, &th);
+    print_decision(
+        &d,
+        fault.unwrap_or(if measurements.is_some() {
+            "recorded"
+        } else {
+            "normal"
+        }),
+        &dec,
+        fault_time,
+        format,
+    )?;
+    if let Some(p) = plot {
+        let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
+        let title = format!(
+            "{}: residuals, {}",
+            l.model.name,
+            fault.unwrap_or("normal operation")
+        );
+        let fig = residual_figure(title, &t, &names, &r, Some(&th), fault_time);
+        write_plot(p, &fig, force)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_decision(
+    d: &Diagnoser,
+    fault: &str,
+    dec: &Decision,
+    fault_time: Option<f64>,
+    format: DiagFormat,
+) -> Result<()> {
+    match format {
+        DiagFormat::Json => {
+            let v = json!({
+                "fault": fault,
+                "coherence": dec.coherence,
+                "candidates": dec.candidates,
+                "detection_time": dec.detection_time,
+                "isolation_time": dec.isolation_time,
+                "fault_time": fault_time,
+                "residuals": d.dbg.residuals.iter().map(|r| r.name.clone()).collect::<Vec<_>>(),
+                "alarm_times": dec.alarm_times,
+            });
+            println!("{}", serde_json::to_string_pretty(&v)?);
+        }
+        DiagFormat::Text => {
+            println!("scenario:          {fault}");
+            let names: Vec<&str> = d.dbg.residuals.iter().map(|r| r.name.as_str()).collect();
+            println!("residuals:         [{}]", names.join(", "));
+            println!("coherence vector:  {:?}", dec.coherence);
+            if dec.candidates.is_empty() {
+                println!(
+                    "fault candidates:  {}",
+                    if dec.coherence.iter().all(|&c| c == 0) {
+                        "none (no alarm)"
+                    } else {
+                        "none (no component has this signature)"
+                    }
+                );
+            } else {
+                println!("fault candidates:  {}", dec.candidates.join(", "));
+            }
+            match dec.detection_time {
+                Some(td) => {
+                    let delay = fault_time
+                        .map(|tf| format!(" ({:+.1} ms after the fault)", 1e3 * (td - tf)))
+                        .unwrap_or_default();
+                    println!("detected at:       {td:.4} s{delay}");
+                }
+                None => println!("detected at:       never"),
+            }
+            if let Some(ti) = dec.isolation_time {
+                println!("isolated at:       {ti:.4} s");
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Campaign tables: Markdown and CSV.
+pub fn campaign_tables(d: &Diagnoser, metrics: &[ScenarioMetrics]) -> (String, String) {
+    let _ = d;
+    let mut md = String::from("| scenario | runs | expected coherence | detection rate | false-alarm rate | mean delay [ms] | worst delay [ms] | correct coherence | correct isolation |\n|---|---|---|---|---|---|---|---|---|\n");
+    let mut csv = String::from("scenario,runs,expected_coherence,detection_rate,false_alarm_rate,mean_delay_s,worst_delay_s,correct_coherence_rate,correct_isolation_rate\n");
+    let ms = |v: Option<f64>| {
+        v.map(|x| format!("{:.1}", 1e3 * x))
+            .unwrap_or_else(|| "-".into())
+    };
+    for m in metrics {
+        let coh: Vec<String> = m.expected_coherence.iter().map(|c| c.to_string()).collect();
+        let normal = m.scenario == "normal";
+        md.push_str(&format!(
+            "| {} | {} | [{}] | {} | {:.0} % | {} | {} | {:.0} % | {:.0} % |\n",
+            m.scenario,
+            m.runs,
+            coh.join(","),
+            if normal {
+                "-".to_string()
+            } else {
+                format!("{:.0} %", 100.0 * m.detection_rate)
+            },
+            100.0 * m.false_alarm_rate,
+            ms(m.mean_delay_s),
+            ms(m.worst_delay_s),
+            100.0 * m.correct_coherence_rate,
+            100.0 * m.correct_isolation_rate
+        ));
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{}\n",
+            m.scenario,
+            m.runs,
+            coh.join(""),
+            m.detection_rate,
+            m.false_alarm_rate,
+            m.mean_delay_s.map(|v| v.to_string()).unwrap_or_default(),
+            m.worst_delay_s.map(|v| v.to_string()).unwrap_or_default(),
+            m.correct_coherence_rate,
+            m.correct_isolation_rate
+        ));
+    }
+    (md, csv)
+}
+
+/// Run a campaign over the model's faults (or the given ones) plus normal operation.
+pub fn run_campaign(
+    d: &Diagnoser,
+    th: &Thresholds,
+    faults: &[String],
+    o: &CampaignOptions,
+) -> Result<Vec<ScenarioMetrics>> {
+    let mut scenarios: Vec<Option<String>> = vec![None];
+    if faults.is_empty() {
+        scenarios.extend(d.model.faults.iter().map(|f| Some(f.name.clone())));
+    } else {
+        scenarios.extend(faults.iter().map(|f| Some(f.clone())));
+    }
+    let pb = progress_bar(scenarios.len() * o.runs, "campaign");
+    let tick = || {
+        if let Some(p) = &pb {
+            p.inc(1);
+        }
+    };
+    let (metrics, _) = campaign(d, th, &scenarios, o, &tick)
+        .map_err(|e| anyhow::anyhow!("campaign failed: {e}"))?;
+    if let Some(p) = pb {
+        p.finish_and_clear();
+    }
+    Ok(metrics)
+}
+
+/// `bgfdi campaign`.
+#[allow(clippy::too_many_arguments)]
+pub fn campaign_cmd(
+    path: &Path,
+    ra: &ResidualArgs,
+    ca: &CalArgs,
+    runs: usize,
+    noise: f64,
+    t_end: f64,
+    rate: f64,
+    faults: &[String],
+    thresholds: Option<&Path>,
+    out: Option<&PathBuf>,
+    force: bool,
+) -> Result<ExitCode> {
+    if runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
+        return Ok(ExitCode::from(1));
+    };
+    for f in faults {
+        if d.model.fault(f).is_none() {
+            bail!("unknown fault mode `{f}`");
+        }
+    }
+    let th = match thresholds {
+        Some(p) => read_thresholds(p, &d)?,
+        None => calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?,
+    };
+    let started = std::time::Instant::now();
+    let metrics = run_campaign(
+        &d,
+        &th,
+        faults,
+        &CampaignOptions {
+            runs,
+            noise,
+            t_end,
+            rate,
+            ..Default::default()
+        },
+    )?;
+    let (md, csv) = campaign_tables(&d, &metrics);
+    print!("{md}");
+    eprintln!(
+        "{} runs in {:.2} s",
+        runs * (1 + metrics.len() - 1),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create `{}`", dir.display()))?;
+        files::write_atomic(&dir.join("campaign.md"), md.as_bytes(), force)?;
+        files::write_atomic(&dir.join("campaign.csv"), csv.as_bytes(), force)?;
+        eprintln!("wrote {}/campaign.md and campaign.csv", dir.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
