@@ -199,8 +199,9 @@ pub fn calibrate_thresholds(d: &Diagnoser, o: &CalibrationOptions) -> Result<Thr
 /// Options shared by the calibration paths.
 #[derive(Clone, Copy, Debug, clap::Args)]
 pub struct CalArgs {
-    /// Number of fault-free noisy runs.
-    #[arg(long, default_value_t = 20)]
+    /// Number of fault-free noisy runs for the calibration (when no --thresholds file is
+    /// given; `bgfdi calibrate` takes --runs).
+    #[arg(long = "cal-runs", id = "cal_runs", default_value_t = 20)]
     pub runs: usize,
     /// Threshold = margin × largest fault-free excursion.
     #[arg(long, default_value_t = 1.5)]

@@ -165,6 +165,9 @@ enum Command {
     /// The file names the model and its hash, and is refused for anything else.
     Calibrate {
         model: PathBuf,
+        /// Number of fault-free noisy runs (overrides --cal-runs).
+        #[arg(long)]
+        runs: Option<usize>,
         #[command(flatten)]
         cal: diagnose::CalArgs,
         /// Sensor noise of the calibration runs (fraction of each sensor's steady state).
@@ -322,14 +325,20 @@ fn run(cli: Cli) -> ExitCode {
         ),
         Command::Calibrate {
             model,
-            cal,
+            runs,
+            mut cal,
             noise,
             t_end,
             rate,
             residual,
             out,
             force,
-        } => diagnose::calibrate_cmd(&model, &residual, &cal, noise, t_end, rate, &out, force),
+        } => {
+            if let Some(r) = runs {
+                cal.runs = r;
+            }
+            diagnose::calibrate_cmd(&model, &residual, &cal, noise, t_end, rate, &out, force)
+        }
         Command::Diagnose {
             model,
             fault,

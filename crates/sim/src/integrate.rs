@@ -274,11 +274,23 @@ fn segment(
         eval_signals(signals, clamp(t), &mut u);
         sys.rhs(t, x, theta, &u, dx, &mut ws.borrow_mut());
     };
+    // diffsol builds the Jacobian from n products with unit vectors at the same point: the
+    // compiled Jacobian is evaluated once per point and reused for the other products.
+    let jac_at = RefCell::new((f64::NAN, vec![f64::NAN; n]));
     let jac = |x: &[f64], _p: &[f64], t: f64, v: &[f64], jv: &mut [f64]| {
-        let mut u = u.borrow_mut();
-        eval_signals(signals, clamp(t), &mut u);
         let mut vals = jvals.borrow_mut();
-        sys.jacobian(t, x, theta, &u, &mut vals, &mut ws.borrow_mut());
+        {
+            let mut at = jac_at.borrow_mut();
+            if at.0.to_bits() != t.to_bits()
+                || at.1.iter().zip(x).any(|(a, b)| a.to_bits() != b.to_bits())
+            {
+                let mut u = u.borrow_mut();
+                eval_signals(signals, clamp(t), &mut u);
+                sys.jacobian(t, x, theta, &u, &mut vals, &mut ws.borrow_mut());
+                at.0 = t;
+                at.1.copy_from_slice(x);
+            }
+        }
         jv.iter_mut().for_each(|e| *e = 0.0);
         for (k, &(i, j)) in pattern.iter().enumerate() {
             jv[i] += vals[k] * v[j];
