@@ -1,8 +1,488 @@
-pub fn run(
-    _m: &std::path::Path,
-    _o: &std::path::Path,
-    _r: usize,
-    _f: bool,
-) -> anyhow::Result<std::process::ExitCode> {
-    anyhow::bail!("not yet")
+//! `bgfdi demo`: the EMA study of the paper, end to end, into a report folder.
+
+use crate::diagnose::{calibrate_thresholds, campaign_tables, residual_figure, run_campaign};
+use crate::files;
+use crate::simulate::sensor_figure;
+use anyhow::{bail, Context, Result};
+use bgfdi_diagnosis::{
+    CalibrationOptions, CampaignOptions, Diagnoser, FaultSignatureMatrix, ResidualSettings,
+};
+use bgfdi_plot::{render, Format};
+use bgfdi_structure::{assign_causality, CausalityOptions, Preference};
+use std::fmt::Write as _;
+use std::path::Path;
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// The paper's Table 1 as shipped in docs/paper/table1.csv (reference data for comparison).
+struct PaperRow {
+    component: String,
+    signature: Vec<u8>,
+}
+
+fn read_paper_table(root: &Path) -> Option<Vec<PaperRow>> {
+    let text = std::fs::read_to_string(root.join("docs/paper/table1.csv")).ok()?;
+    let mut rows = Vec::new();
+    for line in text.lines().filter(|l| !l.starts_with('#')).skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        if c.len() < 8 {
+            continue;
+        }
+        rows.push(PaperRow {
+            component: c[1].to_string(),
+            signature: c[2..6]
+                .iter()
+                .map(|v| v.trim().parse().unwrap_or(0))
+                .collect(),
+        });
+    }
+    Some(rows)
+}
+
+fn read_paper_table3(root: &Path) -> Vec<(String, String, String)> {
+    let Ok(text) = std::fs::read_to_string(root.join("docs/paper/table3.csv")) else {
+        return Vec::new();
+    };
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c.len() == 3).then(|| (c[0].to_string(), c[1].to_string(), c[2].to_string()))
+        })
+        .collect()
+}
+
+fn sig(s: &[u8]) -> String {
+    format!(
+        "[{}]",
+        s.iter()
+            .map(|v| v.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    )
+}
+
+/// Markdown comparison of the derived FSM with the paper's, each differing entry with the
+/// relation that proves the derived value.
+fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow]) -> String {
+    let mut s = String::new();
+    s.push_str("| component | derived | paper | |\n|---|---|---|---|\n");
+    let mut diffs = Vec::new();
+    for c in &fsm.components {
+        let p = paper.iter().find(|r| r.component == c.name);
+        let ps = p.map(|r| sig(&r.signature)).unwrap_or_else(|| "-".into());
+        let same = p.map(|r| r.signature == c.signature).unwrap_or(false);
+        s.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            c.name,
+            sig(&c.signature),
+            ps,
+            if same { "" } else { "**differs**" }
+        ));
+        if let Some(p) = p {
+            for (k, (a, b)) in c.signature.iter().zip(&p.signature).enumerate() {
+                if a != b {
+                    diffs.push((c.name.clone(), k, *a, *b));
+                }
+            }
+        }
+    }
+    let iso: Vec<&str> = fsm
+        .components
+        .iter()
+        .filter(|c| c.isolable)
+        .map(|c| c.name.as_str())
+        .collect();
+    s.push_str(&format!(
+        "\nIsolable components (derived): {}.\n",
+        if iso.is_empty() {
+            "none".to_string()
+        } else {
+            iso.join(", ")
+        }
+    ));
+    if diffs.is_empty() {
+        s.push_str("\nThe derived matrix equals the paper's Table 1 entry by entry.\n");
+    } else {
+        s.push_str("\nWhere they differ, the derivation stands; the relation evaluated by the residual sink proves each entry:\n\n");
+        for (name, k, a, b) in diffs {
+            let r = &d.dbg.residuals[k];
+            let verb = if a == 1 {
+                "contains"
+            } else {
+                "does not contain"
+            };
+            s.push_str(&format!(
+                "- `{name}` in `{}`: derived {a}, paper {b}. The relation {verb} `{name}`:\n\n  ```text\n  {}\n  ```\n",
+                r.name,
+                d.dbg.arr_text(k)
+            ));
+        }
+    }
+    s
+}
+
+/// `bgfdi demo`.
+pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<ExitCode> {
+    let started = Instant::now();
+    let index = out.join("index.md");
+    if index.exists() && !force {
+        bail!("`{}` already holds a report; pass --force to replace its files (other files there are kept)", out.display());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
+    let Some((l, d)) = crate::diagnose::diagnoser(model_path, ResidualSettings::default())? else {
+        return Ok(ExitCode::from(1));
+    };
+    let m = &l.model;
+    let root = model_path
+        .parent()
+        .and_then(|p| p.parent())
+        .unwrap_or(Path::new("."));
+    let write = |name: &str, data: &[u8]| files::write_atomic(&out.join(name), data, true);
+    eprintln!("bgfdi demo: {} -> {}", model_path.display(), out.display());
+
+    // Drawings.
+    let c = assign_causality(m, &CausalityOptions::default());
+    write("model.svg", bgfdi_draw::svg(m, &c).as_bytes())?;
+    let cd = assign_causality(
+        m,
+        &CausalityOptions {
+            preference: Preference::Derivative,
+            invert_sensors: true,
+        },
+    );
+    write("dbg.svg", bgfdi_draw::svg(m, &cd).as_bytes())?;
+    let eqs = bgfdi_equations::derive_equations(m).map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    // Thresholds.
+    let cal = CalibrationOptions::default();
+    let th = calibrate_thresholds(&d, &cal)?;
+    write(
+        "thresholds.json",
+        serde_json::to_string_pretty(&th)?.as_bytes(),
+    )?;
+    eprintln!(
+        "  calibrated thresholds from {} runs ({:.1} s)",
+        cal.runs,
+        started.elapsed().as_secs_f64()
+    );
+
+    // Scenarios: responses and residuals.
+    let mut scenarios: Vec<Option<String>> = vec![None];
+    scenarios.extend(m.faults.iter().map(|f| Some(f.name.clone())));
+    let mut table3 = String::from("| scenario | fault injection | coherence vector | fault candidates | detected after | paper: coherence | paper: candidates |\n|---|---|---|---|---|---|---|\n");
+    let paper3 = read_paper_table3(root);
+    let mut figures = String::new();
+    let seed = 1;
+    for sc in &scenarios {
+        let name = sc.clone().unwrap_or_else(|| "normal".into());
+        let run = d
+            .simulate(sc.as_deref(), cal.noise, seed, cal.t_end, cal.rate)
+            .map_err(|e| anyhow::anyhow!("simulation of {name} failed: {e}"))?;
+        let (r, dec) = d.evaluate(&run.t, &run.sensors, &th);
+        let fig = sensor_figure(&m.name, &run, sc.as_deref());
+        write(&format!("response_{name}.png"), &render(&fig, Format::Png)?)?;
+        let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
+        let rfig = residual_figure(
+            format!("{}: residuals, {name}", m.name),
+            &run.t,
+            &names,
+            &r,
+            Some(&th),
+            run.fault_time,
+        );
+        write(
+            &format!("residuals_{name}.png"),
+            &render(&rfig, Format::Png)?,
+        )?;
+        let injected = sc
+            .as_deref()
+            .map(|f| d.fault_components(f))
+            .unwrap_or_default();
+        let delay = match (dec.detection_time, run.fault_time) {
+            (Some(td), Some(tf)) => format!("{:.1} ms", 1e3 * (td - tf)),
+            (Some(td), None) => format!("false alarm at {td:.3} s"),
+            _ => "-".into(),
+        };
+        let p = paper3.iter().find(|(f, _, _)| *f == name);
+        table3.push_str(&format!(
+            "| {name} | {} | {} | {} | {delay} | {} | {} |\n",
+            if injected.is_empty() {
+                "-".into()
+            } else {
+                injected.join(", ")
+            },
+            sig(&dec.coherence),
+            if dec.candidates.is_empty() {
+                "-".into()
+            } else {
+                dec.candidates.join(", ")
+            },
+            p.map(|x| format!(
+                "[{}]",
+                x.1.chars()
+                    .map(|c| c.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            ))
+            .unwrap_or_else(|| "-".into()),
+            p.map(|x| if x.2.is_empty() {
+                "-".to_string()
+            } else {
+                x.2.replace(' ', ", ")
+            })
+            .unwrap_or_else(|| "-".into()),
+        ));
+        let _ = write!(
+            figures,
+            "### {name}\n\n![response {name}](response_{name}.png)\n\n![residuals {name}](residuals_{name}.png)\n\n"
+        );
+    }
+    eprintln!(
+        "  simulated and diagnosed {} scenarios ({:.1} s)",
+        scenarios.len(),
+        started.elapsed().as_secs_f64()
+    );
+
+    // Campaign.
+    let co = CampaignOptions {
+        runs,
+        noise: cal.noise,
+        t_end: cal.t_end,
+        rate: cal.rate,
+        ..Default::default()
+    };
+    let metrics = if runs > 0 {
+        run_campaign(&d, &th, &[], &co)?
+    } else {
+        Vec::new()
+    };
+    let (cmd, ccsv) = campaign_tables(&d, &metrics);
+    write("campaign.md", cmd.as_bytes())?;
+    write("campaign.csv", ccsv.as_bytes())?;
+    write("fsm.md", d.fsm.to_markdown().as_bytes())?;
+    write("fsm.json", d.fsm.to_json().as_bytes())?;
+    eprintln!(
+        "  campaign of {} runs ({:.1} s)",
+        runs * scenarios.len(),
+        started.elapsed().as_secs_f64()
+    );
+
+    // The index.
+    let paper = read_paper_table(root);
+    let mut md = String::new();
+    let _ = writeln!(md, "# bgfdi report: {}\n", m.name);
+    if let Some(desc) = &m.description {
+        let _ = writeln!(md, "{desc}\n");
+    }
+    let _ = writeln!(
+        md,
+        "Model `{}` ({} elements and junctions, {} bonds, {} sensors, {} fault modes). Everything below is derived from the model file: causality, equations, the Diagnostic Bond Graph, its relations and the Fault Signature Matrix.\n",
+        model_path.display(),
+        m.elements.len(),
+        m.bonds.len(),
+        m.sensors.len(),
+        m.faults.len()
+    );
+    md.push_str(
+        "## Behavioural bond graph (integral causality)\n\n![model](model.svg)\n\n```text\n",
+    );
+    md.push_str(&eqs.to_text());
+    md.push_str("```\n\n## Diagnostic Bond Graph\n\nSensors inverted into sources, storage in preferred derivative causality; one residual sink per sensor.\n\n![dbg](dbg.svg)\n\n```text\n");
+    for q in &d.dbg.integral {
+        let _ = writeln!(
+            md,
+            "d({})/dt = {}   (stays integral: integrated from measured signals)",
+            q.name,
+            d.dbg.display(q.rate)
+        );
+    }
+    for k in 0..d.dbg.residuals.len() {
+        let _ = writeln!(md, "{}", d.dbg.arr_text(k));
+    }
+    md.push_str("```\n\n");
+    let s = &d.settings;
+    let _ = writeln!(
+        md,
+        "Residuals are evaluated from the measured samples through one shared state-variable filter (cut-off {} Hz, damping {:.3}; delay {:.1} ms), relations with integrated states in moving-window form (window {} s); alarms need {} ms above threshold and are blanked for {:.1} ms after the start and after input steps. Thresholds: {}.\n",
+        s.filter_hz,
+        s.damping,
+        1e3 * s.filter_delay_s(),
+        s.window_s,
+        1e3 * th.decision.persistence_s,
+        1e3 * s.warmup_s(),
+        th.rule
+    );
+    md.push_str("| residual | threshold | largest fault-free excursion |\n|---|---|---|\n");
+    for r in &th.residuals {
+        let _ = writeln!(
+            md,
+            "| {} | {:.4e} | {:.4e} |",
+            r.name, r.threshold, r.max_excursion
+        );
+    }
+    md.push_str("\n## Fault Signature Matrix (Table 1)\n\n");
+    md.push_str(&d.fsm.to_markdown());
+    if let Some(p) = &paper {
+        md.push_str("\n### Derived against the paper's Table 1\n\n");
+        md.push_str(&fsm_comparison(&d, &d.fsm, p));
+    }
+    let _ = write!(
+        md,
+        "\n## FDI results (Table 3), noise {} %, seed {seed}\n\n",
+        100.0 * cal.noise
+    );
+    md.push_str(&table3);
+    if runs > 0 {
+        let _ = write!(
+            md,
+            "\n## Campaign: {runs} seeds per scenario, noise {} %\n\n",
+            100.0 * cal.noise
+        );
+        md.push_str(&cmd);
+    }
+    md.push_str("\n## Responses and residuals (figs 9 to 12 of the paper, for every scenario)\n\n");
+    md.push_str(&figures);
+    let _ = writeln!(
+        md,
+        "---\nGenerated by `bgfdi demo` in {:.1} s.",
+        started.elapsed().as_secs_f64()
+    );
+    write("index.md", md.as_bytes())?;
+    write("index.html", markdown_to_html(&md, &m.name).as_bytes())?;
+    eprintln!(
+        "wrote {} ({:.1} s)",
+        index.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+fn inline(s: &str) -> String {
+    // images, bold, code
+    let mut out = String::new();
+    let mut rest = s;
+    while let Some(i) = rest.find("![") {
+        out.push_str(&inline_text(&rest[..i]));
+        let after = &rest[i + 2..];
+        if let (Some(a), Some(b)) = (after.find("]("), after.find(')')) {
+            let alt = &after[..a];
+            let src = &after[a + 2..b];
+            out.push_str(&format!("<img alt=\"{}\" src=\"{}\">", esc(alt), esc(src)));
+            rest = &after[b + 1..];
+        } else {
+            out.push_str("![");
+            rest = after;
+        }
+    }
+    out.push_str(&inline_text(rest));
+    out
+}
+
+fn inline_text(s: &str) -> String {
+    let e = esc(s);
+    let mut out = String::new();
+    for (i, part) in e.split('`').enumerate() {
+        if i % 2 == 1 {
+            out.push_str(&format!("<code>{part}</code>"));
+        } else {
+            let mut b = String::new();
+            for (j, q) in part.split("**").enumerate() {
+                if j % 2 == 1 {
+                    b.push_str(&format!("<b>{q}</b>"));
+                } else {
+                    b.push_str(q);
+                }
+            }
+            out.push_str(&b);
+        }
+    }
+    out
+}
+
+/// A small Markdown-to-HTML conversion of the report (headings, paragraphs, tables, code
+/// blocks, images, lists), so the report opens in a browser with no tool.
+fn markdown_to_html(md: &str, title: &str) -> String {
+    let mut h = format!(
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>bgfdi report: {}</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}}pre{{background:#f6f8fa;padding:1em;overflow-x:auto}}img{{max-width:100%}}code{{background:#f3f3f3}}</style></head><body>\n",
+        esc(title)
+    );
+    let mut in_code = false;
+    let mut in_table = false;
+    let mut in_list = false;
+    for line in md.lines() {
+        let t = line.trim_start();
+        if t.starts_with("```") {
+            h.push_str(if in_code { "</pre>\n" } else { "<pre>" });
+            in_code = !in_code;
+            continue;
+        }
+        if in_code {
+            h.push_str(&esc(line));
+            h.push('\n');
+            continue;
+        }
+        if t.starts_with('|') {
+            let cells: Vec<&str> = t.trim_matches('|').split('|').map(|c| c.trim()).collect();
+            if cells.iter().all(|c| c.chars().all(|x| x == '-')) {
+                continue;
+            }
+            if !in_table {
+                h.push_str("<table>\n");
+                in_table = true;
+                h.push_str("<tr>");
+                for c in &cells {
+                    h.push_str(&format!("<th>{}</th>", inline(c)));
+                }
+                h.push_str("</tr>\n");
+            } else {
+                h.push_str("<tr>");
+                for c in &cells {
+                    h.push_str(&format!("<td>{}</td>", inline(c)));
+                }
+                h.push_str("</tr>\n");
+            }
+            continue;
+        } else if in_table {
+            h.push_str("</table>\n");
+            in_table = false;
+        }
+        if let Some(item) = t.strip_prefix("- ") {
+            if !in_list {
+                h.push_str("<ul>\n");
+                in_list = true;
+            }
+            h.push_str(&format!("<li>{}</li>\n", inline(item)));
+            continue;
+        } else if in_list && !t.is_empty() && !line.starts_with("  ") {
+            h.push_str("</ul>\n");
+            in_list = false;
+        }
+        if let Some(x) = t.strip_prefix("### ") {
+            h.push_str(&format!("<h3>{}</h3>\n", inline(x)));
+        } else if let Some(x) = t.strip_prefix("## ") {
+            h.push_str(&format!("<h2>{}</h2>\n", inline(x)));
+        } else if let Some(x) = t.strip_prefix("# ") {
+            h.push_str(&format!("<h1>{}</h1>\n", inline(x)));
+        } else if t == "---" {
+            h.push_str("<hr>\n");
+        } else if !t.is_empty() {
+            h.push_str(&format!("<p>{}</p>\n", inline(t)));
+        }
+    }
+    if in_table {
+        h.push_str("</table>\n");
+    }
+    if in_list {
+        h.push_str("</ul>\n");
+    }
+    h.push_str("</body></html>\n");
+    h
 }
