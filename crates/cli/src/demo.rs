@@ -20,10 +20,20 @@ struct PaperRow {
     signature: Vec<u8>,
 }
 
-fn read_paper_table(root: &Path) -> Option<Vec<PaperRow>> {
+/// The paper's Table 1, if it describes this model: same residuals (by name) and every
+/// component of the table present in the derived matrix.
+fn read_paper_table(root: &Path, fsm: &FaultSignatureMatrix) -> Option<Vec<PaperRow>> {
     let text = std::fs::read_to_string(root.join("docs/paper/table1.csv")).ok()?;
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next()?.split(',').collect();
+    if header.len() < 4
+        || header[2..header.len() - 2]
+            != fsm.residuals.iter().map(|s| s.as_str()).collect::<Vec<_>>()[..]
+    {
+        return None;
+    }
     let mut rows = Vec::new();
-    for line in text.lines().filter(|l| !l.starts_with('#')).skip(1) {
+    for line in lines {
         let c: Vec<&str> = line.split(',').collect();
         if c.len() < 8 {
             continue;
@@ -172,7 +182,11 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     let mut scenarios: Vec<Option<String>> = vec![None];
     scenarios.extend(m.faults.iter().map(|f| Some(f.name.clone())));
     let mut table3 = String::from("| scenario | fault injection | coherence vector | fault candidates | detected after | paper: coherence | paper: candidates |\n|---|---|---|---|---|---|---|\n");
-    let paper3 = read_paper_table3(root);
+    let paper3 = if read_paper_table(root, &d.fsm).is_some() {
+        read_paper_table3(root)
+    } else {
+        Vec::new()
+    };
     let mut figures = String::new();
     let seed = 1;
     for sc in &scenarios {
@@ -270,7 +284,8 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     );
 
     // The index.
-    let paper = read_paper_table(root);
+    let paper = read_paper_table(root, &d.fsm)
+        .filter(|p| p.iter().all(|r| d.fsm.component(&r.component).is_some()));
     let mut md = String::new();
     let _ = writeln!(md, "# bgfdi report: {}\n", m.name);
     if let Some(desc) = &m.description {
