@@ -271,11 +271,11 @@ pub fn equations(path: &Path, json_out: bool) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "model {}: {} states, {} outputs, {} parameters",
+            "model {}: {}, {}, {}",
             m.name,
-            eqs.states.len(),
-            eqs.outputs.len(),
-            m.params.len()
+            plural(eqs.states.len(), "state"),
+            plural(eqs.outputs.len(), "output"),
+            plural(m.params.len(), "parameter")
         );
         println!();
         print!("{}", eqs.to_text());

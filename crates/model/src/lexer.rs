@@ -145,6 +145,20 @@ pub fn lex(src: &str, problems: &mut Vec<Problem>) -> Vec<Token> {
                 });
             }
             Err(()) => {
+                // A run of stray characters is one problem, not one per character.
+                if let Some(last) = problems.last_mut() {
+                    if last.code == "bgfdi::syntax"
+                        && last.span.end == span.start
+                        && last.message.starts_with("unexpected character")
+                    {
+                        last.span.end = span.end;
+                        last.message = format!(
+                            "unexpected characters `{}`",
+                            src[last.span.clone()].escape_debug()
+                        );
+                        continue;
+                    }
+                }
                 let text = &src[span.clone()];
                 let p = if text.starts_with('"') {
                     Problem::error("bgfdi::syntax", span, "unterminated string")
