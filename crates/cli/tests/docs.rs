@@ -37,7 +37,10 @@ fn equations_of(model_text: &str, name: &str) -> String {
 #[test]
 fn model_format_rc_example_prints_the_documented_equation() {
     let md = std::fs::read_to_string(root().join("docs/model-format.md")).unwrap();
-    let rc = blocks(&md).into_iter().find(|b| b.starts_with("# RC circuit")).expect("the RC example");
+    let rc = blocks(&md)
+        .into_iter()
+        .find(|b| b.starts_with("# RC circuit"))
+        .expect("the RC example");
     let out = equations_of(&rc, "rc");
     assert!(md.contains("`bgfdi equations rc.bg` prints `dq_C/dt = (5 * on - q_C / C) / R`."));
     assert!(out.contains("dq_C/dt = (5 * on - q_C / C) / R"), "{out}");
@@ -47,9 +50,18 @@ fn model_format_rc_example_prints_the_documented_equation() {
 fn readme_example_prints_the_documented_output() {
     let md = std::fs::read_to_string(root().join("README.md")).unwrap();
     let bs = blocks(&md);
-    let model = bs.iter().find(|b| b.starts_with("# rc.bg")).expect("the README model");
-    let shown = bs.iter().find(|b| b.starts_with("$ bgfdi equations rc.bg")).expect("the README output");
+    let model = bs
+        .iter()
+        .find(|b| b.starts_with("# rc.bg"))
+        .expect("the README model");
+    let shown = bs
+        .iter()
+        .find(|b| b.starts_with("$ bgfdi equations rc.bg"))
+        .expect("the README output");
     let out = equations_of(model, "readme");
     let expected: String = shown.lines().skip(1).map(|l| format!("{l}\n")).collect();
-    assert_eq!(out.trim_end(), expected.trim_end().replace("model rc:", "model readme:"));
+    assert_eq!(
+        out.trim_end(),
+        expected.trim_end().replace("model rc:", "model readme:")
+    );
 }
