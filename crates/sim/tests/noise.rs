@@ -128,7 +128,7 @@ fn ema_with_sensor_faults() -> bgfdi_model::Model {
     let mut src = source("models/ema.bg");
     src.push_str(
         "\n# ---- sensor faults (added by the test) ----\n\
-         fault bias_v_r at 1 { sensor v_r bias 0.01 }\n\
+         fault test_bias_v_r at 1 { sensor v_r bias 0.01 }\n\
          fault gain_i_m at 1 { sensor i_m gain 1.5 }\n\
          fault drift_omega_m at 1 { sensor omega_m drift 2 }\n\
          fault stuck_v_L at 1 { sensor v_L stuck }\n\
@@ -191,7 +191,7 @@ fn check_sensor_fault(
 #[test]
 fn sensor_faults_exact() {
     let m = ema_with_sensor_faults();
-    check_sensor_fault(&m, "bias_v_r", "v_r", |_, y, _| y + 0.01);
+    check_sensor_fault(&m, "test_bias_v_r", "v_r", |_, y, _| y + 0.01);
     check_sensor_fault(&m, "gain_i_m", "i_m", |_, y, _| 1.5 * y);
     check_sensor_fault(&m, "drift_omega_m", "omega_m", |t, y, _| {
         y + 2.0 * (t - 1.0)
@@ -225,7 +225,7 @@ fn sensor_noise_fault_and_noise_with_bias() {
     let with = run(
         &m,
         &SimOptions {
-            fault: Some("bias_v_r".into()),
+            fault: Some("test_bias_v_r".into()),
             ..noisy(3)
         },
     );
