@@ -137,13 +137,35 @@ fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow])
 pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<ExitCode> {
     let started = Instant::now();
     let index = out.join("index.md");
-    if index.exists() && !force {
-        bail!("`{}` already holds a report; pass --force to replace its files (other files there are kept)", out.display());
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
     let Some((l, d)) = crate::diagnose::diagnoser(model_path, ResidualSettings::default())? else {
         return Ok(ExitCode::from(1));
     };
+    // Every file the report writes, checked before any work: none is replaced without
+    // --force, and nothing else in the folder is touched.
+    let mut outputs: Vec<String> = [
+        "index.md",
+        "index.html",
+        "model.svg",
+        "dbg.svg",
+        "thresholds.json",
+        "campaign.md",
+        "campaign.csv",
+        "fsm.md",
+        "fsm.json",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for name in std::iter::once("normal").chain(l.model.faults.iter().map(|f| f.name.as_str())) {
+        outputs.push(format!("response_{name}.png"));
+        outputs.push(format!("residuals_{name}.png"));
+    }
+    if !force {
+        if let Some(existing) = outputs.iter().map(|n| out.join(n)).find(|p| p.exists()) {
+            bail!("`{}` exists; pass --force to replace the report's files (other files in `{}` are kept)", existing.display(), out.display());
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
     let m = &l.model;
     let root = model_path
         .parent()

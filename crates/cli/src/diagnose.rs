@@ -153,7 +153,7 @@ pub fn fsm(path: &Path, format: FsmFormat) -> Result<ExitCode> {
 }
 
 fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
-    let text = files::read_text(path)?;
+    let text = files::read_text_of(path, "thresholds files")?;
     let th: Thresholds = serde_json::from_str(&text).with_context(|| {
         format!(
             "`{}` is not a thresholds file written by `bgfdi calibrate`",
@@ -246,9 +246,7 @@ pub fn calibrate_cmd(
     out: &Path,
     force: bool,
 ) -> Result<ExitCode> {
-    if out.exists() && !force {
-        bail!("`{}` exists; pass --force to overwrite it", out.display());
-    }
+    files::check_output(out, force)?;
     let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
     };
@@ -294,15 +292,19 @@ pub fn residual_figure<'a>(
     }
 }
 
-fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
+fn plot_format(path: &Path) -> Result<Format> {
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
-    let Some(fmt) = Format::from_extension(ext) else {
-        bail!(
+    match Format::from_extension(ext) {
+        Some(f) => Ok(f),
+        None => bail!(
             "cannot tell the plot format from `{}`: use .svg or .png",
             path.display()
-        );
-    };
-    files::write_atomic(path, &render(fig, fmt)?, force)
+        ),
+    }
+}
+
+fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
+    files::write_atomic(path, &render(fig, plot_format(path)?)?, force)
 }
 
 fn residuals_csv(t: &[f64], names: &[String], r: &[Vec<f64>]) -> String {
@@ -318,7 +320,7 @@ fn residuals_csv(t: &[f64], names: &[String], r: &[Vec<f64>]) -> String {
 }
 
 fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
-    let text = files::read_text(path)?;
+    let text = files::read_text_of(path, "measurement files")?;
     let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
     parse_record(&text, &names, d.settings.min_rate_hz())
         .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
@@ -335,9 +337,10 @@ pub fn residuals_cmd(
     force: bool,
 ) -> Result<ExitCode> {
     for p in std::iter::once(out).chain(plot) {
-        if p.exists() && !force {
-            bail!("`{}` exists; pass --force to overwrite it", p.display());
-        }
+        files::check_output(p, force)?;
+    }
+    if let Some(p) = plot {
+        plot_format(p)?;
     }
     let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
@@ -395,9 +398,8 @@ pub fn diagnose_cmd(
     force: bool,
 ) -> Result<ExitCode> {
     if let Some(p) = plot {
-        if p.exists() && !force {
-            bail!("`{}` exists; pass --force to overwrite it", p.display());
-        }
+        files::check_output(p, force)?;
+        plot_format(p)?;
     }
     if measurements.is_some() && fault.is_some() {
         bail!(
@@ -416,6 +418,8 @@ pub fn diagnose_cmd(
             );
         }
     }
+    // A recorded file is read (and refused if bad) before any calibration work.
+    let record = measurements.map(|p| load_record(p, &d)).transpose()?;
     let th = match thresholds {
         Some(p) => read_thresholds(p, &d)?,
         None => {
@@ -427,11 +431,8 @@ pub fn diagnose_cmd(
             calibrate_thresholds(&d, &cal_options(ca, noise.max(0.01), t_end, rate)?)?
         }
     };
-    let (t, y, fault_time) = match measurements {
-        Some(p) => {
-            let rec = load_record(p, &d)?;
-            (rec.t, rec.y, None)
-        }
+    let (t, y, fault_time) = match record {
+        Some(rec) => (rec.t, rec.y, None),
         None => {
             let run = d
                 .simulate(fault, noise, seed, t_end, rate)
@@ -608,6 +609,14 @@ pub fn campaign_cmd(
 ) -> Result<ExitCode> {
     if runs == 0 {
         bail!("--runs must be at least 1");
+    }
+    if let Some(dir) = out {
+        for name in ["campaign.md", "campaign.csv"] {
+            let p = dir.join(name);
+            if p.exists() && !force {
+                bail!("`{}` exists; pass --force to overwrite it", p.display());
+            }
+        }
     }
     let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));

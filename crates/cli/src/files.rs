@@ -5,6 +5,38 @@ use anyhow::{bail, Context, Result};
 use std::io::Write;
 use std::path::Path;
 
+/// Read a file as UTF-8 text; `what` says what kind of file it is, for messages.
+pub fn read_text_of(path: &Path, what: &str) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read `{}`", path.display()))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        anyhow::anyhow!(
+            "`{}` is not UTF-8 text (invalid byte at offset {at}); {what} are plain UTF-8 text\n  hint: convert it, e.g. `iconv -f latin1 -t utf-8`",
+            path.display()
+        )
+    })
+}
+
+/// Check before any work that `path` may be written: it does not exist (or `force`), and
+/// its folder exists.
+pub fn check_output(path: &Path, force: bool) -> Result<()> {
+    if path.exists() && !force {
+        bail!("`{}` exists; pass --force to overwrite it", path.display());
+    }
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    if !dir.is_dir() {
+        bail!(
+            "folder `{}` (for `{}`) does not exist",
+            dir.display(),
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 /// Read a model file as UTF-8 text.
 pub fn read_text(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read `{}`", path.display()))?;

@@ -78,9 +78,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     })?;
     // Refuse to overwrite before doing any work.
     for p in std::iter::once(&a.out).chain(a.plot.as_ref()) {
-        if p.exists() && !a.force {
-            bail!("`{}` exists; pass --force to overwrite it", p.display());
-        }
+        files::check_output(p, a.force)?;
     }
     let plot_fmt = a.plot.as_deref().map(plot_format).transpose()?;
     let Some(l) = load(&a.model)? else {

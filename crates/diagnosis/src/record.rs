@@ -10,6 +10,9 @@
 
 use std::fmt;
 
+/// Largest magnitude accepted in a cell.
+pub const MAX_MAGNITUDE: f64 = 1e100;
+
 /// A parsed record: uniform times and one column per sensor, in the model's sensor order.
 #[derive(Clone, Debug)]
 pub struct Record {
@@ -64,6 +67,8 @@ pub fn parse_record(
     sensors: &[String],
     min_rate_hz: f64,
 ) -> Result<Record, RecordError> {
+    // A UTF-8 byte-order mark (spreadsheet exports) is not part of the header.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text
         .lines()
         .enumerate()
@@ -164,6 +169,14 @@ pub fn parse_record(
                     "remove or repair NaN and infinite samples",
                 ));
             }
+            if v.abs() > MAX_MAGNITUDE {
+                return Err(err(
+                    Some(row),
+                    Some(&cols[c]),
+                    format!("{s} is beyond the plausible range (|value| > {MAX_MAGNITUDE:e})"),
+                    "a sample this large is a recording error; the filters would overflow",
+                ));
+            }
             Ok(v)
         };
         let tv = num(tcol)?;
@@ -211,7 +224,7 @@ pub fn parse_record(
         }
     }
     let rate = 1.0 / h;
-    if rate < min_rate_hz {
+    if rate < min_rate_hz * (1.0 - 1e-9) {
         return Err(err(
             None,
             Some("t"),

@@ -14,6 +14,9 @@ type M = NalgebraMat<f64>;
 type LS = NalgebraLU<f64>;
 type V = NalgebraVec<f64>;
 
+/// Most switching events located in one run before it is stopped as chattering.
+pub const MAX_SWITCHES: usize = 100_000;
+
 /// Integration method.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Method {
@@ -213,6 +216,14 @@ pub(crate) fn run(
             x = x_new;
             if t < b {
                 stats.switches += 1;
+                if stats.switches > MAX_SWITCHES {
+                    return Err(SimError::Solver {
+                        time: t,
+                        message: format!("more than {MAX_SWITCHES} switching events of nonsmooth laws (chattering, Zeno behaviour)"),
+                        state: state_text(&names, &x),
+                        hint: "a law switches back and forth without end (e.g. dry friction `sign(f)` with nothing to hold the element at rest): smooth it (`tanh(f / v0)`), add damping, or add a stiction model".into(),
+                    });
+                }
             }
         }
     }
@@ -349,8 +360,11 @@ fn segment(
 }
 
 fn solver_error(t: f64, x: &[f64], names: &[String], msg: &str) -> SimError {
-    let hint = if msg.to_ascii_lowercase().contains("step") {
-        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try --method esdirk34, looser --rtol/--atol, or check the parameters of the fault"
+    let m = msg.to_ascii_lowercase();
+    let hint = if m.contains("nonlinear") || m.contains("newton") {
+        "Newton's method did not converge within a step: a law may have a jump or an infinite slope here (sign, abs, sqrt near 0), or a parameter makes the system very stiff; smooth the law, or check the fault's values"
+    } else if m.contains("step") {
+        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try another --method, looser --rtol/--atol, or check the parameters of the fault"
     } else {
         "check the model's parameters and the tolerances (--rtol, --atol)"
     };
@@ -405,10 +419,10 @@ where
         if let Some(bad) = x_now.iter().position(|v| !v.is_finite()) {
             break Err(SimError::NonFinite {
                 time: t_now,
-                what: if x_now[bad].is_nan() { "NaN" } else { "infinite" },
+                what: if x_now[bad].is_nan() { "a state became NaN" } else { "a state became infinite" },
                 state: state_text(names, &x_now),
                 hint: format!(
-                    "state `{}` blew up: check the parameters (a zero mass or compliance, a huge gain) and the fault's values",
+                    "state `{}` blew up first: check the parameters (a zero mass or compliance, a huge gain) and the fault's values",
                     names[bad]
                 ),
             });

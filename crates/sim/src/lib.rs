@@ -171,7 +171,7 @@ pub enum SimError {
         state: String,
         hint: String,
     },
-    #[error("the state became {what} at t = {time:.9} s\n  state: {state}\n  hint: {hint}")]
+    #[error("{what} at t = {time:.9} s\n  state: {state}\n  hint: {hint}")]
     NonFinite {
         time: f64,
         what: &'static str,
@@ -303,6 +303,32 @@ pub fn simulate_with_progress(
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
     let run = integrate::run(&prep, &x0, &times, opts, progress)?;
+    // A sensor output that is not a number is an error, never a silent NaN in the record.
+    for (k, col) in run.outputs.iter().enumerate() {
+        if let Some(i) = col.iter().position(|v| !v.is_finite()) {
+            let names: Vec<String> = prep.eqs.states.iter().map(|s| s.name.clone()).collect();
+            let x: Vec<f64> = run
+                .states
+                .iter()
+                .map(|c| c.get(i).copied().unwrap_or(f64::NAN))
+                .collect();
+            let state = names
+                .iter()
+                .zip(&x)
+                .map(|(n, v)| format!("{n} = {v:.6e}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            return Err(SimError::NonFinite {
+                time: times[i],
+                what: if col[i].is_nan() { "a sensor output became NaN" } else { "a sensor output became infinite" },
+                state,
+                hint: format!(
+                    "sensor `{}` reads {}: a law outside its domain (sqrt or log of a negative number, a division by zero) at this state",
+                    prep.eqs.outputs[k].name, col[i]
+                ),
+            });
+        }
+    }
     let mut sensors_true = run.outputs;
     let sigma = if opts.noise > 0.0 {
         measure::noise_sigmas(&prep, opts.noise, opts.t_end)
