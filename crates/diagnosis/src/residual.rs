@@ -271,7 +271,7 @@ pub fn residuals_of_record(
     n_signals: usize,
 ) -> Vec<Vec<f64>> {
     let ns = y.len();
-    let mut out = vec![Vec::with_capacity(t.len()); ns];
+    let mut out: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
     let mut yy = vec![0.0; ns];
     let mut uu = vec![0.0; n_signals];
     let mut rr = vec![0.0; ns];

@@ -167,8 +167,10 @@ pub(crate) fn run(
     let mut sink = Sink {
         times,
         next: 0,
-        outputs: vec![Vec::with_capacity(times.len()); n_out],
-        states: vec![Vec::with_capacity(times.len()); n],
+        outputs: (0..n_out)
+            .map(|_| Vec::with_capacity(times.len()))
+            .collect(),
+        states: (0..n).map(|_| Vec::with_capacity(times.len())).collect(),
     };
     let mut stats = SimStats::default();
     let mut bounds = vec![0.0];
