@@ -1,0 +1,1281 @@
+//! Property tests on randomly generated, valid bond graphs (proptest).
+//!
+//! A generator builds a random connected bond graph as model TEXT, so that the parser and
+//! the elaboration are exercised too: a random tree of 0- and 1-junctions (with optional
+//! extra links that close loops), joined by bonds, TFs or GYs (one bond in, one out), with
+//! C, I and R elements hung on the junctions, one or two Se/Sf sources, sensors, lets,
+//! signals, random bond directions and random positive parameter values. Every junction has
+//! at least two bonds. Four shapes of graph are drawn:
+//!
+//! * `Any`: anything goes (causal conflicts and derivative causality included);
+//! * `Integral`: every 0-junction carries exactly one C and every 1-junction exactly one I
+//!   (plus any number of I, Sf, R on 0-junctions and C, Se, R on 1-junctions), bonds and
+//!   TFs join junctions of different kinds and GYs junctions of the same kind: integral
+//!   causality of every storage element is possible, so SCAP must find it;
+//! * `Derivative`: the dual (one I on every 0-junction, one C on every 1-junction): all
+//!   storage can take derivative causality, so SCAP with `Preference::Derivative` must;
+//! * lossless variants of `Any` and `Integral` (C, I, TF, GY and junctions only, random
+//!   non-zero `init`).
+//!
+//! Properties:
+//!
+//! * (a) every bond has exactly one causal stroke: its effort receiver is one of its ends;
+//! * (b) at every 0-junction not in conflict exactly one bond imposes the effort, at every
+//!   1-junction exactly one imposes the flow (and `strong_bond` names it); sources, TFs and
+//!   GYs not in conflict have their causality; the storage map agrees with the strokes;
+//! * (c) a storage element is out of its preferred causality iff the report lists it in
+//!   `non_preferred` (both preferences), and the constructed shapes get their preferred
+//!   causality everywhere, with no conflict;
+//! * (d) lossless graphs in integral causality conserve the energy
+//!   `Σ q²/(2C) + Σ p²/(2I)` in simulation (rtol 1e-10, atol 1e-14) over a few periods;
+//! * (e) the printed equations (`Equations::display` of each rate and output, parsed back
+//!   with `bgfdi_model::parse_expression` and evaluated by a small evaluator of this file)
+//!   agree with `Compiled::rhs` / `Compiled::outputs` at random points to 1e-9 relative.
+//!
+//! The normal suite runs a few hundred cases per property (under ~20 s in debug). The
+//! `#[ignore]`d `properties_10k` runs every property on 10,000 cases (override with
+//! `BGFDI_PROPTEST_CASES`); run it in release:
+//!
+//! ```text
+//! cargo test -p bgfdi-sim --release --test properties -- --ignored --nocapture
+//! ```
+//!
+//! The random stream is fixed (seed `BGFDI_PROPTEST_SEED`, default 0x5eed) so that every run
+//! checks the same cases; a failure panics with the shrunk (minimal) model text.
+
+use bgfdi_model::ast::{BinOp, Expr};
+use bgfdi_model::{Kind, Model};
+use bgfdi_sim::{simulate, SimOptions};
+use bgfdi_structure::{assign_causality, CausalityOptions, Preference, StorageCausality};
+use proptest::prelude::*;
+use proptest::sample::Index;
+use proptest::test_runner::{Config, RngSeed, TestCaseError, TestError, TestRunner};
+use rand::{Rng, SeedableRng};
+use std::cell::Cell;
+use std::collections::{BTreeSet, HashMap};
+use std::f64::consts::PI;
+use std::fmt::Write as _;
+
+// ---------------------------------------------------------------------------------------
+// Generator
+// ---------------------------------------------------------------------------------------
+
+/// Which structure the graph is drawn with (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Shape {
+    Any,
+    Integral,
+    Derivative,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Family {
+    shape: Shape,
+    lossless: bool,
+}
+
+const ANY: Family = Family {
+    shape: Shape::Any,
+    lossless: false,
+};
+const INTEGRAL: Family = Family {
+    shape: Shape::Integral,
+    lossless: false,
+};
+const DERIVATIVE: Family = Family {
+    shape: Shape::Derivative,
+    lossless: false,
+};
+const LOSSLESS_ANY: Family = Family {
+    shape: Shape::Any,
+    lossless: true,
+};
+const LOSSLESS_INTEGRAL: Family = Family {
+    shape: Shape::Integral,
+    lossless: true,
+};
+
+/// A link between two junctions: 0, 1 a bond, 2 a TF, 3 a GY.
+#[derive(Clone, Debug)]
+struct RawLink {
+    kind: u8,
+    forward: bool,
+    /// log10 of the modulus magnitude, in [-1, 1] (halved when rendered).
+    modulus: f64,
+    negative: bool,
+}
+
+#[derive(Clone, Debug)]
+struct RawJunction {
+    one: bool,
+    /// The junction it hangs from in the tree (junction 0 is the root).
+    parent: Index,
+    link: RawLink,
+    sensor: bool,
+}
+
+#[derive(Clone, Debug)]
+struct RawElement {
+    junction: Index,
+    /// Mapped to C, I or R according to the family.
+    kind: u8,
+    spec: ElementSpec,
+}
+
+/// How an element is written.
+#[derive(Clone, Debug)]
+struct ElementSpec {
+    /// Bond from the junction to the element (else from the element to the junction).
+    toward: bool,
+    /// Which way the law is written (shorthand, explicit, nonlinear).
+    form: u8,
+    /// log10 of the coefficient, in [-1, 1].
+    value: f64,
+    /// Initial state (storage only): sign and log10 magnitude.
+    init: f64,
+    init_negative: bool,
+    named_state: bool,
+    via_let: bool,
+}
+
+#[derive(Clone, Debug)]
+struct RawSource {
+    junction: Index,
+    effort: bool,
+    toward_junction: bool,
+    form: u8,
+    value: f64,
+}
+
+#[derive(Clone, Debug)]
+struct Raw {
+    family: Family,
+    junctions: Vec<RawJunction>,
+    extra: Vec<(Index, Index, RawLink)>,
+    elements: Vec<RawElement>,
+    sources: Vec<RawSource>,
+    /// Seed of the random evaluation points of property (e).
+    points: u64,
+}
+
+fn raw_link() -> impl Strategy<Value = RawLink> {
+    (0u8..4, any::<bool>(), -1.0f64..1.0, any::<bool>()).prop_map(
+        |(kind, forward, modulus, negative)| RawLink {
+            kind,
+            forward,
+            modulus,
+            negative,
+        },
+    )
+}
+
+fn raw_junction() -> impl Strategy<Value = RawJunction> {
+    (
+        any::<bool>(),
+        any::<Index>(),
+        raw_link(),
+        prop::bool::weighted(0.2),
+    )
+        .prop_map(|(one, parent, link, sensor)| RawJunction {
+            one,
+            parent,
+            link,
+            sensor,
+        })
+}
+
+fn raw_element() -> impl Strategy<Value = RawElement> {
+    (
+        any::<Index>(),
+        0u8..6,
+        any::<bool>(),
+        0u8..5,
+        -1.0f64..1.0,
+        (-1.0f64..0.3, any::<bool>()),
+        any::<bool>(),
+        prop::bool::weighted(0.2),
+    )
+        .prop_map(
+            |(junction, kind, toward, form, value, (init, init_negative), named_state, via_let)| {
+                RawElement {
+                    junction,
+                    kind,
+                    spec: ElementSpec {
+                        toward,
+                        form,
+                        value,
+                        init,
+                        init_negative,
+                        named_state,
+                        via_let,
+                    },
+                }
+            },
+        )
+}
+
+fn raw_source() -> impl Strategy<Value = RawSource> {
+    (
+        any::<Index>(),
+        any::<bool>(),
+        prop::bool::weighted(0.8),
+        0u8..4,
+        -1.0f64..1.0,
+    )
+        .prop_map(
+            |(junction, effort, toward_junction, form, value)| RawSource {
+                junction,
+                effort,
+                toward_junction,
+                form,
+                value,
+            },
+        )
+}
+
+/// Random graphs of one of `families`, with up to `max_junctions` junctions.
+fn graphs(families: Vec<Family>, max_junctions: usize) -> impl Strategy<Value = Raw> {
+    (
+        prop::sample::select(families),
+        prop::collection::vec(raw_junction(), 1..=max_junctions),
+        prop::collection::vec((any::<Index>(), any::<Index>(), raw_link()), 0..=2),
+        prop::collection::vec(raw_element(), 0..=2 * max_junctions),
+        prop::collection::vec(raw_source(), 1..=2),
+        any::<u64>(),
+    )
+        .prop_map(
+            |(family, junctions, extra, elements, sources, points)| Raw {
+                family,
+                junctions,
+                extra,
+                elements,
+                sources,
+                points,
+            },
+        )
+}
+
+/// A rendered graph: the model text, and what the energy check needs.
+#[derive(Clone, Debug)]
+struct Graph {
+    text: String,
+    family: Family,
+    /// Capacitance or inertance (effective value) of every C and I, by element name.
+    storage: HashMap<String, f64>,
+    /// Some R law is nonlinear (it cannot be inverted if the causality needs it).
+    nonlinear_r: bool,
+}
+
+struct Writer {
+    family: Family,
+    params: String,
+    lets: String,
+    signals: BTreeSet<&'static str>,
+    decls: String,
+    bonds: String,
+    sensors: String,
+    /// Bonds at each junction so far.
+    degree: Vec<usize>,
+    junction_one: Vec<bool>,
+    count: usize,
+    storage: HashMap<String, f64>,
+    nonlinear_r: bool,
+}
+
+/// `10^x`, printed in shortest round-trip form.
+fn num(x: f64) -> f64 {
+    let v = 10f64.powf(x);
+    // Keep the values short in minimal failing models.
+    let r = (v * 1e4).round() / 1e4;
+    if r > 0.0 {
+        r
+    } else {
+        v
+    }
+}
+
+impl Writer {
+    fn name(&mut self, prefix: &str) -> String {
+        self.count += 1;
+        format!("{prefix}{}", self.count)
+    }
+
+    fn link(&mut self, a: usize, b: usize, l: &RawLink) {
+        let (a_one, b_one) = (self.junction_one[a], self.junction_one[b]);
+        let mut kind = match l.kind {
+            0 | 1 => 0,
+            2 => 1,
+            _ => 2,
+        };
+        if self.family.shape != Shape::Any {
+            // Bonds and TFs between junctions of different kinds, GYs between the same.
+            if a_one == b_one {
+                kind = 2;
+            } else if kind == 2 {
+                kind = 0;
+            }
+        }
+        let (x, y) = if l.forward { (a, b) } else { (b, a) };
+        self.degree[a] += 1;
+        self.degree[b] += 1;
+        if kind == 0 {
+            let _ = writeln!(self.bonds, "j{x} -> j{y}");
+            return;
+        }
+        let kw = if kind == 1 { "TF" } else { "GY" };
+        let n = self.name(kw);
+        let m = num(0.5 * l.modulus) * if l.negative { -1.0 } else { 1.0 };
+        let _ = writeln!(self.params, "param m_{n} = {m}");
+        let _ = writeln!(self.decls, "{kw} {n} = m_{n}");
+        let _ = writeln!(self.bonds, "j{x} -> {n}\n{n} -> j{y}");
+    }
+
+    /// Hang a C, I or R on junction `j`.
+    fn element(&mut self, kind: Kind, j: usize, e: &ElementSpec) {
+        let lossless = self.family.lossless;
+        let n = self.name(kind.keyword());
+        let scale = if lossless { 0.5 } else { 1.0 };
+        let value = num(scale * e.value);
+        let (coef, effective) = if e.via_let {
+            // A let with `pi` (kept by name in printed equations, inlined when compiled).
+            let p = value * 2.0;
+            let _ = writeln!(self.params, "param k_{n} = {p}");
+            let _ = writeln!(self.lets, "let l_{n} = k_{n} / (2 * pi)");
+            (format!("l_{n}"), p / (2.0 * PI))
+        } else {
+            let _ = writeln!(self.params, "param k_{n} = {value}");
+            (format!("k_{n}"), value)
+        };
+        if kind.is_storage() {
+            self.storage.insert(n.clone(), effective);
+        }
+        // Linear forms only in lossless graphs (the energy formula is the linear one).
+        let forms = match (kind, lossless) {
+            (Kind::R, _) => 5,
+            (_, true) => 2,
+            _ => 3,
+        };
+        if kind == Kind::R && e.form % forms >= 3 {
+            self.nonlinear_r = true;
+        }
+        let law = match (kind, e.form % forms) {
+            (Kind::C, 0) | (Kind::I, 0) | (Kind::R, 0) => format!("= {coef}"),
+            (Kind::C, 1) => format!(": e = q / {coef}"),
+            (Kind::C, _) => format!(": e = q / {coef} + 0.1 * q^3"),
+            (Kind::I, 1) => format!(": f = p / {coef}"),
+            (Kind::I, _) => format!(": f = p / {coef} + 0.1 * tanh(p)"),
+            (Kind::R, 1) => format!(": e = {coef} * f"),
+            (Kind::R, 2) => format!(": f = e / {coef}"),
+            (Kind::R, 3) => format!(": e = {coef} * f + 0.1 * f * abs(f)"),
+            (Kind::R, _) => format!(": f = {coef} * tanh(e)"),
+            _ => unreachable!(),
+        };
+        let _ = write!(self.decls, "{} {n} {law}", kind.keyword());
+        if kind.is_storage() {
+            if e.named_state {
+                let _ = write!(self.decls, " state x_{n}");
+            }
+            let v = num(e.init) * if e.init_negative { -1.0 } else { 1.0 };
+            if lossless || e.form & 1 == 0 {
+                let _ = write!(self.decls, " init {v}");
+            }
+        }
+        self.decls.push('\n');
+        self.degree[j] += 1;
+        if e.toward {
+            let _ = writeln!(self.bonds, "j{j} -> {n}");
+        } else {
+            let _ = writeln!(self.bonds, "{n} -> j{j}");
+        }
+    }
+
+    fn source(&mut self, effort: bool, j: usize, s: &RawSource) {
+        let kw = if effort { "Se" } else { "Sf" };
+        let var = if effort { "e" } else { "f" };
+        let n = self.name(kw);
+        let v = num(s.value);
+        let _ = writeln!(self.params, "param k_{n} = {v}");
+        let law = match s.form {
+            0 => format!("= k_{n}"),
+            1 => {
+                self.signals.insert("signal on = step(0)");
+                format!("= k_{n} * on")
+            }
+            2 => format!(": {var} = k_{n} * sin(t)"),
+            _ => {
+                self.signals.insert("signal wave = sine(1, 0.5, 0.25)");
+                format!("= k_{n} * wave")
+            }
+        };
+        let _ = writeln!(self.decls, "{kw} {n} {law}");
+        self.degree[j] += 1;
+        if s.toward_junction {
+            let _ = writeln!(self.bonds, "{n} -> j{j}");
+        } else {
+            let _ = writeln!(self.bonds, "j{j} -> {n}");
+        }
+    }
+}
+
+/// The storage element that takes its preferred causality on a junction of this kind
+/// (`own`), and the one that hangs there as an extra (the other kind).
+fn storage_kinds(shape: Shape, one: bool) -> (Kind, Kind) {
+    let integral = match shape {
+        Shape::Derivative => !one,
+        _ => one,
+    };
+    if integral {
+        (Kind::I, Kind::C)
+    } else {
+        (Kind::C, Kind::I)
+    }
+}
+
+fn render(raw: &Raw) -> Graph {
+    let fam = raw.family;
+    let n = raw.junctions.len();
+    let mut w = Writer {
+        family: fam,
+        params: String::new(),
+        lets: String::new(),
+        signals: BTreeSet::new(),
+        decls: String::new(),
+        bonds: String::new(),
+        sensors: String::new(),
+        degree: vec![0; n],
+        junction_one: raw.junctions.iter().map(|j| j.one).collect(),
+        count: 0,
+        storage: HashMap::new(),
+        nonlinear_r: false,
+    };
+    for (i, j) in raw.junctions.iter().enumerate() {
+        let _ = writeln!(w.decls, "{} j{i}", if j.one { 1 } else { 0 });
+        if j.sensor {
+            let kw = if j.one { "Df" } else { "De" };
+            let _ = writeln!(w.sensors, "{kw} y{i} on j{i}");
+        }
+    }
+    for i in 1..n {
+        let p = raw.junctions[i].parent.index(i);
+        w.link(p, i, &raw.junctions[i].link.clone());
+    }
+    if fam.shape == Shape::Any {
+        for (a, b, l) in &raw.extra {
+            let (a, b) = (a.index(n), b.index(n));
+            if a != b {
+                w.link(a, b, l);
+            }
+        }
+    }
+    let blank = ElementSpec {
+        toward: true,
+        form: 0,
+        value: 0.0,
+        init: -0.3,
+        init_negative: false,
+        named_state: false,
+        via_let: false,
+    };
+    // The storage that every junction of a constructed shape carries.
+    if fam.shape != Shape::Any {
+        for j in 0..n {
+            let (own, _) = storage_kinds(fam.shape, w.junction_one[j]);
+            let mut e = blank.clone();
+            e.init = -0.3 + 0.1 * j as f64;
+            e.value = 0.1 * (j % 5) as f64;
+            w.element(own, j, &e);
+        }
+    }
+    for e in &raw.elements {
+        let j = e.junction.index(n);
+        let one = w.junction_one[j];
+        let kind = match fam.shape {
+            Shape::Any => match (e.kind / 2, fam.lossless) {
+                (0, _) => Kind::C,
+                (1, _) => Kind::I,
+                (_, true) => storage_kinds(Shape::Integral, one).1,
+                _ => Kind::R,
+            },
+            shape => {
+                if e.kind % 3 == 2 && !fam.lossless {
+                    Kind::R
+                } else {
+                    storage_kinds(shape, one).1
+                }
+            }
+        };
+        w.element(kind, j, &e.spec);
+    }
+    if !fam.lossless {
+        for s in &raw.sources {
+            let j = s.junction.index(n);
+            let effort = match fam.shape {
+                Shape::Any => s.effort,
+                // Se on 1-junctions, Sf on 0-junctions: they never fight the storage.
+                _ => w.junction_one[j],
+            };
+            w.source(effort, j, s);
+        }
+    }
+    // Every junction needs two bonds.
+    for j in 0..n {
+        while w.degree[j] < 2 {
+            let one = w.junction_one[j];
+            let kind = match (fam.shape, fam.lossless) {
+                (Shape::Any, false) => Kind::R,
+                (Shape::Any, true) => storage_kinds(Shape::Integral, one).1,
+                (shape, _) => storage_kinds(shape, one).1,
+            };
+            let mut e = blank.clone();
+            e.init = 0.1;
+            w.element(kind, j, &e);
+        }
+    }
+    let mut text = String::from("model random\n");
+    text.push_str(&w.params);
+    text.push_str(&w.lets);
+    for s in &w.signals {
+        text.push_str(s);
+        text.push('\n');
+    }
+    text.push_str(&w.decls);
+    text.push_str(&w.bonds);
+    text.push_str(&w.sensors);
+    Graph {
+        text,
+        family: fam,
+        storage: w.storage,
+        nonlinear_r: w.nonlinear_r,
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Running properties
+// ---------------------------------------------------------------------------------------
+
+fn seed() -> u64 {
+    std::env::var("BGFDI_PROPTEST_SEED")
+        .ok()
+        .and_then(|s| {
+            let s = s.trim();
+            s.strip_prefix("0x")
+                .map(|h| u64::from_str_radix(h, 16).ok())
+                .unwrap_or_else(|| s.parse().ok())
+        })
+        .unwrap_or(0x5eed)
+}
+
+/// Cases checked and skipped (filtered out) by a property.
+#[derive(Default)]
+struct Tally {
+    checked: Cell<usize>,
+    skipped: Cell<usize>,
+    /// Largest error measure seen (relative energy drift, relative mismatch).
+    worst: Cell<f64>,
+}
+
+impl Tally {
+    fn check(&self) {
+        self.checked.set(self.checked.get() + 1);
+    }
+    fn skip(&self) {
+        self.skipped.set(self.skipped.get() + 1);
+    }
+    fn note(&self, v: f64) {
+        self.worst.set(self.worst.get().max(v));
+    }
+}
+
+fn parse(g: &Graph) -> Result<Model, TestCaseError> {
+    bgfdi_model::parse_model("random.bg", &g.text).map_err(|d| {
+        TestCaseError::fail(format!(
+            "the generated model does not parse:\n{}",
+            d.render_plain()
+        ))
+    })
+}
+
+/// Run `property` on `cases` random graphs of `families`; panic with the minimal failing
+/// model text.
+fn check(
+    name: &str,
+    cases: u32,
+    families: Vec<Family>,
+    max_junctions: usize,
+    property: impl Fn(&Graph, &Raw, &Tally) -> Result<(), TestCaseError>,
+) {
+    let config = Config {
+        cases,
+        failure_persistence: None,
+        rng_seed: RngSeed::Fixed(seed()),
+        max_shrink_iters: 4096,
+        ..Config::default()
+    };
+    let mut runner = TestRunner::new(config);
+    let tally = Tally::default();
+    let start = std::time::Instant::now();
+    let result = runner.run(&graphs(families, max_junctions), |raw| {
+        let g = render(&raw);
+        property(&g, &raw, &tally)
+    });
+    match result {
+        Ok(()) => eprintln!(
+            "{name}: {cases} cases, {} checked, {} skipped, worst error {:.2e}, {:.2} s",
+            tally.checked.get(),
+            tally.skipped.get(),
+            tally.worst.get(),
+            start.elapsed().as_secs_f64()
+        ),
+        Err(TestError::Fail(why, raw)) => {
+            let g = render(&raw);
+            panic!(
+                "{name}: property violated: {why}\nminimal model ({:?}):\n{}",
+                g.family, g.text
+            )
+        }
+        Err(TestError::Abort(why)) => panic!("{name}: aborted: {why}"),
+    }
+}
+
+fn cases_10k() -> u32 {
+    std::env::var("BGFDI_PROPTEST_CASES")
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap_or(10_000)
+}
+
+// ---------------------------------------------------------------------------------------
+// (a), (b), (c): causality
+// ---------------------------------------------------------------------------------------
+
+fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
+    let m = parse(g)?;
+    for pref in [Preference::Integral, Preference::Derivative] {
+        let c = assign_causality(
+            &m,
+            &CausalityOptions {
+                preference: pref,
+                invert_sensors: false,
+            },
+        );
+        let conflicted: BTreeSet<usize> = c.report.conflicts.iter().map(|k| k.element).collect();
+        let el = |e: usize| m.elements[e].name.clone();
+        // (a) one stroke per bond, at one of its ends.
+        prop_assert_eq!(c.effort_receiver.len(), m.bonds.len());
+        for (b, bond) in m.bonds.iter().enumerate() {
+            let r = c.effort_receiver[b];
+            prop_assert!(
+                r == bond.from || r == bond.to,
+                "{:?}: bond {} -> {} has its stroke at `{}`",
+                pref,
+                el(bond.from),
+                el(bond.to),
+                el(r)
+            );
+        }
+        for &b in &c.report.arbitrary {
+            prop_assert!(b < m.bonds.len());
+        }
+        // (b) junction laws, sources, two-ports, storage map.
+        for (id, e) in m.elements.iter().enumerate() {
+            let recv: Vec<bool> = e.bonds.iter().map(|&b| c.receives_effort(id, b)).collect();
+            match e.kind {
+                Kind::Zero | Kind::One if !conflicted.contains(&id) => {
+                    let strong: Vec<usize> = e
+                        .bonds
+                        .iter()
+                        .zip(&recv)
+                        .filter(|(_, &r)| r == (e.kind == Kind::Zero))
+                        .map(|(&b, _)| b)
+                        .collect();
+                    prop_assert_eq!(
+                        strong.len(),
+                        1,
+                        "{:?}: junction `{}` ({}) has {} bonds imposing its {}",
+                        pref,
+                        el(id),
+                        e.kind.keyword(),
+                        strong.len(),
+                        if e.kind == Kind::Zero {
+                            "effort"
+                        } else {
+                            "flow"
+                        }
+                    );
+                    prop_assert_eq!(c.strong_bond(&m, id), Some(strong[0]));
+                }
+                Kind::Se | Kind::MSe => {
+                    prop_assert!(!recv[0], "{:?}: Se `{}` receives effort", pref, el(id))
+                }
+                Kind::Sf | Kind::MSf => {
+                    prop_assert!(recv[0], "{:?}: Sf `{}` gives effort", pref, el(id))
+                }
+                Kind::TF if !conflicted.contains(&id) => prop_assert!(
+                    recv[0] != recv[1],
+                    "{:?}: TF `{}` has effort in on both ports or on neither",
+                    pref,
+                    el(id)
+                ),
+                Kind::GY if !conflicted.contains(&id) => prop_assert!(
+                    recv[0] == recv[1],
+                    "{:?}: GY `{}` has effort in on one port only",
+                    pref,
+                    el(id)
+                ),
+                Kind::C | Kind::I => {
+                    let integral = recv[0] == (e.kind == Kind::I);
+                    let want = if integral {
+                        StorageCausality::Integral
+                    } else {
+                        StorageCausality::Derivative
+                    };
+                    prop_assert_eq!(
+                        c.storage.get(&id),
+                        Some(&want),
+                        "storage map of `{}`",
+                        el(id)
+                    );
+                }
+                _ => {}
+            }
+        }
+        // (c) non_preferred is exactly the storage out of its preferred causality.
+        let preferred = match pref {
+            Preference::Integral => StorageCausality::Integral,
+            Preference::Derivative => StorageCausality::Derivative,
+        };
+        let out: BTreeSet<usize> = c
+            .storage
+            .iter()
+            .filter(|(_, &s)| s != preferred)
+            .map(|(&e, _)| e)
+            .collect();
+        let listed: BTreeSet<usize> = c.report.non_preferred.iter().copied().collect();
+        prop_assert_eq!(listed.len(), c.report.non_preferred.len(), "duplicates");
+        prop_assert_eq!(&listed, &out, "{:?}: non_preferred", pref);
+        let n_storage = m.elements.iter().filter(|e| e.kind.is_storage()).count();
+        prop_assert_eq!(c.storage.len(), n_storage);
+        // The constructed shapes: the preferred causality is possible everywhere, so SCAP
+        // must find it.
+        let constructed = matches!(
+            (g.family.shape, pref),
+            (Shape::Integral, Preference::Integral) | (Shape::Derivative, Preference::Derivative)
+        );
+        if constructed {
+            prop_assert!(
+                c.report.conflicts.is_empty(),
+                "{:?}: conflicts in a graph built conflict-free: {:?}",
+                pref,
+                c.report
+                    .conflicts
+                    .iter()
+                    .map(|k| k.message.clone())
+                    .collect::<Vec<_>>()
+            );
+            let names: Vec<String> = c.report.non_preferred.iter().map(|&e| el(e)).collect();
+            prop_assert!(
+                names.is_empty(),
+                "{:?}: storage out of its preferred causality although it is possible: {:?}",
+                pref,
+                names
+            );
+            if pref == Preference::Integral {
+                prop_assert!(
+                    c.report.algebraic_loops.is_empty(),
+                    "algebraic loop in a tree with every junction fixed by a storage element"
+                );
+            }
+        }
+    }
+    tally.check();
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// (e): printed equations against compiled ones
+// ---------------------------------------------------------------------------------------
+
+/// Value and a magnitude bound (sum of absolute values of the terms) of an expression.
+fn eval(e: &Expr, env: &HashMap<String, f64>) -> Result<(f64, f64), String> {
+    Ok(match e {
+        Expr::Num(v, _) => (*v, v.abs()),
+        Expr::Name(n) => {
+            let v = if n.text == "pi" {
+                PI
+            } else {
+                *env.get(&n.text)
+                    .ok_or_else(|| format!("unknown name `{}` in a printed equation", n.text))?
+            };
+            (v, v.abs())
+        }
+        Expr::Neg(a, _) => {
+            let (a, m) = eval(a, env)?;
+            (-a, m)
+        }
+        Expr::Bin(op, a, b) => {
+            let (a, ma) = eval(a, env)?;
+            let (b, mb) = eval(b, env)?;
+            match op {
+                BinOp::Add => (a + b, ma + mb),
+                BinOp::Sub => (a - b, ma + mb),
+                BinOp::Mul => (a * b, ma * mb),
+                BinOp::Div => (a / b, ma / b.abs()),
+                BinOp::Pow => {
+                    let v = a.powf(b);
+                    (v, v.abs())
+                }
+            }
+        }
+        Expr::Cmp(op, a, b) => {
+            use bgfdi_expr::CmpOp::*;
+            let (a, _) = eval(a, env)?;
+            let (b, _) = eval(b, env)?;
+            let r = match op {
+                Lt => a < b,
+                Le => a <= b,
+                Gt => a > b,
+                Ge => a >= b,
+                Eq => a == b,
+                Ne => a != b,
+            };
+            (if r { 1.0 } else { 0.0 }, 1.0)
+        }
+        Expr::Call(f, args, _) => {
+            let mut v = Vec::new();
+            let mut mag = 0.0;
+            for a in args {
+                let (x, m) = eval(a, env)?;
+                v.push(x);
+                mag += m;
+            }
+            let arity = |n: usize| {
+                if v.len() == n {
+                    Ok(())
+                } else {
+                    Err(format!("`{}` called with {} arguments", f.text, v.len()))
+                }
+            };
+            let r = match f.text.as_str() {
+                "abs" | "sign" | "exp" | "log" | "sqrt" | "sin" | "cos" | "tan" | "tanh"
+                | "atan" => {
+                    arity(1)?;
+                    let x = v[0];
+                    match f.text.as_str() {
+                        "abs" => x.abs(),
+                        "sign" => {
+                            if x > 0.0 {
+                                1.0
+                            } else if x < 0.0 {
+                                -1.0
+                            } else {
+                                0.0
+                            }
+                        }
+                        "exp" => x.exp(),
+                        "log" => x.ln(),
+                        "sqrt" => x.sqrt(),
+                        "sin" => x.sin(),
+                        "cos" => x.cos(),
+                        "tan" => x.tan(),
+                        "tanh" => x.tanh(),
+                        _ => x.atan(),
+                    }
+                }
+                "min" | "max" | "pow" | "atan2" | "deadzone" => {
+                    arity(2)?;
+                    let (x, y) = (v[0], v[1]);
+                    match f.text.as_str() {
+                        "min" => x.min(y),
+                        "max" => x.max(y),
+                        "pow" => x.powf(y),
+                        "atan2" => x.atan2(y),
+                        _ => {
+                            if x > y {
+                                x - y
+                            } else if x < -y {
+                                x + y
+                            } else {
+                                0.0
+                            }
+                        }
+                    }
+                }
+                "sat" => {
+                    arity(3)?;
+                    v[0].max(v[1]).min(v[2])
+                }
+                "if" => {
+                    arity(3)?;
+                    if v[0] != 0.0 {
+                        v[1]
+                    } else {
+                        v[2]
+                    }
+                }
+                other => return Err(format!("unknown function `{other}`")),
+            };
+            (r, r.abs() + mag)
+        }
+    })
+}
+
+fn parse_printed(text: &str) -> Result<Expr, TestCaseError> {
+    bgfdi_model::parse_expression(text).map_err(|d| {
+        TestCaseError::fail(format!(
+            "printed expression does not parse back: `{text}`\n{}",
+            d.render_plain()
+        ))
+    })
+}
+
+fn equations_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
+    let m = parse(g)?;
+    let eqs = match bgfdi_equations::derive_equations(&m) {
+        Ok(eqs) => eqs,
+        Err(err) => {
+            // Without a causality problem, the only reason is a nonlinear R law that the
+            // causality needs inverted.
+            let c = assign_causality(&m, &CausalityOptions::default());
+            if c.report.is_ok() {
+                prop_assert!(
+                    g.nonlinear_r
+                        && err
+                            .problems
+                            .iter()
+                            .all(|p| p.code == "bgfdi::non-invertible"),
+                    "no causality problem, but no equations: {}",
+                    err
+                );
+            }
+            tally.skip();
+            return Ok(());
+        }
+    };
+    let sys = eqs.compile();
+    let mut ws = sys.workspace();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(raw.points);
+    let n = eqs.states.len();
+    let lets: Vec<(String, Expr)> = eqs
+        .lets
+        .iter()
+        .map(|(name, id)| Ok((name.clone(), parse_printed(&eqs.display(*id))?)))
+        .collect::<Result<_, TestCaseError>>()?;
+    let rates: Vec<(String, Expr)> = (0..n)
+        .map(|i| {
+            let t = eqs.display(eqs.rates[i]);
+            Ok((t.clone(), parse_printed(&t)?))
+        })
+        .collect::<Result<_, TestCaseError>>()?;
+    let outputs: Vec<(String, Expr)> = eqs
+        .outputs
+        .iter()
+        .map(|o| {
+            let t = eqs.display(o.expr);
+            Ok((t.clone(), parse_printed(&t)?))
+        })
+        .collect::<Result<_, TestCaseError>>()?;
+    for point in 0..3 {
+        let t: f64 = rng.gen_range(0.0..3.0);
+        let x: Vec<f64> = (0..n).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        // Point 0 at the nominal parameters, the others at random positive values.
+        let theta: Vec<f64> = m
+            .params
+            .iter()
+            .map(|p| {
+                if point == 0 {
+                    p.value
+                } else {
+                    p.value.signum() * 10f64.powf(rng.gen_range(-1.0..1.0))
+                }
+            })
+            .collect();
+        let u: Vec<f64> = m
+            .signals
+            .iter()
+            .map(|s| {
+                if point == 0 {
+                    s.kind.value(t)
+                } else {
+                    rng.gen_range(-2.0..2.0)
+                }
+            })
+            .collect();
+        let mut env: HashMap<String, f64> = HashMap::new();
+        env.insert("t".into(), t);
+        for (p, v) in m.params.iter().zip(&theta) {
+            env.insert(p.name.clone(), *v);
+        }
+        for (s, v) in m.signals.iter().zip(&u) {
+            env.insert(s.name.clone(), *v);
+        }
+        for (name, e) in &lets {
+            let (v, _) = eval(e, &env).map_err(TestCaseError::fail)?;
+            env.insert(name.clone(), v);
+        }
+        for (s, v) in eqs.states.iter().zip(&x) {
+            env.insert(s.name.clone(), *v);
+        }
+        let mut dx = vec![0.0; n];
+        sys.rhs(t, &x, &theta, &u, &mut dx, &mut ws);
+        let mut y = vec![0.0; sys.n_outputs];
+        sys.outputs(t, &x, &theta, &u, &mut y, &mut ws);
+        let what = |k: usize| -> String {
+            if k < n {
+                eqs.state_equation_text(k)
+            } else {
+                eqs.output_equation_text(k - n)
+            }
+        };
+        for (k, ((text, e), compiled)) in rates
+            .iter()
+            .chain(&outputs)
+            .zip(dx.iter().chain(&y))
+            .enumerate()
+        {
+            let (printed, mag) = eval(e, &env).map_err(TestCaseError::fail)?;
+            let tol = 1e-9 * printed.abs().max(compiled.abs()) + 1e-12 * mag;
+            tally.note(
+                (printed - compiled).abs()
+                    / printed
+                        .abs()
+                        .max(compiled.abs())
+                        .max(1e-3 * mag)
+                        .max(1e-300),
+            );
+            prop_assert!(
+                (printed - compiled).abs() <= tol && printed.is_finite() == compiled.is_finite(),
+                "{}: printed {} (`{}`), compiled {} at t = {}, x = {:?}, theta = {:?}, u = {:?}",
+                what(k),
+                printed,
+                text,
+                compiled,
+                t,
+                x,
+                theta,
+                u
+            );
+        }
+    }
+    tally.check();
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// (d): energy of lossless graphs
+// ---------------------------------------------------------------------------------------
+
+/// (d), instantaneous form: in a lossless graph in integral causality the energy rate
+/// `Σ (q/C) dq/dt + Σ (p/I) dp/dt` of the compiled equations is zero at every state.
+fn power_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
+    let m = parse(g)?;
+    let c = assign_causality(&m, &CausalityOptions::default());
+    if !c.report.is_ok() {
+        tally.skip();
+        return Ok(());
+    }
+    let eqs = bgfdi_equations::derive_equations(&m)
+        .map_err(|e| TestCaseError::fail(format!("causality is fine but: {e}")))?;
+    let n = eqs.states.len();
+    let sys = eqs.compile();
+    let mut ws = sys.workspace();
+    let theta = m.nominal_values();
+    let coef: Vec<f64> = eqs
+        .states
+        .iter()
+        .map(|s| g.storage[&m.elements[s.element].name])
+        .collect();
+    // The printed rates, evaluated here for a magnitude bound of each (the rounding of a
+    // rate that cancels to zero symbolically is relative to its terms, not to its value).
+    let rates: Vec<Expr> = eqs
+        .rates
+        .iter()
+        .map(|&r| parse_printed(&eqs.display(r)))
+        .collect::<Result<_, _>>()?;
+    let mut env: HashMap<String, f64> = HashMap::new();
+    for (p, v) in m.params.iter().zip(&theta) {
+        env.insert(p.name.clone(), *v);
+    }
+    for (name, id) in &eqs.lets {
+        let (v, _) = eval(&parse_printed(&eqs.display(*id))?, &env).map_err(TestCaseError::fail)?;
+        env.insert(name.clone(), v);
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(raw.points);
+    for _ in 0..3 {
+        let x: Vec<f64> = (0..n).map(|_| rng.gen_range(-2.0..2.0)).collect();
+        let mut dx = vec![0.0; n];
+        sys.rhs(0.0, &x, &theta, &[], &mut dx, &mut ws);
+        for (s, v) in eqs.states.iter().zip(&x) {
+            env.insert(s.name.clone(), *v);
+        }
+        // Energy rate and the sum of the magnitudes of its terms.
+        let (mut p, mut scale) = (0.0, 0.0);
+        for i in 0..n {
+            let (_, mag) = eval(&rates[i], &env).map_err(TestCaseError::fail)?;
+            let effort_or_flow = x[i] / coef[i];
+            p += effort_or_flow * dx[i];
+            scale += (effort_or_flow * mag).abs();
+        }
+        tally.note(p.abs() / scale.max(1e-300));
+        prop_assert!(
+            p.abs() <= 1e-12 * scale + 1e-300,
+            "energy rate {:e} (terms sum to {:e}) at x = {:?}\n{}",
+            p,
+            scale,
+            x,
+            eqs.to_text()
+        );
+    }
+    tally.check();
+    Ok(())
+}
+
+fn energy_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
+    let m = parse(g)?;
+    let c = assign_causality(&m, &CausalityOptions::default());
+    if !c.report.is_ok() {
+        tally.skip();
+        return Ok(());
+    }
+    let eqs = bgfdi_equations::derive_equations(&m)
+        .map_err(|e| TestCaseError::fail(format!("causality is fine but: {e}")))?;
+    let n = eqs.states.len();
+    prop_assert!(n > 0);
+    // The frequencies of the (linear) system, from its Jacobian A. With H = diag(1/c_i)
+    // (the Hessian of the energy), H A is skew-symmetric in a lossless graph, so
+    // S = H^(1/2) A H^(-1/2) is skew too and the eigenvalues of S^T S are the squared
+    // angular frequencies: a symmetric problem (nalgebra's non-symmetric Schur iteration,
+    // `complex_eigenvalues`, never returns on some of these matrices).
+    let sys = eqs.compile();
+    let mut ws = sys.workspace();
+    let theta = m.nominal_values();
+    let coef: Vec<f64> = eqs
+        .states
+        .iter()
+        .map(|s| g.storage[&m.elements[s.element].name])
+        .collect();
+    let mut jac = vec![0.0; n * n];
+    sys.jacobian_dense(0.0, &vec![0.0; n], &theta, &[], &mut jac, &mut ws);
+    let s_mat =
+        nalgebra::DMatrix::from_fn(n, n, |i, j| jac[i * n + j] * (coef[j] / coef[i]).sqrt());
+    let sts = s_mat.transpose() * &s_mat;
+    let w: Vec<f64> = match nalgebra::SymmetricEigen::try_new(sts.clone(), 1e-14, 100_000) {
+        Some(e) => e.eigenvalues.iter().map(|v| v.max(0.0).sqrt()).collect(),
+        // Bound the fastest frequency by the Frobenius norm.
+        None => vec![sts.norm().sqrt()],
+    };
+    let w_max = w.iter().copied().fold(0.0, f64::max);
+    let w_min = w
+        .iter()
+        .copied()
+        .filter(|&x| x > 1e-6 * w_max)
+        .fold(f64::INFINITY, f64::min);
+    // Three periods of the slowest mode, at most four of the fastest (a period of the
+    // fastest mode costs ESDIRK34 about 1,000 steps at rtol 1e-10).
+    let t_end = if w_max > 0.0 {
+        (3.0 * 2.0 * PI / w_min).min(4.0 * 2.0 * PI / w_max)
+    } else {
+        1.0
+    };
+    let energy =
+        |x: &dyn Fn(usize) -> f64| -> f64 { (0..n).map(|i| x(i) * x(i) / (2.0 * coef[i])).sum() };
+    let opts = SimOptions {
+        t_end,
+        rate: 100.0 / t_end,
+        rtol: 1e-10,
+        atol: 1e-14,
+        ..Default::default()
+    };
+    let run = simulate(&m, &opts).map_err(|e| TestCaseError::fail(format!("simulate: {e}")))?;
+    let e0 = energy(&|i| eqs.states[i].initial);
+    prop_assert!(e0 > 0.0);
+    let mut worst: f64 = 0.0;
+    for k in 0..run.t.len() {
+        let e = energy(&|i| run.states[i][k]);
+        worst = worst.max((e - e0).abs() / e0);
+    }
+    tally.note(worst);
+    prop_assert!(
+        worst <= 1e-3,
+        "energy drifts by {:.3e} (relative) over {} s ({} states, w in [{:.3e}, {:.3e}] rad/s)",
+        worst,
+        t_end,
+        n,
+        w_min,
+        w_max
+    );
+    tally.check();
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// Tests
+// ---------------------------------------------------------------------------------------
+
+const ALL: [Family; 5] = [ANY, INTEGRAL, DERIVATIVE, LOSSLESS_ANY, LOSSLESS_INTEGRAL];
+
+#[test]
+fn causality_strokes_junction_laws_and_preference() {
+    check("causality", 384, ALL.to_vec(), 8, causality_property);
+}
+
+#[test]
+fn printed_equations_agree_with_compiled() {
+    check(
+        "equations",
+        256,
+        vec![ANY, INTEGRAL, LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        8,
+        equations_property,
+    );
+}
+
+#[test]
+fn lossless_equations_have_zero_energy_rate() {
+    check(
+        "power",
+        256,
+        vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        8,
+        power_property,
+    );
+}
+
+#[test]
+fn lossless_graphs_conserve_energy() {
+    check(
+        "energy",
+        32,
+        vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        4,
+        energy_property,
+    );
+}
+
+/// The same properties and generators on 10,000 cases each (`BGFDI_PROPTEST_CASES`).
+#[test]
+#[ignore]
+fn properties_10k() {
+    let cases = cases_10k();
+    check("causality", cases, ALL.to_vec(), 8, causality_property);
+    check(
+        "equations",
+        cases,
+        vec![ANY, INTEGRAL, LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        8,
+        equations_property,
+    );
+    check(
+        "power",
+        cases,
+        vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        8,
+        power_property,
+    );
+    check(
+        "energy",
+        cases,
+        vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
+        4,
+        energy_property,
+    );
+}
