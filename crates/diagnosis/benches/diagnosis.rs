@@ -69,7 +69,8 @@ fn process_cpu() -> Option<Duration> {
 }
 
 /// Run `f` `reps` times; print the best wall time and the best on-CPU time (`cpu` clock) of
-/// a repetition, and `items` per second of each.
+/// a repetition, and `items` per second of each. The scheduler's clock only advances at
+/// context switches and ticks, so a repetition calls `f` as many times as fill 0.25 s.
 fn cpu_report(
     what: &str,
     items: f64,
@@ -77,18 +78,24 @@ fn cpu_report(
     cpu: fn() -> Option<Duration>,
     mut f: impl FnMut(),
 ) {
+    let w = Instant::now();
+    f();
+    let once = w.elapsed().as_secs_f64();
+    let k = ((0.25 / once).ceil() as usize).max(1);
     let mut best_wall = f64::INFINITY;
     let mut best_cpu = f64::INFINITY;
     for _ in 0..reps {
         let (w, c) = (Instant::now(), cpu());
-        f();
-        best_wall = best_wall.min(w.elapsed().as_secs_f64());
+        for _ in 0..k {
+            f();
+        }
+        best_wall = best_wall.min(w.elapsed().as_secs_f64() / k as f64);
         if let (Some(a), Some(b)) = (c, cpu()) {
-            best_cpu = best_cpu.min((b - a).as_secs_f64());
+            best_cpu = best_cpu.min((b - a).as_secs_f64() / k as f64);
         }
     }
     eprintln!(
-        "{what}: best of {reps}: wall {:.4} s ({:.3e}/s), on-CPU {:.4} s ({:.3e}/s)",
+        "{what}: best of {reps} x {k}: wall {:.4e} s ({:.3e}/s), on-CPU {:.4e} s ({:.3e}/s)",
         best_wall,
         items / best_wall,
         best_cpu,
@@ -360,7 +367,7 @@ fn dbg_fsm(c: &mut Criterion) {
     g.finish();
     for p in &prepared {
         let e = p.model.elements.len() as f64;
-        let reps = if p.n >= 100_000 { 3 } else { 10 };
+        let reps = if p.n >= 100_000 { 3 } else { 5 };
         cpu_report(&format!("a_dbg/{}", p.n), e, reps, thread_cpu, || {
             black_box(DiagnosticBondGraph::derive(&p.model).unwrap());
         });

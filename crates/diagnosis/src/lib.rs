@@ -96,7 +96,12 @@ impl Diagnoser {
 
     /// Residuals of a record: times `t` (uniform), measured signals `y[k][i]`.
     pub fn residuals(&self, t: &[f64], y: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        let h = if t.len() > 1 { t[1] - t[0] } else { 1.0 };
+        // The mean interval: robust to the jitter the record reader tolerates.
+        let h = if t.len() > 1 {
+            (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64
+        } else {
+            1.0
+        };
         let mut g = self.generator(h);
         let signals = &self.model.signals;
         let first = t.first().copied().unwrap_or(0.0);

@@ -310,8 +310,23 @@ impl<'g> Expander<'g> {
             let rel = &self.graph.relations[ri];
             if !expanded {
                 if !in_progress.insert(v) {
-                    // A cycle the loop search did not report (cannot happen for a
-                    // consistent causality); bail out with a NaN rather than loop.
+                    // A cycle the algebraic-loop search does not see: one through a
+                    // derivative-causality relation (a storage element whose derivative
+                    // depends on itself, a differential loop). Reported, never a NaN.
+                    if let Some(e) = rel.element {
+                        if self.reported.insert(e) {
+                            let el = &self.model.elements[e];
+                            self.errors.push(
+                                Problem::error(
+                                    "bgfdi::differential-loop",
+                                    el.span.clone(),
+                                    format!("`{}` is on a causal loop through a derivative: its variables depend on their own time derivative", el.name),
+                                )
+                                .label("on the loop")
+                                .help("a storage element in derivative causality needs its input from measured signals; here it comes back through the element itself: measure its flow or effort directly, or keep that storage in integral causality"),
+                            );
+                        }
+                    }
                     let z = self.pool.num(f64::NAN);
                     self.memo.insert(v, z);
                     continue;
