@@ -13,12 +13,18 @@ type PResult<T> = Result<T, ()>;
 /// than risking the stack.
 const MAX_DEPTH: usize = 200;
 
+/// Limit on an expression's tree depth, counting nesting and every further term of a chain
+/// such as `a + b + c` (a left-deep tree): later passes recurse over expressions, so their
+/// depth must stay bounded whatever the input.
+const MAX_EXPR_DEPTH: usize = 400;
+
 struct Parser<'s> {
     src: &'s str,
     toks: Vec<Token>,
     pos: usize,
     problems: Vec<Problem>,
     depth: usize,
+    expr_depth: usize,
 }
 
 /// Parse a whole file.
@@ -31,6 +37,7 @@ pub fn parse(src: &str) -> (File, Vec<Problem>) {
         pos: 0,
         problems,
         depth: 0,
+        expr_depth: 0,
     };
     let stmts = p.block(false);
     (File { stmts }, p.problems)
@@ -46,6 +53,7 @@ pub fn parse_expr_only(src: &str) -> (Option<Expr>, Vec<Problem>) {
         pos: 0,
         problems,
         depth: 0,
+        expr_depth: 0,
     };
     let e = p.expr().ok();
     if e.is_some() && p.peek() != Tok::Eof {
@@ -686,7 +694,35 @@ impl<'s> Parser<'s> {
         Ok(Expr::Cmp(op, Box::new(a), Box::new(b)))
     }
 
+    /// Count one more level of expression depth; an error past [`MAX_EXPR_DEPTH`].
+    fn deeper(&mut self) -> PResult<()> {
+        self.expr_depth += 1;
+        if self.expr_depth > MAX_EXPR_DEPTH {
+            let t = self.cur();
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::syntax",
+                    t.span(),
+                    "expression too long or nested too deeply",
+                )
+                .label(format!(
+                    "more than {MAX_EXPR_DEPTH} levels of terms and nesting"
+                ))
+                .help("split the expression into named parts with `let` definitions"),
+            );
+            return Err(());
+        }
+        Ok(())
+    }
+
     fn add_expr(&mut self) -> PResult<Expr> {
+        let saved = self.expr_depth;
+        let r = self.add_expr_inner();
+        self.expr_depth = saved;
+        r
+    }
+
+    fn add_expr_inner(&mut self) -> PResult<Expr> {
         let mut a = self.mul_expr()?;
         loop {
             let op = match self.peek() {
@@ -695,12 +731,20 @@ impl<'s> Parser<'s> {
                 _ => return Ok(a),
             };
             self.bump();
+            self.deeper()?;
             let b = self.mul_expr()?;
             a = Expr::Bin(op, Box::new(a), Box::new(b));
         }
     }
 
     fn mul_expr(&mut self) -> PResult<Expr> {
+        let saved = self.expr_depth;
+        let r = self.mul_expr_inner();
+        self.expr_depth = saved;
+        r
+    }
+
+    fn mul_expr_inner(&mut self) -> PResult<Expr> {
         let mut a = self.unary()?;
         loop {
             let op = match self.peek() {
@@ -709,6 +753,7 @@ impl<'s> Parser<'s> {
                 _ => return Ok(a),
             };
             self.bump();
+            self.deeper()?;
             let b = self.unary()?;
             a = Expr::Bin(op, Box::new(a), Box::new(b));
         }
@@ -717,6 +762,11 @@ impl<'s> Parser<'s> {
     fn unary(&mut self) -> PResult<Expr> {
         if self.peek() == Tok::Minus {
             let start = self.bump().start;
+            let saved = self.expr_depth;
+            if self.deeper().is_err() {
+                self.expr_depth = saved;
+                return Err(());
+            }
             self.depth += 1;
             if self.depth > MAX_DEPTH {
                 let t = self.cur();
@@ -730,16 +780,26 @@ impl<'s> Parser<'s> {
             }
             let a = self.unary();
             self.depth -= 1;
+            self.expr_depth = saved;
             let a = a?;
             let end = a.span().end;
             return Ok(Expr::Neg(Box::new(a), start..end));
         }
+        let saved = self.expr_depth;
+        let r = self.unary_rest();
+        self.expr_depth = saved;
+        r
+    }
+
+    fn unary_rest(&mut self) -> PResult<Expr> {
         if self.peek() == Tok::Plus {
             self.bump();
+            self.deeper()?;
             return self.unary();
         }
         let base = self.atom()?;
         if self.eat(Tok::Caret) {
+            self.deeper()?;
             let exp = self.unary()?;
             return Ok(Expr::Bin(BinOp::Pow, Box::new(base), Box::new(exp)));
         }
@@ -768,6 +828,7 @@ impl<'s> Parser<'s> {
                 let name = self.path("a name")?;
                 if self.peek() == Tok::LParen {
                     self.bump();
+                    self.deeper()?;
                     let mut args = Vec::new();
                     if self.peek() != Tok::RParen {
                         loop {
@@ -785,6 +846,7 @@ impl<'s> Parser<'s> {
             }
             Tok::LParen => {
                 self.bump();
+                self.deeper()?;
                 let e = self.expr()?;
                 self.expect(Tok::RParen, "`)`")?;
                 Ok(e)

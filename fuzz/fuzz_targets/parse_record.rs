@@ -1,0 +1,41 @@
+//! Fuzz the measurement-file reader `bgfdi_diagnosis::parse_record` with the EMA's four
+//! sensors and the residual filters' default minimum rate. Any panic is a finding; on
+//! success the record's shape invariants are checked too.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let sensors: Vec<String> = ["i_m", "omega_m", "v_r", "v_L"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    match bgfdi_diagnosis::parse_record(text, &sensors, 2000.0) {
+        Ok(r) => {
+            assert!(r.t.len() >= 3, "fewer than three samples accepted");
+            assert_eq!(r.y.len(), sensors.len());
+            let plausible = |v: &f64| v.is_finite() && v.abs() <= bgfdi_diagnosis::MAX_MAGNITUDE;
+            assert!(r.t.iter().all(plausible), "implausible time accepted");
+            for col in &r.y {
+                assert_eq!(col.len(), r.t.len());
+                assert!(col.iter().all(plausible), "implausible sample accepted");
+            }
+            assert!(
+                r.t.windows(2).all(|w| w[1] > w[0]),
+                "non-increasing time accepted"
+            );
+            assert!(r.h > 0.0 && r.h.is_finite());
+            // The reader allows a relative 1e-9 below the minimum (rounding of 1/h).
+            assert!(
+                1.0 / r.h >= 2000.0 * (1.0 - 1e-9),
+                "rate below the minimum accepted"
+            );
+        }
+        Err(e) => {
+            let _ = e.to_string();
+        }
+    }
+});
