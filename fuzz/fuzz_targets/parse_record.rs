@@ -1,5 +1,5 @@
 //! Fuzz the measurement-file reader `bgfdi_diagnosis::parse_record` with the EMA's four
-//! sensors and the residual filters' default minimum rate. Any panic is a finding; on
+//! sensors and the residual filters' default minimum and maximum rates. Any panic is a finding; on
 //! success the record's shape invariants are checked too.
 #![no_main]
 
@@ -13,7 +13,7 @@ fuzz_target!(|data: &[u8]| {
         .iter()
         .map(|s| s.to_string())
         .collect();
-    match bgfdi_diagnosis::parse_record(text, &sensors, 2000.0) {
+    match bgfdi_diagnosis::parse_record(text, &sensors, 2000.0, 2.097152e7) {
         Ok(r) => {
             assert!(r.t.len() >= 3, "fewer than three samples accepted");
             assert_eq!(r.y.len(), sensors.len());
@@ -32,6 +32,10 @@ fuzz_target!(|data: &[u8]| {
             assert!(
                 1.0 / r.h >= 2000.0 * (1.0 - 1e-9),
                 "rate below the minimum accepted"
+            );
+            assert!(
+                1.0 / r.h <= 2.097152e7 * (1.0 + 1e-9),
+                "rate above the maximum accepted"
             );
         }
         Err(e) => {

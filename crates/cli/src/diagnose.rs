@@ -322,8 +322,13 @@ fn residuals_csv(t: &[f64], names: &[String], r: &[Vec<f64>]) -> String {
 fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
     let text = files::read_text_of(path, "measurement files")?;
     let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
-    parse_record(&text, &names, d.settings.min_rate_hz())
-        .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
+    parse_record(
+        &text,
+        &names,
+        d.settings.min_rate_hz(),
+        d.settings.max_rate_hz(),
+    )
+    .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
 }
 
 /// `bgfdi residuals`.

@@ -76,6 +76,7 @@ const LOCATIONS: &[(&str, Option<usize>, Option<&str>)] = &[
     ("overflowing_number.csv", Some(31), Some("v_L")),
     ("quoted_numbers.csv", Some(2), Some("t")),
     ("sample_rate_too_low.csv", None, Some("t")),
+    ("sample_rate_too_high.csv", None, Some("t")),
     ("semicolon_separated.csv", Some(1), None),
     ("too_few_cells.csv", Some(7), None),
     ("too_many_cells.csv", Some(7), None),

@@ -138,7 +138,13 @@ fn residuals(c: &mut Criterion) {
         started.elapsed().as_secs_f64()
     );
     let sensors: Vec<String> = model.sensors.iter().map(|s| s.name.clone()).collect();
-    let rec = parse_record(&text, &sensors, d.settings.min_rate_hz()).expect("parse");
+    let rec = parse_record(
+        &text,
+        &sensors,
+        d.settings.min_rate_hz(),
+        d.settings.max_rate_hz(),
+    )
+    .expect("parse");
     assert_eq!(rec.t.len(), n);
     // Inputs per sample as `Diagnoser::residuals` evaluates them, outside the timer.
     let first = rec.t[0];
@@ -178,7 +184,13 @@ fn residuals(c: &mut Criterion) {
     g.bench_function("parse_record_600k", |b| {
         b.iter_custom(|iters| {
             timed(iters, || {
-                parse_record(&text, &sensors, d.settings.min_rate_hz()).expect("parse")
+                parse_record(
+                    &text,
+                    &sensors,
+                    d.settings.min_rate_hz(),
+                    d.settings.max_rate_hz(),
+                )
+                .expect("parse")
             })
         })
     });
@@ -211,7 +223,15 @@ fn residuals(c: &mut Criterion) {
     );
     let samples = n as f64;
     cpu_report("parse_record", samples, 5, thread_cpu, || {
-        black_box(parse_record(&text, &sensors, d.settings.min_rate_hz()).unwrap());
+        black_box(
+            parse_record(
+                &text,
+                &sensors,
+                d.settings.min_rate_hz(),
+                d.settings.max_rate_hz(),
+            )
+            .unwrap(),
+        );
     });
     cpu_report("push", samples, 5, thread_cpu, || {
         gen.reset();

@@ -5,8 +5,9 @@
 //! Policies: missing sensor columns, non-numeric, empty, NaN or infinite cells, fewer than
 //! three samples, non-increasing (duplicated or decreasing) time stamps, and sampling
 //! intervals that vary by more than 1 % of the median interval are rejected; extra columns
-//! (states, other signals) are ignored; a sample rate below the residual filter's minimum is
-//! rejected. Irregular records are not resampled silently.
+//! (states, other signals) are ignored; a sample rate below the residual filter's minimum, or
+//! above the maximum its moving window can hold ([`crate::ResidualSettings::max_rate_hz`]),
+//! is rejected. Irregular records are not resampled silently.
 
 use std::fmt;
 
@@ -60,12 +61,24 @@ fn err(
     }
 }
 
-/// Parse CSV text into a record for the given sensors. `min_rate_hz` is the smallest sample
-/// rate the residual filters accept.
+/// Parse CSV text into a record for the given sensors. `min_rate_hz` and `max_rate_hz` are
+/// the smallest and largest sample rates the residual filters accept
+/// ([`crate::ResidualSettings::min_rate_hz`], [`crate::ResidualSettings::max_rate_hz`]).
+///
+/// ```
+/// let sensors = vec!["a".to_string()];
+/// let r = bgfdi_diagnosis::parse_record("t,a\n0,1\n0.001,2\n0.002,3\n", &sensors, 100.0, 1e6)
+///     .unwrap();
+/// assert_eq!(r.y[0], vec![1.0, 2.0, 3.0]);
+/// let e = bgfdi_diagnosis::parse_record("t,a\n0,1\n1e-9,2\n2e-9,3\n", &sensors, 100.0, 1e6)
+///     .unwrap_err();
+/// assert!(e.message.contains("above"));
+/// ```
 pub fn parse_record(
     text: &str,
     sensors: &[String],
     min_rate_hz: f64,
+    max_rate_hz: f64,
 ) -> Result<Record, RecordError> {
     // A UTF-8 byte-order mark (spreadsheet exports) is not part of the header.
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
@@ -232,6 +245,14 @@ pub fn parse_record(
             "record faster, or lower the filter cut-off (--filter-hz) to at most a twentieth of the sample rate",
         ));
     }
+    if rate > max_rate_hz * (1.0 + 1e-9) {
+        return Err(err(
+            None,
+            Some("t"),
+            format!("sample rate {rate:.3e} Hz is above the {max_rate_hz:.3e} Hz the residual filters' moving window can hold"),
+            "check the time column's unit (seconds), downsample the record, or shorten --window",
+        ));
+    }
     Ok(Record { t, y, h })
 }
 
@@ -249,6 +270,7 @@ mod tests {
             "t,a,x,b\n0,1,9,2\n0.001,1.5,9,2.5\n0.002,2,9,3\n",
             &s(),
             100.0,
+            1e6,
         )
         .unwrap();
         assert_eq!(r.y[1], vec![2.0, 2.5, 3.0]);
@@ -273,11 +295,11 @@ mod tests {
             ("t,a,b\n0,1,2\n", None, None),
         ];
         for (text, row, col) in cases {
-            let e = parse_record(text, &s(), 100.0).unwrap_err();
+            let e = parse_record(text, &s(), 100.0, 1e6).unwrap_err();
             assert_eq!(e.row, row, "{text:?}: {e}");
             assert_eq!(e.column.as_deref(), col, "{text:?}: {e}");
         }
-        let e = parse_record("t,a,b\n0,1,2\n0.1,1,2\n0.2,1,2\n", &s(), 100.0).unwrap_err();
+        let e = parse_record("t,a,b\n0,1,2\n0.1,1,2\n0.2,1,2\n", &s(), 100.0, 1e6).unwrap_err();
         assert!(e.message.contains("below"), "{e}");
     }
 }

@@ -59,7 +59,16 @@ impl ResidualSettings {
     pub fn min_rate_hz(&self) -> f64 {
         20.0 * self.filter_hz
     }
+
+    /// Largest sample rate the moving window supports: it holds at most
+    /// [`MAX_WINDOW_SAMPLES`] samples per residual (21 MHz for the default 50 ms window).
+    pub fn max_rate_hz(&self) -> f64 {
+        MAX_WINDOW_SAMPLES as f64 / self.window_s
+    }
 }
+
+/// Most samples the moving window of one residual holds (8 MiB of `f64` per residual).
+pub const MAX_WINDOW_SAMPLES: usize = 1 << 20;
 
 /// The discrete state-variable filter (first-order-hold exact discretisation).
 #[derive(Clone, Copy, Debug)]
@@ -149,7 +158,12 @@ impl ResidualGenerator {
     ) -> ResidualGenerator {
         let ns = c.n_sensors;
         let nsig = c.n_signals;
-        let window = ((settings.window_s / h).round() as usize).max(1);
+        // Capped: records faster than `settings.max_rate_hz()` are refused by the reader,
+        // and a generator built for a smaller `h` must not try to allocate an endless ring.
+        let window = ((settings.window_s / h)
+            .round()
+            .clamp(1.0, MAX_WINDOW_SAMPLES as f64) as usize)
+            .max(1);
         ResidualGenerator {
             theta: theta.to_vec(),
             svf: Svf::new(settings, h),

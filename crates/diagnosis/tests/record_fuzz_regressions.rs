@@ -13,7 +13,8 @@ fn sensors() -> Vec<String> {
 /// The fuzz target's oracle: `parse_record` returns, and an accepted record is well formed.
 fn check(text: &str) -> Result<bgfdi_diagnosis::Record, String> {
     let min_rate = ResidualSettings::default().min_rate_hz();
-    match parse_record(text, &sensors(), min_rate) {
+    let max_rate = ResidualSettings::default().max_rate_hz();
+    match parse_record(text, &sensors(), min_rate, max_rate) {
         Ok(r) => {
             assert!(r.t.len() >= 3, "{text:?}");
             assert_eq!(r.y.len(), SENSORS.len());
@@ -26,6 +27,7 @@ fn check(text: &str) -> Result<bgfdi_diagnosis::Record, String> {
             assert!(r.t.windows(2).all(|w| w[1] > w[0]), "{text:?}");
             assert!(r.h > 0.0 && r.h.is_finite(), "{text:?}");
             assert!(1.0 / r.h >= min_rate * (1.0 - 1e-9), "{text:?}");
+            assert!(1.0 / r.h <= max_rate * (1.0 + 1e-9), "{text:?}");
             Ok(r)
         }
         Err(e) => {
@@ -97,36 +99,119 @@ fn a_hundred_thousand_rows_parse() {
     assert_eq!(r.t.len(), 100_000);
 }
 
-// ---- accepted records the residual generator cannot run on ---------------------------
+// ---- records too fast for the residual generator -------------------------------------
 //
-// `parse_record` has a lower bound on the sample rate but none above it, so it accepts
-// records sampled 1e-300 s (or one subnormal, 5e-324 s) apart. `ResidualGenerator::new`
-// (residual.rs:152-167) then sizes its moving window `(window_s / h).round() as usize`,
-// which saturates at `usize::MAX`, and `vec![0.0; window * ns]` panics ("attempt to
-// multiply with overflow" in a debug build, "capacity overflow" in a release build, where
-// `bgfdi residuals --measurements` stops on an internal error). Between about
-// 1e10 Hz and 1e18 Hz the same allocation is merely enormous and aborts the process
-// ("memory allocation failed"). Either the reader rejects such rates or the generator
-// copes; only the crash is the bug.
+// Before the reader had an upper bound on the sample rate it accepted records sampled
+// 1e-300 s (or one subnormal, 5e-324 s) apart. `ResidualGenerator::new` then sized its
+// moving window `(window_s / h).round() as usize`, which saturated at `usize::MAX`, and
+// `vec![0.0; window * ns]` panicked ("attempt to multiply with overflow" in a debug build,
+// "capacity overflow" in a release build, where `bgfdi residuals --measurements` stopped
+// on an internal error); between about 1e10 Hz and 1e18 Hz the allocation was merely
+// enormous and aborted the process. Now the reader refuses rates above
+// `ResidualSettings::max_rate_hz` (the window holds at most `MAX_WINDOW_SAMPLES` samples)
+// with a message on the `t` column, and the generator caps its window for callers that
+// bypass the reader.
 
-fn residuals_of(text: &str) {
-    let r = check(text).expect("parse_record accepts this record (the premise of the test)");
+fn too_fast(times: &[&str]) {
+    let e = check(&rows(times)).expect_err("a record too fast for the moving window");
+    assert!(e.contains("column `t`"), "{e}");
+    assert!(
+        e.contains("is above the") && e.contains("moving window"),
+        "{e}"
+    );
+    assert!(e.contains("hint: check the time column's unit"), "{e}");
+    // The generator itself copes with the interval, reader or not.
     let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg"))
         .expect("models/ema.bg");
     let model = bgfdi_model::parse_model("ema.bg", &src).expect("the EMA parses");
     let d = Diagnoser::new(&model, &src, ResidualSettings::default()).expect("the EMA has a DBG");
-    let res = d.residuals(&r.t, &r.y);
-    assert_eq!(res.len(), SENSORS.len());
+    let h: f64 = times[1].parse().unwrap();
+    let mut g = d.generator(h);
+    let mut out = vec![0.0; g.len()];
+    let u = vec![0.0; model.signals.len()];
+    for k in 0..3 {
+        g.push(k as f64 * h, &[0.0; 4], &u, &mut out);
+    }
+    assert_eq!(out.len(), SENSORS.len());
 }
 
 #[test]
-#[ignore = "panics in bgfdi_diagnosis::residual::ResidualGenerator::new, residual.rs:167 (`window * ns`: multiply with overflow in debug builds, capacity overflow in release) for a record parse_record accepts with h = 1e-300 s"]
-fn a_record_sampled_1e300_times_a_second_does_not_crash_the_residuals() {
-    residuals_of(&rows(&["0", "1e-300", "2e-300", "3e-300"]));
+fn a_record_sampled_1e300_times_a_second_is_refused_and_does_not_crash_the_residuals() {
+    too_fast(&["0", "1e-300", "2e-300", "3e-300"]);
 }
 
 #[test]
-#[ignore = "panics in bgfdi_diagnosis::residual::ResidualGenerator::new, residual.rs:167 (`window * ns`: multiply with overflow in debug builds, capacity overflow in release) for a record parse_record accepts with a subnormal interval h = 5e-324 s (1/h is infinite)"]
-fn a_record_with_a_subnormal_sampling_interval_does_not_crash_the_residuals() {
-    residuals_of(&rows(&["0", "5e-324", "1e-323", "1.5e-323"]));
+fn a_record_with_a_subnormal_sampling_interval_is_refused_and_does_not_crash_the_residuals() {
+    too_fast(&["0", "5e-324", "1e-323", "1.5e-323"]);
+}
+
+#[test]
+fn the_fastest_record_the_window_holds_is_accepted() {
+    let h = 1.0 / ResidualSettings::default().max_rate_hz();
+    let t: Vec<String> = (0..4).map(|k| format!("{:e}", k as f64 * h)).collect();
+    let t: Vec<&str> = t.iter().map(|s| s.as_str()).collect();
+    assert!(check(&rows(&t)).is_ok());
+}
+
+// ---- the model pipeline past the parser -------------------------------------------------
+//
+// Found while sizing the model fuzz target's inputs, not by a record: the parser now bounds
+// expression depth (400) and submodel nesting (200), but an expression can also grow deep
+// through the bond graph's structure. `n` transformers in series make the capacitor's rate
+// `m * (m * (... q / C))`, `n` levels deep, and printing it (`bgfdi equations`,
+// `Equations::to_text`, `Equations::display`) recursed once per level in
+// `bgfdi_expr::pool::Pool::fmt`; derivation, compilation and evaluation coped with 100,000
+// levels, but printing overflowed an 8 MiB stack at about 27,000 levels in a release build
+// (a 1.4 MB model) and about 3,500 in a debug build (200 KB). `Pool::fmt` now works from an
+// explicit stack. The test lives
+// here because the diagnosis crate depends on bgfdi-equations (the model crate's tests
+// cannot reach it).
+
+fn transformer_chain(n: usize) -> String {
+    let mut s = String::from(
+        "param m = 1.001\nparam C = 1\nparam R = 1\nSe U = 1\n1 j0\nU -> j0\nR r = R\nj0 -> r\n",
+    );
+    for i in 1..=n {
+        s.push_str(&format!(
+            "TF t{i} = m\n1 j{i}\nj{} -> t{i}\nt{i} -> j{i}\n",
+            i - 1
+        ));
+    }
+    s.push_str(&format!("C c = C\nj{n} -> c\nDf i on j0\n"));
+    s
+}
+
+#[test]
+fn printing_the_equations_of_a_long_transformer_chain_does_not_overflow_the_stack() {
+    const NAME: &str =
+        "printing_the_equations_of_a_long_transformer_chain_does_not_overflow_the_stack";
+    const CHILD: &str = "BGFDI_FUZZ_REGRESSION_CHILD";
+    if std::env::var_os(CHILD).is_some() {
+        // In the child: on a thread with a main thread's 8 MiB stack, as the CLI runs.
+        std::thread::Builder::new()
+            .stack_size(8 << 20)
+            .spawn(|| {
+                let src = transformer_chain(30_000);
+                let model = bgfdi_model::parse_model("chain.bg", &src).expect("the chain parses");
+                let eqs = bgfdi_equations::derive_equations(&model).expect("explicit equations");
+                assert_eq!(eqs.states.len(), 1);
+                assert!(eqs.to_text().contains("d(c.q)/dt"));
+            })
+            .expect("spawn")
+            .join()
+            .expect("no panic");
+        return;
+    }
+    // A stack overflow aborts the process: run the case in a child and check how it ended.
+    let out = std::process::Command::new(std::env::current_exe().expect("test binary"))
+        .args([NAME, "--exact", "--include-ignored", "--test-threads=1"])
+        .env(CHILD, "1")
+        .output()
+        .expect("run the test binary");
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("1 passed"),
+        "the child ended with {} (a stack overflow aborts with SIGABRT)\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

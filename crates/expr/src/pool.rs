@@ -650,73 +650,74 @@ impl Pool {
         }
     }
 
+    /// Writes `id` with an explicit work stack rather than recursion: an expression is as
+    /// deep as the causal path it came from (a chain of `n` transformers gives `n` levels),
+    /// and printing must not overflow the stack where derivation and compilation cope.
     fn fmt(&self, id: Id, min: u8, name: &dyn Fn(u32) -> String, s: &mut String) {
-        let p = self.prec(id);
-        let paren = p < min;
-        if paren {
-            s.push('(');
+        enum Work {
+            Expr(Id, u8),
+            Text(&'static str),
+            Cmp(CmpOp),
         }
-        match self.node(id) {
-            Node::Num(bits) => {
-                let v = f64::from_bits(bits);
-                let _ = write!(s, "{}", fmt_num(v));
-            }
-            Node::Var(v) => s.push_str(&name(v)),
-            Node::Neg(a) => {
-                // `-a * b` reads as `(-a) * b`, which is the same number exactly.
-                s.push('-');
-                self.fmt(a, 2, name, s);
-            }
-            Node::Add(a, b) => {
-                self.fmt(a, 1, name, s);
-                s.push_str(" + ");
-                self.fmt(b, 2, name, s);
-            }
-            Node::Sub(a, b) => {
-                self.fmt(a, 1, name, s);
-                s.push_str(" - ");
-                self.fmt(b, 2, name, s);
-            }
-            Node::Mul(a, b) => {
-                self.fmt(a, 2, name, s);
-                s.push_str(" * ");
-                self.fmt(b, 3, name, s);
-            }
-            Node::Div(a, b) => {
-                self.fmt(a, 2, name, s);
-                s.push_str(" / ");
-                self.fmt(b, 3, name, s);
-            }
-            Node::Cmp(op, a, b) => {
-                self.fmt(a, 1, name, s);
-                let _ = write!(s, " {} ", op.symbol());
-                self.fmt(b, 1, name, s);
-            }
-            Node::Call2(Func::Pow, a, b) => {
-                self.fmt(a, 5, name, s);
-                s.push('^');
-                self.fmt(b, 5, name, s);
-            }
-            n => {
-                let (f, args): (Func, Vec<Id>) = match n {
-                    Node::Call1(f, a) => (f, vec![a]),
-                    Node::Call2(f, a, b) => (f, vec![a, b]),
-                    Node::Call3(f, a, b, c) => (f, vec![a, b, c]),
-                    _ => unreachable!(),
-                };
-                s.push_str(f.name());
-                s.push('(');
-                for (i, a) in args.iter().enumerate() {
-                    if i > 0 {
-                        s.push_str(", ");
-                    }
-                    self.fmt(*a, 0, name, s);
+        let mut stack = vec![Work::Expr(id, min)];
+        while let Some(w) = stack.pop() {
+            let (id, min) = match w {
+                Work::Text(t) => {
+                    s.push_str(t);
+                    continue;
                 }
-                s.push(')');
+                Work::Cmp(op) => {
+                    let _ = write!(s, " {} ", op.symbol());
+                    continue;
+                }
+                Work::Expr(id, min) => (id, min),
+            };
+            let paren = self.prec(id) < min;
+            if paren {
+                s.push('(');
+                stack.push(Work::Text(")"));
             }
-        }
-        if paren {
-            s.push(')');
+            // Children are pushed last-first so that they pop in reading order.
+            let infix = |a: Id, ma: u8, op: Work, b: Id, mb: u8, stack: &mut Vec<Work>| {
+                stack.push(Work::Expr(b, mb));
+                stack.push(op);
+                stack.push(Work::Expr(a, ma));
+            };
+            match self.node(id) {
+                Node::Num(bits) => {
+                    let v = f64::from_bits(bits);
+                    let _ = write!(s, "{}", fmt_num(v));
+                }
+                Node::Var(v) => s.push_str(&name(v)),
+                Node::Neg(a) => {
+                    // `-a * b` reads as `(-a) * b`, which is the same number exactly.
+                    s.push('-');
+                    stack.push(Work::Expr(a, 2));
+                }
+                Node::Add(a, b) => infix(a, 1, Work::Text(" + "), b, 2, &mut stack),
+                Node::Sub(a, b) => infix(a, 1, Work::Text(" - "), b, 2, &mut stack),
+                Node::Mul(a, b) => infix(a, 2, Work::Text(" * "), b, 3, &mut stack),
+                Node::Div(a, b) => infix(a, 2, Work::Text(" / "), b, 3, &mut stack),
+                Node::Cmp(op, a, b) => infix(a, 1, Work::Cmp(op), b, 1, &mut stack),
+                Node::Call2(Func::Pow, a, b) => infix(a, 5, Work::Text("^"), b, 5, &mut stack),
+                n => {
+                    let (f, args): (Func, Vec<Id>) = match n {
+                        Node::Call1(f, a) => (f, vec![a]),
+                        Node::Call2(f, a, b) => (f, vec![a, b]),
+                        Node::Call3(f, a, b, c) => (f, vec![a, b, c]),
+                        _ => unreachable!(),
+                    };
+                    s.push_str(f.name());
+                    s.push('(');
+                    stack.push(Work::Text(")"));
+                    for (i, a) in args.iter().enumerate().rev() {
+                        stack.push(Work::Expr(*a, 0));
+                        if i > 0 {
+                            stack.push(Work::Text(", "));
+                        }
+                    }
+                }
+            }
         }
     }
 
@@ -796,6 +797,28 @@ mod tests {
         let two = p.num(2.0);
         let pw = p.call(Func::Pow, &[s, two]);
         assert_eq!(p.display(pw, &names), "(y - z)^2");
+        let c = p.cmp(CmpOp::Gt, s, x);
+        let m = p.call(Func::Max, &[c, z]);
+        let n = p.neg(m);
+        let t = p.call(Func::If, &[c, n, x]);
+        assert_eq!(p.display(t, &names), "if(y - z > x, -max(y - z > x, z), x)");
+    }
+
+    #[test]
+    fn deep_expressions_print_without_overflowing_the_stack() {
+        // A chain of transformers gives `m * (m * (... q))`: as deep as the causal path.
+        let mut p = Pool::new();
+        let (x, y) = (p.var(0), p.var(1));
+        let n = 200_000;
+        let mut e = y;
+        for _ in 0..n {
+            let t = p.call(Func::Tanh, &[e]);
+            e = p.mul(x, t);
+        }
+        let text = p.display(e, &names);
+        assert_eq!(text.len(), n * "x * tanh()".len() + 1);
+        assert!(text.starts_with("x * tanh(x * tanh("), "{}", &text[..40]);
+        assert!(text.ends_with(&format!("x * tanh(y{}", ")".repeat(n))));
     }
 
     #[test]

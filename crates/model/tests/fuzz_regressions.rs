@@ -75,8 +75,6 @@ fn repeat(prefix: &str, unit: &str, n: usize, suffix: &str) -> String {
     s
 }
 
-fn any_outcome(_: &Result<usize, String>) {}
-
 fn nested_too_deeply(r: &Result<usize, String>) {
     let e = r.as_ref().expect_err("a located error");
     assert!(e.contains("nested too deeply"), "{e}");
@@ -112,12 +110,11 @@ fn deep_call_nesting_is_a_located_error() {
 }
 
 #[test]
-
 fn long_unary_plus_run_does_not_overflow_the_stack() {
     isolated(
         "long_unary_plus_run_does_not_overflow_the_stack",
         || repeat("param x = ", "+", 1_000_000, "1\n"),
-        any_outcome,
+        too_long,
     );
 }
 
@@ -133,28 +130,37 @@ fn unclosed_nested_submodel_braces_are_a_located_error() {
     );
 }
 
-// ---- unguarded recursion: long operator chains and instance chains ---------------------
+// ---- long operator chains and instance chains ----------------------------------------
 //
-// `Parser::add_expr` / `mul_expr` build left-deep trees in a loop and `^` recurses through
-// `Parser::unary` without counting depth, so MAX_DEPTH never fires; the recursive
-// `elaborate::Cx::convert` (elaborate.rs:539-548) then overflows an 8 MiB stack at about
-// 9,300 levels in a release build (0.9 KiB per level: a 40 KB parameter `1 + 1 + ... + 1`)
-// and at about 2,500 in a debug build (a 10 KB line). A `^` chain overflows in
-// `Parser::unary`/`atom` first in a debug build. Either outcome is accepted once fixed (a model, or a located error
-// such as "expression too long"); only the abort is the bug.
+// Before d3542e2 these recursed without a bound and aborted with a stack overflow on an
+// 8 MiB stack: `Parser::add_expr` / `mul_expr` built left-deep trees in a loop and `^` and
+// unary `+` recursed through `Parser::unary` without counting depth, so MAX_DEPTH never
+// fired, and the recursive `elaborate::Cx::convert` (elaborate.rs:539-548) overflowed at
+// about 9,300 levels in a release build (a 40 KB parameter `1 + 1 + ... + 1`) and 2,500 in
+// a debug build (10 KB); unary `+` overflowed `Parser::unary` at about 4,000 in a debug
+// build; `elaborate::Cx::instantiate` (elaborate.rs:1245) overflowed at about 3,600
+// nested `use` levels in a release build and 420 in a debug build. The parser now counts
+// every further term of a chain as a level (limit 400) and submodel nesting is limited to
+// 200 levels: each case is a located error.
 
-#[test]
-
-fn long_sum_chain_in_a_param_does_not_overflow_the_stack() {
-    isolated(
-        "long_sum_chain_in_a_param_does_not_overflow_the_stack",
-        || repeat("param x = ", "1 + ", 20_000, "1\nSe U = x\n1 j\nU -> j\n"),
-        any_outcome,
+fn too_long(r: &Result<usize, String>) {
+    let e = r.as_ref().expect_err("a located error");
+    assert!(
+        e.contains("expression too long or nested too deeply"),
+        "{e}"
     );
 }
 
 #[test]
+fn long_sum_chain_in_a_param_does_not_overflow_the_stack() {
+    isolated(
+        "long_sum_chain_in_a_param_does_not_overflow_the_stack",
+        || repeat("param x = ", "1 + ", 20_000, "1\nSe U = x\n1 j\nU -> j\n"),
+        too_long,
+    );
+}
 
+#[test]
 fn long_sum_chain_in_a_law_does_not_overflow_the_stack() {
     isolated(
         "long_sum_chain_in_a_law_does_not_overflow_the_stack",
@@ -166,17 +172,16 @@ fn long_sum_chain_in_a_law_does_not_overflow_the_stack() {
                 "f\n1 j\nU -> j\nj -> r\n",
             )
         },
-        any_outcome,
+        too_long,
     );
 }
 
 #[test]
-
 fn long_power_chain_does_not_overflow_the_stack() {
     isolated(
         "long_power_chain_does_not_overflow_the_stack",
         || repeat("param x = ", "1 ^ ", 20_000, "1\nSe U = x\n1 j\nU -> j\n"),
-        any_outcome,
+        too_long,
     );
 }
 
@@ -202,11 +207,16 @@ fn a_hundred_nested_submodel_instances_elaborate() {
 }
 
 #[test]
-
 fn deeply_nested_submodel_instances_do_not_overflow_the_stack() {
     isolated(
         "deeply_nested_submodel_instances_do_not_overflow_the_stack",
         || instance_chain(10_000),
-        any_outcome,
+        |r| {
+            let e = r.as_ref().expect_err("a located error");
+            assert!(
+                e.contains("submodels nested more than 200 levels deep"),
+                "{e}"
+            );
+        },
     );
 }
