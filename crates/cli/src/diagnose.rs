@@ -47,7 +47,12 @@ pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Load
         return Ok(None);
     };
     match Diagnoser::new(&l.model, &l.src, settings) {
-        Ok(d) => Ok(Some((l, d))),
+        Ok(d) => {
+            if !d.dbg.warnings.is_empty() {
+                print_diagnostics(&Diagnostics::new(&l.name, &l.src, d.dbg.warnings.clone()));
+            }
+            Ok(Some((l, d)))
+        }
         Err(e) => {
             print_diagnostics(&Diagnostics::new(&l.name, &l.src, e.problems));
             Ok(None)
@@ -73,10 +78,20 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
                 "source": if s.kind == bgfdi_model::SensorKind::Df { "SSf" } else { "SSe" },
                 "junction": m.elements[s.junction].name,
             }))
+            .zip(&d.dbg.residuals)
+            .filter(|(_, r)| !r.direct)
+            .map(|(v, _)| v)
+            .collect::<Vec<_>>());
+        v["direct_sensors"] = json!(m
+            .sensors
+            .iter()
+            .zip(&d.dbg.residuals)
+            .filter(|(_, r)| r.direct)
+            .map(|(s, _)| json!({"sensor": s.name, "junction": m.elements[s.junction].name}))
             .collect::<Vec<_>>());
         v["integral_states"] = json!(d.dbg.integral.iter().map(|q| json!({"state": q.name, "element": m.elements[q.element].name, "rate": d.dbg.display(q.rate)})).collect::<Vec<_>>());
         v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| json!({
-            "name": r.name, "sink": r.sink, "junction": m.elements[r.junction].name,
+            "name": r.name, "sink": r.sink, "direct": r.direct, "junction": m.elements[r.junction].name,
             "arr": d.dbg.display(r.expr), "moving_window": r.uses_integral, "text": d.dbg.arr_text(k),
         })).collect::<Vec<_>>());
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -86,15 +101,40 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
     println!();
     println!("inverted sensors (each a signal source imposing its measured variable, with a residual sink):");
     for (k, s) in m.sensors.iter().enumerate() {
-        let (src, sink) = if s.kind == bgfdi_model::SensorKind::Df {
-            ("SSf", "De*")
+        let r = &d.dbg.residuals[k];
+        if r.direct {
+            continue;
+        }
+        let src = if s.kind == bgfdi_model::SensorKind::Df {
+            "SSf"
         } else {
-            ("SSe", "Df*")
+            "SSe"
         };
         println!(
-            "  {:<10} {src} on {:<18} residual sink {sink} {}",
-            s.name, m.elements[s.junction].name, d.dbg.residuals[k].name
+            "  {:<10} {src} on {:<18} residual sink {} {}",
+            s.name, m.elements[s.junction].name, r.sink, r.name
         );
+    }
+    if d.dbg.residuals.iter().any(|r| r.direct) {
+        println!();
+        println!("sensors compared directly (the DBG already fixes their variable; residual = measured - computed):");
+        for (k, s) in m.sensors.iter().enumerate() {
+            let r = &d.dbg.residuals[k];
+            if r.direct {
+                println!(
+                    "  {:<10} {} on {:<19} residual sink {} {}",
+                    s.name,
+                    if s.kind == bgfdi_model::SensorKind::Df {
+                        "Df"
+                    } else {
+                        "De"
+                    },
+                    m.elements[s.junction].name,
+                    r.sink,
+                    r.name
+                );
+            }
+        }
     }
     println!();
     println!("storage causality:");

@@ -190,6 +190,34 @@ fn fsm_table_and_markdown_match_their_golden_files() {
 }
 
 #[test]
+fn a_sensor_on_a_source_is_compared_directly_with_a_warning() {
+    let model = "tests/models/two_tank_pump_meter.bg";
+    let o = bgfdi(&["dbg", model]);
+    let (out, err) = texts(&o);
+    assert!(o.status.success(), "{err}");
+    golden("two_tank_pump_meter.dbg.txt", &out);
+    assert!(out.contains(
+        "sensors compared directly (the DBG already fixes their variable; residual = measured - computed):\n  q_pump     Df on pumpline            residual sink Df* r_q_pump"
+    ), "{out}");
+    assert!(out.contains("  r_q_pump = q_pump - Q_p * on\n"), "{out}");
+    assert!(
+        err.contains("bgfdi::dbg-direct-sensor")
+            && err.contains("sensor `q_pump` is not inverted")
+            && err.contains("two_tank_pump_meter.bg:64:4"),
+        "the warning names the sensor and its line:\n{err}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_slice(&bgfdi(&["dbg", model, "--format", "json"]).stdout).expect("JSON");
+    assert_eq!(j["direct_sensors"][0]["sensor"], "q_pump");
+    assert_eq!(j["inverted_sensors"].as_array().unwrap().len(), 3);
+    let r = &j["residuals"][3];
+    assert_eq!(
+        (r["name"].as_str(), r["direct"].as_bool()),
+        (Some("r_q_pump"), Some(true))
+    );
+}
+
+#[test]
 fn dbg_matches_its_golden_file() {
     let out = ok(&["dbg", EMA]);
     golden("ema.dbg.txt", &out);

@@ -3,6 +3,12 @@
 //! derivative causality; one virtual residual sink per sensor evaluates the junction law
 //! the inverted sensor over-determines — an analytical redundancy relation (ARR),
 //! obtained here numerically-ready as an expression, never typed by hand.
+//!
+//! A sensor whose variable the causality already imposes — a flow meter on a flow source,
+//! a voltmeter across a voltage source, or a sensor whose variable other inverted sensors
+//! fix through the graph — is not inverted (that would be a causal conflict): it stays a
+//! detector, and its residual is the measured value minus the value the DBG computes. The
+//! derivation says so with a warning ([`DiagnosticBondGraph::warnings`]).
 
 use bgfdi_equations::{relation_expr, Expander};
 use bgfdi_expr::{Id, Pool, Tape};
@@ -31,9 +37,14 @@ pub struct Residual {
     pub name: String,
     /// The sensor's junction.
     pub junction: ElementId,
-    /// `De*` (flow residual of a 0-junction is read by a virtual Df*) or `Df*`: the virtual
-    /// detector kind, as the paper names them.
+    /// The virtual detector, as the paper names them: `Df*` reads the flow balance of a
+    /// 0-junction with an inverted `De`, `De*` the effort balance of a 1-junction with an
+    /// inverted `Df`. A sensor compared directly gives an effort (`De*`, on a 0-junction) or
+    /// flow (`Df*`, on a 1-junction) difference.
     pub sink: &'static str,
+    /// The sensor is compared directly (`measured − computed`) rather than inverted: the
+    /// causality already imposes its variable (see [`Causality::direct`]).
+    pub direct: bool,
     pub expr: Id,
     /// The relation uses an integrated state: it is evaluated in moving-window form.
     pub uses_integral: bool,
@@ -48,6 +59,8 @@ pub struct Residual {
 #[derive(Clone, Debug)]
 pub struct DiagnosticBondGraph {
     pub causality: Causality,
+    /// What the derivation did that the user should know: sensors compared directly.
+    pub warnings: Vec<Problem>,
     pub graph: CausalGraph,
     pub pool: Pool,
     pub n_syms: usize,
@@ -125,7 +138,7 @@ impl DiagnosticBondGraph {
                     format!("causal conflict in the Diagnostic Bond Graph at `{}`: {}", model.elements[k.element].name, k.message),
                 )
                 .label("conflict with the inverted sensors")
-                .help("a sensor placed where a source already imposes the variable gives a trivial or inconsistent relation: move or remove it"),
+                .help("the sensors over-determine this part of the graph in a way the DBG cannot read as one residual per sensor: move or remove one of the sensors here"),
             );
         }
         for l in &causality.report.algebraic_loops {
@@ -157,8 +170,6 @@ impl DiagnosticBondGraph {
             .enumerate()
             .map(|(i, e)| (*e, i))
             .collect();
-        let sensor_of_junction = |v: Var| v;
-        let _ = sensor_of_junction;
         let leaf = |v: Var, pool: &mut Pool| match v {
             Var::Measured(k) => Some(pool.var(layout.y(k))),
             Var::State(el) => q_index.get(&el).map(|&i| pool.var(layout.q(i))),
@@ -197,21 +208,47 @@ impl DiagnosticBondGraph {
                 problems: ex.errors,
             });
         }
+        let mut warnings = Vec::new();
+        for (&j, sensors) in &causality.direct {
+            let junction = &model.elements[j];
+            let var = if junction.kind == Kind::Zero {
+                "effort"
+            } else {
+                "flow"
+            };
+            for &k in sensors {
+                let s = &model.sensors[k];
+                warnings.push(
+                    Problem::warning(
+                        "bgfdi::dbg-direct-sensor",
+                        s.span.clone(),
+                        format!(
+                            "sensor `{}` is not inverted: the Diagnostic Bond Graph already fixes the {var} of junction `{}` without it",
+                            s.name, junction.name
+                        ),
+                    )
+                    .label("compared directly")
+                    .help(format!(
+                        "its residual r_{} is the measured {var} minus the computed one (a check of the sensor and of what imposes the {var}); `bgfdi dbg` prints it",
+                        s.name
+                    )),
+                );
+            }
+        }
         let pool = ex.pool;
         let q_vars: Vec<u32> = (0..integral.len()).map(|i| layout.q(i)).collect();
         let residuals = residuals
             .into_iter()
             .map(|(k, s, expr)| {
                 let vars = pool.vars(expr);
+                let direct = causality.direct.contains_key(&s.junction);
+                let one = model.elements[s.junction].kind == Kind::One;
                 Residual {
                     sensor: k,
                     name: format!("r_{}", s.name),
                     junction: s.junction,
-                    sink: if model.elements[s.junction].kind == Kind::One {
-                        "De*"
-                    } else {
-                        "Df*"
-                    },
+                    sink: if one != direct { "De*" } else { "Df*" },
+                    direct,
                     expr,
                     uses_integral: vars.iter().any(|v| q_vars.contains(v)),
                 }
@@ -228,6 +265,7 @@ impl DiagnosticBondGraph {
         names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
         Ok(DiagnosticBondGraph {
             causality,
+            warnings,
             graph,
             pool,
             n_syms: layout.n_syms,

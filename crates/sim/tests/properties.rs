@@ -26,6 +26,10 @@
 //! * (c) a storage element is out of its preferred causality iff the report lists it in
 //!   `non_preferred` (both preferences), and the constructed shapes get their preferred
 //!   causality everywhere, with no conflict;
+//! * (f) in the Diagnostic Bond Graph's causality (derivative preference, sensors
+//!   inverted), every sensor is either inverted or compared directly, an inverted
+//!   junction has no bond imposing its variable (a directly compared one has exactly one,
+//!   as in (b)), and no conflict comes from a sensor;
 //! * (d) lossless graphs in integral causality conserve the energy
 //!   `Σ q²/(2C) + Σ p²/(2I)` in simulation (rtol 1e-10, atol 1e-14) over a few periods;
 //! * (e) the printed equations (`Equations::display` of each rate and output, parsed back
@@ -572,6 +576,8 @@ struct Tally {
     skipped: Cell<usize>,
     /// Largest error measure seen (relative energy drift, relative mismatch).
     worst: Cell<f64>,
+    /// Cases with a sensor the DBG compares directly (causality property).
+    direct: Cell<usize>,
 }
 
 impl Tally {
@@ -620,9 +626,10 @@ fn check(
     });
     match result {
         Ok(()) => eprintln!(
-            "{name}: {cases} cases, {} checked, {} skipped, worst error {:.2e}, {:.2} s",
+            "{name}: {cases} cases, {} checked, {} skipped, {} with a directly compared DBG sensor, worst error {:.2e}, {:.2} s",
             tally.checked.get(),
             tally.skipped.get(),
+            tally.direct.get(),
             tally.worst.get(),
             start.elapsed().as_secs_f64()
         ),
@@ -650,14 +657,41 @@ fn cases_10k() -> u32 {
 
 fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
     let m = parse(g)?;
-    for pref in [Preference::Integral, Preference::Derivative] {
+    // Behavioural causality with either preference, and the Diagnostic Bond Graph's
+    // (derivative preference, sensors inverted or compared directly).
+    for (pref, dbg) in [
+        (Preference::Integral, false),
+        (Preference::Derivative, false),
+        (Preference::Derivative, true),
+    ] {
         let c = assign_causality(
             &m,
             &CausalityOptions {
                 preference: pref,
-                invert_sensors: false,
+                invert_sensors: dbg,
             },
         );
+        // (f) DBG: every sensor is inverted or compared directly, never both; a directly
+        // compared sensor sits where the graph already fixes the variable (checked with the
+        // junction laws below); no conflict comes from a sensor.
+        let inverted: BTreeSet<usize> = c.inverted.values().flatten().copied().collect();
+        let direct: BTreeSet<usize> = c.direct.values().flatten().copied().collect();
+        if dbg {
+            if !direct.is_empty() {
+                tally.direct.set(tally.direct.get() + 1);
+            }
+            prop_assert!(inverted.is_disjoint(&direct));
+            prop_assert_eq!(inverted.len() + direct.len(), m.sensors.len());
+            for k in &c.report.conflicts {
+                prop_assert!(
+                    !k.message.contains("imposed by its sensor"),
+                    "DBG conflict from a sensor: {}",
+                    k.message
+                );
+            }
+        } else {
+            prop_assert!(inverted.is_empty() && direct.is_empty());
+        }
         let conflicted: BTreeSet<usize> = c.report.conflicts.iter().map(|k| k.element).collect();
         let el = |e: usize| m.elements[e].name.clone();
         // (a) one stroke per bond, at one of its ends.
@@ -680,6 +714,24 @@ fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseE
         for (id, e) in m.elements.iter().enumerate() {
             let recv: Vec<bool> = e.bonds.iter().map(|&b| c.receives_effort(id, b)).collect();
             match e.kind {
+                Kind::Zero | Kind::One
+                    if !conflicted.contains(&id) && c.inverted.contains_key(&id) =>
+                {
+                    // An inverted sensor imposes the junction's variable: no bond does.
+                    let strong = e
+                        .bonds
+                        .iter()
+                        .zip(&recv)
+                        .filter(|(_, &r)| r == (e.kind == Kind::Zero))
+                        .count();
+                    prop_assert_eq!(
+                        strong,
+                        0,
+                        "DBG: inverted junction `{}` has a bond imposing its variable",
+                        el(id)
+                    );
+                    prop_assert_eq!(c.strong_bond(&m, id), None);
+                }
                 Kind::Zero | Kind::One if !conflicted.contains(&id) => {
                     let strong: Vec<usize> = e
                         .bonds
@@ -691,8 +743,9 @@ fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseE
                     prop_assert_eq!(
                         strong.len(),
                         1,
-                        "{:?}: junction `{}` ({}) has {} bonds imposing its {}",
+                        "{:?} (DBG {}): junction `{}` ({}) has {} bonds imposing its {}",
                         pref,
+                        dbg,
                         el(id),
                         e.kind.keyword(),
                         strong.len(),
@@ -773,13 +826,14 @@ fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseE
                     .collect::<Vec<_>>()
             );
             let names: Vec<String> = c.report.non_preferred.iter().map(|&e| el(e)).collect();
+            // In the DBG, sensors may fix a storage element's variable (forced integral).
             prop_assert!(
-                names.is_empty(),
+                dbg || names.is_empty(),
                 "{:?}: storage out of its preferred causality although it is possible: {:?}",
                 pref,
                 names
             );
-            if pref == Preference::Integral {
+            if pref == Preference::Integral && !dbg {
                 prop_assert!(
                     c.report.algebraic_loops.is_empty(),
                     "algebraic loop in a tree with every junction fixed by a storage element"

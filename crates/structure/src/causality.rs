@@ -13,7 +13,10 @@
 //! * a TF passes the kind through (effort in on one port, effort out on the other); a GY
 //!   swaps it (both ports take flow in, or both take effort in).
 //!
-//! Steps: (1) sources (and inverted sensors), propagate; (2) each storage element in its
+//! Steps: (1) sources, propagate, then the sensors (DBG): a sensor whose junction variable
+//! the causality already imposes (a source next to it, or other sensors through the graph)
+//! is compared directly, any other is inverted, one junction at a time with propagation in
+//! between; (2) each storage element in its
 //! preferred causality, propagate; (3) remaining R elements in the causality of their law,
 //! propagate; (4) any bond still free is chosen arbitrarily (a zero-order loop of junctions
 //! and two-ports), propagate. Propagation is a work list over nodes with per-node counters,
@@ -94,6 +97,11 @@ pub struct Causality {
     pub storage: BTreeMap<ElementId, StorageCausality>,
     /// Junctions with inverted sensors (DBG), and the sensors on each.
     pub inverted: BTreeMap<ElementId, Vec<SensorId>>,
+    /// Junctions whose sensors are compared directly (DBG): the causality already imposes
+    /// the junction's variable (a flow meter on a flow source, or a sensor whose variable
+    /// other inverted sensors fix), so the sensor is not inverted and its residual is the
+    /// measured value minus the value the graph computes.
+    pub direct: BTreeMap<ElementId, Vec<SensorId>>,
     pub options: CausalityOptions,
     pub report: CausalityReport,
 }
@@ -134,6 +142,10 @@ struct Scap<'m> {
     assigned: Vec<usize>,
     queue: VecDeque<ElementId>,
     inverted: BTreeMap<ElementId, Vec<SensorId>>,
+    /// Sensor junctions not yet decided (inverted or direct): they wait in step 1.
+    pending: BTreeSet<ElementId>,
+    /// Waiting junctions whose variable an assignment has imposed (may repeat).
+    imposed: VecDeque<ElementId>,
     conflicts: Vec<Conflict>,
     conflicted: BTreeSet<ElementId>,
 }
@@ -175,6 +187,9 @@ impl<'m> Scap<'m> {
                     if end == receiver {
                         self.recv_here[end] += 1;
                     }
+                    if self.pending.contains(&end) && self.strong(end) > 0 {
+                        self.imposed.push_back(end);
+                    }
                     self.queue.push_back(end);
                 }
             }
@@ -196,22 +211,27 @@ impl<'m> Scap<'m> {
             .collect()
     }
 
+    /// Assigned bonds that impose the junction's variable: at a 0-junction those on which it
+    /// receives effort, at a 1-junction those on which it gives effort.
+    fn strong(&self, n: ElementId) -> usize {
+        if self.model.elements[n].kind == Kind::Zero {
+            self.recv_here[n]
+        } else {
+            self.assigned[n] - self.recv_here[n]
+        }
+    }
+
     fn process(&mut self, n: ElementId) {
         let el = &self.model.elements[n];
         let deg = el.bonds.len();
         match el.kind {
             Kind::Zero | Kind::One => {
-                if self.conflicted.contains(&n) {
+                if self.conflicted.contains(&n) || self.pending.contains(&n) {
                     return;
                 }
                 let k = if self.inverted.contains_key(&n) { 0 } else { 1 };
                 let u = deg - self.assigned[n];
-                // "strong" bonds: 0-junction receives effort; 1-junction gives effort.
-                let strong = if el.kind == Kind::Zero {
-                    self.recv_here[n]
-                } else {
-                    self.assigned[n] - self.recv_here[n]
-                };
+                let strong = self.strong(n);
                 let (var, verb) = if el.kind == Kind::Zero {
                     ("effort", "impose")
                 } else {
@@ -315,10 +335,10 @@ impl<'m> Scap<'m> {
 pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality {
     let nb = model.bonds.len();
     let ne = model.elements.len();
-    let mut inverted: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
+    let mut sensors_at: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     if options.invert_sensors {
         for (k, s) in model.sensors.iter().enumerate() {
-            inverted.entry(s.junction).or_default().push(k);
+            sensors_at.entry(s.junction).or_default().push(k);
         }
     }
     let mut s = Scap {
@@ -327,16 +347,16 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         recv_here: vec![0; ne],
         assigned: vec![0; ne],
         queue: VecDeque::new(),
-        inverted,
+        inverted: BTreeMap::new(),
+        pending: sensors_at.keys().copied().collect(),
+        imposed: VecDeque::new(),
         conflicts: Vec::new(),
         conflicted: BTreeSet::new(),
     };
+    let mut direct: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     let one_bond = |e: ElementId| model.elements[e].bonds.first().copied();
 
-    // (1) sources and inverted sensors.
-    for j in s.inverted.keys().copied().collect::<Vec<_>>() {
-        s.queue.push_back(j);
-    }
+    // (1) sources, then the sensors.
     for (id, el) in model.elements.iter().enumerate() {
         if el.kind.is_source() {
             if let Some(b) = one_bond(id) {
@@ -351,6 +371,34 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         }
     }
     s.run();
+    // A sensor junction whose variable is already imposed keeps its sensor as a detector
+    // (residual = measured − computed); otherwise the first waiting junction is inverted.
+    // Direct ones first, so that what a source fixes is never claimed by a sensor.
+    loop {
+        let mut imposed = None;
+        while let Some(j) = s.imposed.pop_front() {
+            if s.pending.contains(&j) {
+                imposed = Some(j);
+                break;
+            }
+        }
+        let j = match imposed {
+            Some(j) => {
+                direct.insert(j, sensors_at[&j].clone());
+                j
+            }
+            None => match s.pending.first().copied() {
+                Some(j) => {
+                    s.inverted.insert(j, sensors_at[&j].clone());
+                    j
+                }
+                None => break,
+            },
+        };
+        s.pending.remove(&j);
+        s.queue.push_back(j);
+        s.run();
+    }
 
     // (2) storage in preferred causality.
     let prefer_integral = options.preference == Preference::Integral;
@@ -438,6 +486,7 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         effort_receiver,
         storage,
         inverted,
+        direct,
         options: *options,
         report: CausalityReport {
             conflicts,

@@ -350,7 +350,8 @@ impl CausalGraph {
                 }
             }
         }
-        // Behavioural sensors read their junction's common variable.
+        // Behavioural sensors read their junction's common variable; in the DBG a sensor
+        // compared directly gives the residual `measured − common variable`.
         for (k, s) in model.sensors.iter().enumerate() {
             if c.inverted.values().any(|v| v.contains(&k)) {
                 continue;
@@ -362,13 +363,25 @@ impl CausalGraph {
                 } else {
                     Var::Flow(b)
                 };
-                push(
-                    Var::Measured(k),
-                    vec![v],
-                    Rule::Equal,
-                    Some(s.junction),
-                    true,
-                );
+                if c.direct.contains_key(&s.junction) {
+                    push(
+                        Var::Residual(k),
+                        vec![Var::Measured(k), v],
+                        Rule::Sum {
+                            signs: vec![1.0, -1.0],
+                        },
+                        Some(s.junction),
+                        true,
+                    );
+                } else {
+                    push(
+                        Var::Measured(k),
+                        vec![v],
+                        Rule::Equal,
+                        Some(s.junction),
+                        true,
+                    );
+                }
             }
         }
         CausalGraph::from_relations(rel)
