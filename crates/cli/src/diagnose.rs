@@ -151,8 +151,8 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
     if !d.dbg.integral.is_empty() {
         println!();
         println!("integrated states:");
-        for q in &d.dbg.integral {
-            println!("  d({})/dt = {}", q.name, d.dbg.display(q.rate));
+        for i in 0..d.dbg.integral.len() {
+            println!("  {}", d.dbg.rate_text(i));
         }
     }
     println!();

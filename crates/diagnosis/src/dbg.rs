@@ -14,10 +14,10 @@ use bgfdi_equations::{relation_expr, Expander};
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
 use bgfdi_structure::{
-    assign_causality, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
+    assign_causality_with, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
     StorageCausality, Var,
 };
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap};
 
 /// A storage element that stays in integral causality in the DBG (e.g. a compliance
 /// between two measured velocities): its state is integrated from measured signals.
@@ -59,8 +59,12 @@ pub struct Residual {
 #[derive(Clone, Debug)]
 pub struct DiagnosticBondGraph {
     pub causality: Causality,
-    /// What the derivation did that the user should know: sensors compared directly.
+    /// What the derivation did that the user should know: sensors compared directly,
+    /// storage kept integral.
     pub warnings: Vec<Problem>,
+    /// Storage kept in integral causality because derivative causality would put it on a
+    /// differential loop ([`CausalGraph::differential_loops`]).
+    pub kept_integral: BTreeSet<ElementId>,
     pub graph: CausalGraph,
     pub pool: Pool,
     pub n_syms: usize,
@@ -111,13 +115,29 @@ impl Layout {
 impl DiagnosticBondGraph {
     /// Derive the DBG of `model`.
     pub fn derive(model: &Model) -> Result<DiagnosticBondGraph, DbgError> {
-        let causality = assign_causality(
-            model,
-            &CausalityOptions {
-                preference: Preference::Derivative,
-                invert_sensors: true,
-            },
-        );
+        let options = CausalityOptions {
+            preference: Preference::Derivative,
+            invert_sensors: true,
+        };
+        // Storage that derivative causality would put on a differential loop (its derivative
+        // law would need its own derivative) stays integral: assign again with it kept
+        // integral, one element per loop at a time, until no loop is left or none can move.
+        let mut kept_integral: BTreeSet<ElementId> = BTreeSet::new();
+        let (causality, graph) = loop {
+            let causality = assign_causality_with(model, &options, &kept_integral);
+            let graph = CausalGraph::new(model, &causality);
+            let mut moved = false;
+            for storage in graph.differential_loops() {
+                if let Some(&e) = storage.iter().find(|e| !kept_integral.contains(e)) {
+                    kept_integral.insert(e);
+                    moved = true;
+                }
+            }
+            if !moved {
+                break (causality, graph);
+            }
+        };
+        kept_integral.retain(|e| causality.storage.get(e) == Some(&StorageCausality::Integral));
         let mut problems = Vec::new();
         if model.sensors.is_empty() {
             problems.push(
@@ -152,7 +172,6 @@ impl DiagnosticBondGraph {
         if !problems.is_empty() {
             return Err(DbgError { problems });
         }
-        let graph = CausalGraph::new(model, &causality);
         let ns = model.sensors.len();
         let integral_elements: Vec<ElementId> = causality
             .storage
@@ -176,28 +195,26 @@ impl DiagnosticBondGraph {
             Var::Sym(s) => Some(pool.var(s)),
             _ => None,
         };
+        // The chain rule of a derivative law needs the rates of the integrated states its
+        // input reads; they are written as placeholder variables `dq_i` (after every
+        // variable of the layout) and replaced by the rates once all are known, so that the
+        // order in which rates are expanded cannot matter.
+        let dq_base = (layout.du(0) as usize + model.signals.len()) as u32;
         let mut ex = Expander::new(model, &graph, model.pool.clone());
         let mut rule = |pool: &mut Pool,
                         rel: &Relation,
                         memo: &HashMap<Var, Id>|
          -> Result<Id, Box<Problem>> {
             if rel.rule == Rule::DerivativeLaw {
-                derivative_law(model, pool, rel, memo, &layout, &integral_elements)
+                derivative_law(model, pool, rel, memo, &layout, dq_base)
             } else {
                 relation_expr(model, pool, rel, memo)
             }
         };
-        // Rates of the integrated states first: the chain rule of derivative laws uses them.
-        let mut integral = Vec::new();
-        for &e in &integral_elements {
-            let rate = ex.expand(Var::Rate(e), &leaf, &mut rule);
-            let el = &model.elements[e];
-            integral.push(IntegralState {
-                element: e,
-                name: el.state.clone().unwrap_or_else(|| el.name.clone()),
-                rate,
-            });
-        }
+        let mut rates: Vec<Id> = integral_elements
+            .iter()
+            .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
+            .collect();
         let mut residuals = Vec::new();
         for (k, s) in model.sensors.iter().enumerate() {
             let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
@@ -208,7 +225,75 @@ impl DiagnosticBondGraph {
                 problems: ex.errors,
             });
         }
+        let n_int = integral_elements.len() as u32;
+        let is_dq = |v: u32| v >= dq_base && v < dq_base + n_int;
+        // Each round replaces the placeholders by the current rates; a rate that still holds
+        // one after as many rounds as there are states depends on its own derivative.
+        for _ in 0..=integral_elements.len() {
+            if !rates
+                .iter()
+                .any(|&r| ex.pool.vars(r).into_iter().any(is_dq))
+            {
+                break;
+            }
+            let current = rates.clone();
+            rates = ex.pool.substitute(&current, |v| {
+                is_dq(v).then(|| current[(v - dq_base) as usize])
+            });
+        }
+        if let Some(i) = rates
+            .iter()
+            .position(|&r| ex.pool.vars(r).into_iter().any(is_dq))
+        {
+            let el = &model.elements[integral_elements[i]];
+            return Err(DbgError {
+                problems: vec![Problem::error(
+                    "bgfdi::differential-loop",
+                    el.span.clone(),
+                    format!("the rate of `{}` depends on its own time derivative through derivative-causality elements", el.name),
+                )
+                .label("integrated in the DBG")
+                .help("measure a variable on the loop, or keep the derivative-causality elements on it integral")],
+            });
+        }
+        let roots: Vec<Id> = residuals.iter().map(|r| r.2).collect();
+        let resolved = ex
+            .pool
+            .substitute(&roots, |v| is_dq(v).then(|| rates[(v - dq_base) as usize]));
+        for (r, id) in residuals.iter_mut().zip(resolved) {
+            r.2 = id;
+        }
+        let integral: Vec<IntegralState> = integral_elements
+            .iter()
+            .zip(&rates)
+            .map(|(&e, &rate)| {
+                let el = &model.elements[e];
+                IntegralState {
+                    element: e,
+                    name: el.state.clone().unwrap_or_else(|| el.name.clone()),
+                    rate,
+                }
+            })
+            .collect();
         let mut warnings = Vec::new();
+        for &e in &kept_integral {
+            let el = &model.elements[e];
+            let measure = if el.kind == Kind::I { "flow" } else { "effort" };
+            warnings.push(
+                Problem::warning(
+                    "bgfdi::dbg-integral-storage",
+                    el.span.clone(),
+                    format!(
+                        "`{}` stays in integral causality in the Diagnostic Bond Graph: in derivative causality it would be on a differential loop (its derivative law would need its own derivative)",
+                        el.name
+                    ),
+                )
+                .label("kept integral")
+                .help(format!(
+                    "its state is integrated from measured signals and its relations use the moving-window form; a sensor of its {measure} would let it take derivative causality"
+                )),
+            );
+        }
         for (&j, sensors) in &causality.direct {
             let junction = &model.elements[j];
             let var = if junction.kind == Kind::Zero {
@@ -266,6 +351,7 @@ impl DiagnosticBondGraph {
         Ok(DiagnosticBondGraph {
             causality,
             warnings,
+            kept_integral,
             graph,
             pool,
             n_syms: layout.n_syms,
@@ -288,6 +374,12 @@ impl DiagnosticBondGraph {
     /// Print an expression of the DBG pool.
     pub fn display(&self, id: Id) -> String {
         self.pool.display(id, &|v| self.names[v as usize].clone())
+    }
+
+    /// The rate of integrated state `i` as text: `d(mpt.x_cr)/dt = ...`.
+    pub fn rate_text(&self, i: usize) -> String {
+        let q = &self.integral[i];
+        format!("d({})/dt = {}", q.name, self.display(q.rate))
     }
 
     /// The ARR of residual `k` as text: `r_i_m = ...`.
@@ -386,15 +478,15 @@ impl CompiledDbg {
 
 /// `d/dt` of a storage element's state in derivative causality: the law inverted for the
 /// state (it must be affine in it), then differentiated along time by the chain rule over
-/// measured signals (→ their filtered derivatives), integrated states (→ their rates) and
-/// signals (→ their derivatives).
+/// measured signals (→ their filtered derivatives), integrated states (→ their rates, as
+/// the placeholder variables `dq_base + i`) and signals (→ their derivatives).
 fn derivative_law(
     model: &Model,
     pool: &mut Pool,
     rel: &Relation,
     memo: &HashMap<Var, Id>,
     lay: &Layout,
-    integral: &[ElementId],
+    dq_base: u32,
 ) -> Result<Id, Box<Problem>> {
     let e = rel.element.expect("derivative law belongs to an element");
     let el = &model.elements[e];
@@ -465,7 +557,7 @@ fn derivative_law(
             && vu < lay.n_syms + 2 * lay.n_sensors + lay.n_integral
         {
             let i = vu - lay.n_syms - 2 * lay.n_sensors;
-            memo.get(&Var::Rate(integral[i])).copied()
+            Some(pool.var(dq_base + i as u32))
         } else if vu < lay.n_syms {
             match model.syms[vu] {
                 Sym::Signal(j) => Some(pool.var(lay.du(j))),

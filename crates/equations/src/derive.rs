@@ -478,6 +478,15 @@ pub fn relation_expr(
             "explicit state equations need integral causality",
         ))),
         Rule::Let => Ok(pool.num(f64::NAN)),
+        // States are leaves of every expansion; reaching this is a bug, reported not hidden.
+        Rule::StateIntegral => Err(Box::new(el_problem(
+            model,
+            rel.element.unwrap_or(0),
+            "bgfdi::internal",
+            "a state was expanded instead of read".into(),
+            "here",
+            "please report this model",
+        ))),
     }
 }
 

@@ -333,6 +333,19 @@ impl<'m> Scap<'m> {
 /// Assign causality to every bond of `model` (see the module docs). Always returns a
 /// complete assignment; what went wrong is in [`Causality::report`].
 pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality {
+    assign_causality_with(model, options, &BTreeSet::new())
+}
+
+/// [`assign_causality`] with the storage elements in `integral` placed first in step (2),
+/// in integral causality whatever the preference. The Diagnostic Bond Graph uses it for
+/// storage that derivative causality would put on a differential loop
+/// ([`CausalGraph::differential_loops`]). A listed element whose bond steps (1) already
+/// fixed keeps that causality.
+pub fn assign_causality_with(
+    model: &Model,
+    options: &CausalityOptions,
+    integral: &BTreeSet<ElementId>,
+) -> Causality {
     let nb = model.bonds.len();
     let ne = model.elements.len();
     let mut sensors_at: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
@@ -400,9 +413,15 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
         s.run();
     }
 
-    // (2) storage in preferred causality.
+    // (2) storage in preferred causality (the ones asked to be integral first).
     let prefer_integral = options.preference == Preference::Integral;
-    for (id, el) in model.elements.iter().enumerate() {
+    let storage_order = integral
+        .iter()
+        .copied()
+        .filter(|&e| e < model.elements.len())
+        .chain((0..model.elements.len()).filter(|e| !integral.contains(e)));
+    for id in storage_order {
+        let el = &model.elements[id];
         if !el.kind.is_storage() {
             continue;
         }
@@ -410,7 +429,7 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
             if s.recv[b].is_none() {
                 let other = model.bonds[b].other(id);
                 // Integral: C gives effort (other receives), I receives effort.
-                let c_gives_effort = prefer_integral;
+                let c_gives_effort = prefer_integral || integral.contains(&id);
                 let r = match (el.kind, c_gives_effort) {
                     (Kind::C, true) | (Kind::I, false) => other,
                     _ => id,

@@ -40,6 +40,13 @@ pub enum Rule {
     DerivativeLaw,
     /// `d(state)/dt = ± input` (the sign from the power direction).
     Integrate,
+    /// Diagnostic Bond Graph only: the state of a storage element in integral causality is
+    /// the time integral of its rate, computed from measured signals — so whatever its rate
+    /// reads reaches whatever reads the state (and the derivative of the state is the
+    /// rate, which the chain rule of derivative laws uses). Not algebraic; a leaf for the
+    /// expander, an edge for reachability and for the differential-loop search. (In the
+    /// behavioural model states are independent: no such relation.)
+    StateIntegral,
     /// Two-port: `output = input * modulus` (`multiply`) or `input / modulus`.
     Scale { multiply: bool },
     /// Junction: output equals the common variable.
@@ -198,6 +205,15 @@ impl CausalGraph {
                             );
                             push(gives, inputs, Rule::Law, Some(id), true);
                             push(Var::Rate(id), vec![takes], Rule::Integrate, Some(id), true);
+                            if c.options.invert_sensors {
+                                push(
+                                    Var::State(id),
+                                    vec![Var::Rate(id)],
+                                    Rule::StateIntegral,
+                                    Some(id),
+                                    false,
+                                );
+                            }
                         }
                         _ => {
                             let mut inputs = vec![gives];
@@ -483,17 +499,17 @@ impl CausalGraph {
         self.descendants(&[from]).contains(&to)
     }
 
-    /// Zero-order causal loops: strongly connected components of the algebraic edges
-    /// (Tarjan's algorithm, iterative so that long chains cannot overflow the stack).
-    pub fn algebraic_loops(&self, model: &Model) -> Vec<AlgebraicLoop> {
+    /// Strongly connected components of the graph restricted to the edges whose relation
+    /// `keep` accepts, that hold a cycle (more than one node, or a self-loop). Tarjan's
+    /// algorithm, iterative so that long chains cannot overflow the stack.
+    fn cycles(&self, keep: &dyn Fn(usize) -> bool) -> Vec<Vec<usize>> {
         let n = self.nodes.len();
         let mut index = vec![usize::MAX; n];
         let mut low = vec![0usize; n];
         let mut on_stack = vec![false; n];
         let mut stack: Vec<usize> = Vec::new();
         let mut next = 0usize;
-        let mut loops = Vec::new();
-        let alg = |r: usize| self.relations[r].algebraic;
+        let mut out = Vec::new();
         for root in 0..n {
             if index[root] != usize::MAX {
                 continue;
@@ -509,7 +525,7 @@ impl CausalGraph {
                 if *pos < self.succ[v].len() {
                     let (w, r) = self.succ[v][*pos];
                     *pos += 1;
-                    if !alg(r) {
+                    if !keep(r) {
                         continue;
                     }
                     if index[w] == usize::MAX {
@@ -538,48 +554,90 @@ impl CausalGraph {
                             }
                         }
                         let self_loop =
-                            comp.len() == 1 && self.succ[v].iter().any(|&(w, r)| w == v && alg(r));
+                            comp.len() == 1 && self.succ[v].iter().any(|&(w, r)| w == v && keep(r));
                         if comp.len() > 1 || self_loop {
-                            let mut bonds = BTreeSet::new();
-                            let mut elements = BTreeSet::new();
-                            for &w in &comp {
-                                match self.nodes[w] {
-                                    Var::Effort(b) | Var::Flow(b) => {
-                                        bonds.insert(b);
-                                        elements.insert(model.bonds[b].from);
-                                        elements.insert(model.bonds[b].to);
-                                    }
-                                    _ => {}
-                                }
-                            }
-                            // Keep only elements whose relations are in the loop.
-                            let inside: BTreeSet<usize> = comp.iter().copied().collect();
-                            // Only the edges inside the component: O(edges of the loop).
-                            let mut involved: BTreeSet<ElementId> = BTreeSet::new();
-                            for &w in &comp {
-                                for &(from, r) in &self.pred[w] {
-                                    if alg(r) && inside.contains(&from) {
-                                        if let Some(e) = self.relations[r].element {
-                                            involved.insert(e);
-                                        }
-                                    }
-                                }
-                            }
-                            let elements: Vec<ElementId> = if involved.is_empty() {
-                                elements.into_iter().collect()
-                            } else {
-                                involved.into_iter().collect()
-                            };
-                            loops.push(AlgebraicLoop {
-                                bonds: bonds.into_iter().collect(),
-                                elements,
-                            });
+                            out.push(comp);
                         }
                     }
                 }
             }
         }
+        out
+    }
+
+    /// The relations with both ends inside the component `comp` (accepted by `keep`).
+    fn inner_relations(&self, comp: &[usize], keep: &dyn Fn(usize) -> bool) -> BTreeSet<usize> {
+        let inside: BTreeSet<usize> = comp.iter().copied().collect();
+        let mut rels = BTreeSet::new();
+        // Only the edges inside the component: O(edges of the loop).
+        for &w in comp {
+            for &(from, r) in &self.pred[w] {
+                if keep(r) && inside.contains(&from) {
+                    rels.insert(r);
+                }
+            }
+        }
+        rels
+    }
+
+    /// Zero-order causal loops: strongly connected components of the algebraic edges.
+    pub fn algebraic_loops(&self, model: &Model) -> Vec<AlgebraicLoop> {
+        let alg = |r: usize| self.relations[r].algebraic;
+        let mut loops: Vec<AlgebraicLoop> = self
+            .cycles(&alg)
+            .into_iter()
+            .map(|comp| {
+                let mut bonds = BTreeSet::new();
+                let mut elements = BTreeSet::new();
+                for &w in &comp {
+                    if let Var::Effort(b) | Var::Flow(b) = self.nodes[w] {
+                        bonds.insert(b);
+                        elements.insert(model.bonds[b].from);
+                        elements.insert(model.bonds[b].to);
+                    }
+                }
+                // Keep only elements whose relations are in the loop.
+                let involved: BTreeSet<ElementId> = self
+                    .inner_relations(&comp, &alg)
+                    .into_iter()
+                    .filter_map(|r| self.relations[r].element)
+                    .collect();
+                let elements: Vec<ElementId> = if involved.is_empty() {
+                    elements.into_iter().collect()
+                } else {
+                    involved.into_iter().collect()
+                };
+                AlgebraicLoop {
+                    bonds: bonds.into_iter().collect(),
+                    elements,
+                }
+            })
+            .collect();
         loops.sort_by(|a, b| a.bonds.cmp(&b.bonds));
+        loops
+    }
+
+    /// Differential loops: causal cycles through at least one storage element in derivative
+    /// causality (a variable that depends on its own time derivative, as when an inductor's
+    /// current is given only by its own series resistor). Each loop lists the storage
+    /// elements whose derivative laws are on it, in element order; the algebraic loops
+    /// are not included.
+    pub fn differential_loops(&self) -> Vec<Vec<ElementId>> {
+        let all = |_: usize| true;
+        let mut loops: Vec<Vec<ElementId>> = self
+            .cycles(&all)
+            .into_iter()
+            .filter_map(|comp| {
+                let storage: BTreeSet<ElementId> = self
+                    .inner_relations(&comp, &all)
+                    .into_iter()
+                    .filter(|&r| self.relations[r].rule == Rule::DerivativeLaw)
+                    .filter_map(|r| self.relations[r].element)
+                    .collect();
+                (!storage.is_empty()).then(|| storage.into_iter().collect())
+            })
+            .collect();
+        loops.sort();
         loops
     }
 }

@@ -1,0 +1,159 @@
+//! Storage that derivative causality would put on a differential loop stays integral in the
+//! Diagnostic Bond Graph (it used to be refused), and the integrated states carry their
+//! dependencies into the Fault Signature Matrix.
+//!
+//! The model: two RLC cells with voltage sensors only. In the DBG each inductor in
+//! derivative causality would get its current only through its own series resistor, whose
+//! voltage is the inductor's own `L di/dt` (its derivative would depend on itself). Kept
+//! integral, each inductor's momentum is integrated from the measured voltages (hand
+//! derivation, per-cell resistors `R_1`, `R_2`):
+//!
+//! ```text
+//! d(l1.p)/dt = on - R_1 p_1 / L - v_1        r_v_1 = p_1 / L - C dv_1/dt - p_2 / L
+//! d(l2.p)/dt = v_1 - R_2 p_2 / L - v_2       r_v_2 = p_2 / L - C dv_2/dt - v_2 / R_L
+//! ```
+//!
+//! So `R_1` reaches `r_v_1` only through the integrated state `p_1`, and `v_2` reaches
+//! `r_v_1` only through `p_2`: the FSM must see through integrated states (before this
+//! fix the reachability stopped at them and `R_1` came out undetectable).
+
+use bgfdi_diagnosis::Diagnoser;
+
+const RLC2: &str = "\
+param R_1 = 1
+param R_2 = 1
+param L = 1e-3
+param C = 1e-3
+param R_L = 10
+signal on = step(0)
+Se U = on
+R load = R_L
+1 j1
+R r1 = R_1
+I l1 = L
+0 k1
+C c1 = C
+1 j2
+R r2 = R_2
+I l2 = L
+0 k2
+C c2 = C
+U -> j1
+j1 -> r1, l1, k1
+k1 -> c1, j2
+j2 -> r2, l2, k2
+k2 -> c2, load
+De v_1 on k1
+De v_2 on k2
+fault r1_drift at 0.5 \"R_1 tripled\" { R_1 *= 3 }
+fault r2_drift at 0.5 \"R_2 tripled\" { R_2 *= 3 }
+";
+
+fn diagnoser() -> Diagnoser {
+    let model = bgfdi_model::parse_model("rlc2.bg", RLC2).expect("parses");
+    Diagnoser::new(&model, RLC2, Default::default()).expect("a DBG, no longer refused")
+}
+
+#[test]
+fn inductors_on_a_differential_loop_stay_integral_with_a_warning() {
+    let d = diagnoser();
+    let m = &d.model;
+    let names: Vec<&str> = d
+        .dbg
+        .kept_integral
+        .iter()
+        .map(|&e| m.elements[e].name.as_str())
+        .collect();
+    assert_eq!(names, ["l1", "l2"]);
+    let codes: Vec<&str> = d.dbg.warnings.iter().map(|w| w.code).collect();
+    assert_eq!(
+        codes,
+        ["bgfdi::dbg-integral-storage", "bgfdi::dbg-integral-storage"]
+    );
+    assert_eq!(&RLC2[d.dbg.warnings[0].span.clone()], "l1");
+    let texts: Vec<String> = (0..2).map(|i| d.dbg.rate_text(i)).collect();
+    assert_eq!(
+        texts,
+        [
+            "d(l1.p)/dt = on - R_1 * (l1.p / L) - v_1",
+            "d(l2.p)/dt = v_1 - R_2 * (l2.p / L) - v_2"
+        ]
+    );
+    assert_eq!(
+        d.dbg.arr_text(0),
+        "r_v_1 = l1.p / L - C * d(v_1)/dt - l2.p / L"
+    );
+    assert_eq!(
+        d.dbg.arr_text(1),
+        "r_v_2 = l2.p / L - C * d(v_2)/dt - v_2 / R_L"
+    );
+    assert!(d.dbg.residuals.iter().all(|r| r.uses_integral));
+}
+
+#[test]
+fn the_fsm_sees_through_integrated_states() {
+    let d = diagnoser();
+    let sig = |c: &str| d.fsm.component(c).unwrap().signature.clone();
+    assert_eq!(sig("R_1"), [1, 0], "through p_1 only");
+    assert_eq!(sig("R_2"), [1, 1], "through p_2, which both relations read");
+    assert_eq!(sig("R_L"), [0, 1]);
+    assert_eq!(sig("v_1"), [1, 1]);
+    assert_eq!(sig("v_2"), [1, 1], "into r_v_1 through p_2");
+}
+
+/// Peak of `r` (signed, largest magnitude) over samples with `from <= t < to`.
+fn peak(t: &[f64], r: &[f64], from: f64, to: f64) -> f64 {
+    t.iter()
+        .zip(r)
+        .filter(|(x, _)| **x >= from && **x < to)
+        .map(|(_, v)| *v)
+        .fold(0.0, |a: f64, v| if v.abs() > a.abs() { v } else { a })
+}
+
+#[test]
+fn the_integrated_residuals_respond_as_the_fsm_says() {
+    // Hand computation (steady states, U = 1 V): nominal i = 1/12 A. After R_1 *= 3 the
+    // plant carries i = 1/14 A with v_1 = 1 - 3/14 V; the DBG integrates p_1 with the
+    // nominal R_1 = 1 and settles at i_1 = (1 - v_1) / R_1 = 3/14 A, so the raw relation
+    // r_v_1 = i_1 - C dv_1/dt - i_2 settles at 3/14 - 1/14 = 1/7 A, while r_v_2 does not
+    // read R_1. After R_2 *= 3: i_2 = (v_1 - v_2) / R_2 = 3/14 in the DBG against 1/14 in
+    // the plant: r_v_1 settles at -1/7 A and r_v_2 at +1/7 A. The moving-window form shows
+    // that offset for one window after the fault (the peak over that window is the
+    // settled value: the filter's overshoot has died out by then).
+    let d = diagnoser();
+    let t_end = 1.0;
+    let w = d.settings.window_s;
+    let run = |fault: Option<&str>, rate: f64| {
+        let run = d.simulate(fault, 0.0, 0, t_end, rate).unwrap();
+        let r = d.residuals(&run.t, &run.sensors);
+        [0, 1].map(|k| peak(&run.t, &r[k], 0.5, 0.5 + w))
+    };
+    let nominal = run(None, 10_000.0);
+    assert!(
+        nominal.iter().all(|p| p.abs() < 1e-9),
+        "fault-free, after the start-up transient: {nominal:?}"
+    );
+    let seventh = 1.0 / 7.0;
+    let close = |p: f64, want: f64| (p - want).abs() <= 1e-3 * want.abs();
+    let r1 = run(Some("r1_drift"), 10_000.0);
+    assert!(close(r1[0], seventh), "r_v_1 after R_1 *= 3: {:e}", r1[0]);
+    // R_1 is not in r_v_2: what it shows is the sampled-data error of the step in dv/dt
+    // the fault causes (first-order hold), 0.44 % of the offset at 10 kHz, falling with
+    // the sampling interval (measured 6.3e-4, 2.1e-4, 6.2e-5 at 10, 30, 100 kHz).
+    assert!(
+        r1[1].abs() < 1e-2 * seventh,
+        "R_1 leaks into r_v_2: {:e}",
+        r1[1]
+    );
+    let fine = run(Some("r1_drift"), 100_000.0);
+    assert!(close(fine[0], seventh));
+    assert!(
+        fine[1].abs() < 0.2 * r1[1].abs(),
+        "the leak is a sampling error: {:e} at 100 kHz vs {:e} at 10 kHz",
+        fine[1],
+        r1[1]
+    );
+    let r2 = run(Some("r2_drift"), 10_000.0);
+    assert!(close(r2[0], -seventh), "r_v_1 after R_2 *= 3: {:e}", r2[0]);
+    assert!(close(r2[1], seventh), "r_v_2 after R_2 *= 3: {:e}", r2[1]);
+}
