@@ -218,6 +218,25 @@ fn a_sensor_on_a_source_is_compared_directly_with_a_warning() {
 }
 
 #[test]
+fn storage_on_a_differential_loop_is_kept_integral_with_a_warning() {
+    let model = "tests/models/two_mass_one_sensor.bg";
+    let o = bgfdi(&["dbg", model]);
+    let (out, err) = texts(&o);
+    assert!(o.status.success(), "{err}");
+    golden("two_mass_one_sensor.dbg.txt", &out);
+    assert!(out.contains("  C   k                    integral (kept: derivative causality would put it on a differential loop"), "{out}");
+    assert_eq!(
+        err.matches("bgfdi::dbg-integral-storage").count(),
+        2,
+        "{err}"
+    );
+    assert!(
+        err.contains("two_mass_one_sensor.bg:32:4"),
+        "the warning points at `k`:\n{err}"
+    );
+}
+
+#[test]
 fn dbg_matches_its_golden_file() {
     let out = ok(&["dbg", EMA]);
     golden("ema.dbg.txt", &out);

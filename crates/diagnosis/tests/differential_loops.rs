@@ -157,3 +157,58 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
     assert!(close(r2[0], -seventh), "r_v_1 after R_2 *= 3: {:e}", r2[0]);
     assert!(close(r2[1], seventh), "r_v_2 after R_2 *= 3: {:e}", r2[1]);
 }
+
+#[test]
+fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
+    // tests/models/two_mass_one_sensor.bg: hand derivation in the file.
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/models/two_mass_one_sensor.bg"
+    );
+    let src = std::fs::read_to_string(path).unwrap();
+    let model = bgfdi_model::parse_model("two_mass_one_sensor.bg", &src).unwrap();
+    let d = Diagnoser::new(&model, &src, Default::default()).unwrap();
+    let kept: Vec<&str> = d
+        .dbg
+        .kept_integral
+        .iter()
+        .map(|&e| model.elements[e].name.as_str())
+        .collect();
+    assert_eq!(kept, ["k", "m2"]);
+    assert_eq!(d.dbg.rate_text(0), "d(k.q)/dt = v1 - m2.p / M2");
+    assert_eq!(
+        d.dbg.rate_text(1),
+        "d(m2.p)/dt = k.q * K - B2 * (m2.p / M2)"
+    );
+    assert_eq!(
+        d.dbg.arr_text(0),
+        "r_v1 = on - M1 * d(v1)/dt - B1 * v1 - k.q * K"
+    );
+    // M2, B2 and K reach r_v1 only through the integrated states.
+    for c in ["M1", "M2", "K", "B1", "B2", "v1"] {
+        assert_eq!(d.fsm.component(c).unwrap().signature, [1], "{c}");
+    }
+    // Fault-free the relation holds to numerical error; after the spring stiffens, the
+    // model inside the relation (nominal K) departs from the plant. The fault-free floor
+    // is the sampled-data error of the start-up step, carried by the internal model of the
+    // unmeasured mass (damped only by B2 / M2 = 0.5 1/s): 8.4e-4 N at 10 kHz, 9.7e-5 N at
+    // 100 kHz (first order in the interval), against a response of 0.17 N.
+    let w = d.settings.window_s;
+    let peak_after = |fault: Option<&str>, rate: f64| {
+        let run = d.simulate(fault, 0.0, 0, 1.0, rate).unwrap();
+        let r = d.residuals(&run.t, &run.sensors);
+        peak(&run.t, &r[0], 0.5, 0.5 + 4.0 * w).abs()
+    };
+    let floor = peak_after(None, 10_000.0);
+    let fault = peak_after(Some("stiffening"), 10_000.0);
+    assert!(floor < 2e-3, "fault-free r_v1 {floor:e} N");
+    assert!(
+        fault > 100.0 * floor,
+        "r_v1 after K *= 2: {fault:e} N (floor {floor:e})"
+    );
+    let fine = peak_after(None, 100_000.0);
+    assert!(
+        fine < 0.2 * floor,
+        "the floor is a sampling error: {fine:e} at 100 kHz vs {floor:e}"
+    );
+}
