@@ -253,7 +253,7 @@ impl DiagnosticBondGraph {
                     format!("the rate of `{}` depends on its own time derivative through derivative-causality elements", el.name),
                 )
                 .label("integrated in the DBG")
-                .help("measure a variable on the loop, or keep the derivative-causality elements on it integral")],
+                .help("storage elements on this loop share a flow or effort that only their sum fixes, an implicit relation bgfdi does not solve: a sensor of that flow or effort resolves it")],
             });
         }
         let roots: Vec<Id> = residuals.iter().map(|r| r.2).collect();
@@ -308,7 +308,7 @@ impl DiagnosticBondGraph {
                         "bgfdi::dbg-direct-sensor",
                         s.span.clone(),
                         format!(
-                            "sensor `{}` is not inverted: the Diagnostic Bond Graph already fixes the {var} of junction `{}` without it",
+                            "sensor `{}` is not inverted: the Diagnostic Bond Graph fixes the {var} of junction `{}` without it",
                             s.name, junction.name
                         ),
                     )

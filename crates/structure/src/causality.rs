@@ -18,9 +18,12 @@
 //! is compared directly, any other is inverted, one junction at a time with propagation in
 //! between; (2) each storage element in its
 //! preferred causality, propagate; (3) remaining R elements in the causality of their law,
-//! propagate; (4) any bond still free is chosen arbitrarily (a zero-order loop of junctions
-//! and two-ports), propagate. Propagation is a work list over nodes with per-node counters,
-//! so the whole procedure is linear in the number of bonds.
+//! propagate — in (2), (3) and (4) a choice whose propagation ends in a conflict that the other
+//! causality avoids is taken back and the other one used (the element is then reported as
+//! out of its preference); (4) any bond still free is chosen arbitrarily (a zero-order loop
+//! of junctions and two-ports), propagate. Propagation is a work list over nodes with
+//! per-node counters, so the procedure is linear in the number of bonds when no choice is
+//! taken back (each take-back costs one more propagation).
 
 use crate::graph::CausalGraph;
 use bgfdi_model::{BondId, ElementId, Kind, Model, PortVar, SensorId};
@@ -99,8 +102,9 @@ pub struct Causality {
     pub inverted: BTreeMap<ElementId, Vec<SensorId>>,
     /// Junctions whose sensors are compared directly (DBG): the causality already imposes
     /// the junction's variable (a flow meter on a flow source, or a sensor whose variable
-    /// other inverted sensors fix), so the sensor is not inverted and its residual is the
-    /// measured value minus the value the graph computes.
+    /// other inverted sensors fix), or inverting the sensor would make a causal conflict;
+    /// the sensor is not inverted and its residual is the measured value minus the value
+    /// the graph computes.
     pub direct: BTreeMap<ElementId, Vec<SensorId>>,
     pub options: CausalityOptions,
     pub report: CausalityReport,
@@ -148,6 +152,10 @@ struct Scap<'m> {
     imposed: VecDeque<ElementId>,
     conflicts: Vec<Conflict>,
     conflicted: BTreeSet<ElementId>,
+    /// Bonds in the order they were assigned, and elements in the order they were first
+    /// found in conflict: what [`Scap::undo`] takes back.
+    log: Vec<BondId>,
+    conflict_log: Vec<ElementId>,
 }
 
 impl<'m> Scap<'m> {
@@ -157,6 +165,7 @@ impl<'m> Scap<'m> {
 
     fn conflict(&mut self, element: ElementId, bonds: Vec<BondId>, message: String) {
         if self.conflicted.insert(element) {
+            self.conflict_log.push(element);
             self.conflicts.push(Conflict {
                 element,
                 bonds,
@@ -181,6 +190,7 @@ impl<'m> Scap<'m> {
             }
             None => {
                 self.recv[b] = Some(receiver);
+                self.log.push(b);
                 let bond = &self.model.bonds[b];
                 for end in [bond.from, bond.to] {
                     self.assigned[end] += 1;
@@ -200,6 +210,60 @@ impl<'m> Scap<'m> {
         while let Some(n) = self.queue.pop_front() {
             self.process(n);
         }
+    }
+
+    /// A point to [`Scap::undo`] back to (after a completed [`Scap::run`]).
+    fn mark(&self) -> (usize, usize, usize) {
+        (
+            self.log.len(),
+            self.conflicts.len(),
+            self.conflict_log.len(),
+        )
+    }
+
+    /// Take back every assignment and conflict since `mark`.
+    fn undo(&mut self, mark: (usize, usize, usize)) {
+        let (bonds, conflicts, conflicted) = mark;
+        while self.log.len() > bonds {
+            let b = self.log.pop().expect("log longer than the mark");
+            let receiver = self.recv[b].take().expect("logged bonds are assigned");
+            let bond = &self.model.bonds[b];
+            for end in [bond.from, bond.to] {
+                self.assigned[end] -= 1;
+                if end == receiver {
+                    self.recv_here[end] -= 1;
+                }
+            }
+        }
+        self.conflicts.truncate(conflicts);
+        for e in self.conflict_log.drain(conflicted..) {
+            self.conflicted.remove(&e);
+        }
+        self.queue.clear();
+    }
+
+    /// Give `by`'s bond `b` the receiver `preferred` and propagate; if that makes a causal
+    /// conflict the other causality does not, take it back and use `other` (the element
+    /// then ends up out of its preference, which the report says). Standard SCAP: a
+    /// preference is honoured where the structure allows it, never at the price of a
+    /// conflict.
+    fn try_set(&mut self, b: BondId, preferred: ElementId, other: ElementId, by: ElementId) {
+        let m = self.mark();
+        self.set(b, preferred, by);
+        self.run();
+        if self.conflicts.len() == m.1 {
+            return;
+        }
+        self.undo(m);
+        self.set(b, other, by);
+        self.run();
+        if self.conflicts.len() == m.1 {
+            return;
+        }
+        // Both conflict: keep the preferred one, whose conflict is the one to report.
+        self.undo(m);
+        self.set(b, preferred, by);
+        self.run();
     }
 
     fn unassigned(&self, n: ElementId) -> Vec<BondId> {
@@ -365,6 +429,8 @@ pub fn assign_causality_with(
         imposed: VecDeque::new(),
         conflicts: Vec::new(),
         conflicted: BTreeSet::new(),
+        log: Vec::new(),
+        conflict_log: Vec::new(),
     };
     let mut direct: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     let one_bond = |e: ElementId| model.elements[e].bonds.first().copied();
@@ -385,12 +451,13 @@ pub fn assign_causality_with(
     }
     s.run();
     // A sensor junction whose variable is already imposed keeps its sensor as a detector
-    // (residual = measured − computed); otherwise the first waiting junction is inverted.
+    // (residual = measured − computed); otherwise the first waiting junction is inverted
+    // (or kept as a detector if inverting it makes a conflict).
     // Direct ones first, so that what a source fixes is never claimed by a sensor.
     loop {
         let mut imposed = None;
         while let Some(j) = s.imposed.pop_front() {
-            if s.pending.contains(&j) {
+            if s.pending.contains(&j) && s.strong(j) > 0 {
                 imposed = Some(j);
                 break;
             }
@@ -402,8 +469,21 @@ pub fn assign_causality_with(
             }
             None => match s.pending.first().copied() {
                 Some(j) => {
+                    // Inverted, unless that makes a causal conflict: then the sensor is
+                    // compared directly with what the rest of the graph computes.
+                    s.pending.remove(&j);
+                    let m = s.mark();
                     s.inverted.insert(j, sensors_at[&j].clone());
-                    j
+                    s.queue.push_back(j);
+                    s.run();
+                    if s.conflicts.len() > m.1 {
+                        s.undo(m);
+                        s.inverted.remove(&j);
+                        direct.insert(j, sensors_at[&j].clone());
+                        s.queue.push_back(j);
+                        s.run();
+                    }
+                    continue;
                 }
                 None => break,
             },
@@ -434,8 +514,8 @@ pub fn assign_causality_with(
                     (Kind::C, true) | (Kind::I, false) => other,
                     _ => id,
                 };
-                s.set(b, r, id);
-                s.run();
+                let alt = if r == id { other } else { id };
+                s.try_set(b, r, alt, id);
             }
         }
     }
@@ -453,8 +533,12 @@ pub fn assign_causality_with(
                     .as_ref()
                     .map(|l| l.output == PortVar::Effort)
                     .unwrap_or(true);
-                s.set(b, if gives_effort { other } else { id }, id);
-                s.run();
+                let (r, alt) = if gives_effort {
+                    (other, id)
+                } else {
+                    (id, other)
+                };
+                s.try_set(b, r, alt, id);
             }
         }
     }
@@ -464,9 +548,8 @@ pub fn assign_causality_with(
     for b in 0..nb {
         if s.recv[b].is_none() {
             arbitrary.push(b);
-            let to = model.bonds[b].to;
-            s.set(b, to, to);
-            s.run();
+            let (from, to) = (model.bonds[b].from, model.bonds[b].to);
+            s.try_set(b, to, from, to);
         }
     }
 
