@@ -141,15 +141,12 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
     for (&e, sc) in &c.storage {
         let el = &m.elements[e];
         let how = match sc {
-            bgfdi_structure::StorageCausality::Integral if d.dbg.kept_integral.contains(&e) => {
-                "integral (kept: derivative causality would put it on a differential loop; its state is integrated)"
-            }
-            bgfdi_structure::StorageCausality::Integral if el.kind == bgfdi_model::Kind::I => {
-                "integral (forced: its effort is fixed by measured signals; its state is integrated)"
-            }
-            bgfdi_structure::StorageCausality::Integral => {
-                "integral (forced: its flow is fixed by measured signals; its state is integrated)"
-            }
+            bgfdi_structure::StorageCausality::Integral => match d.dbg.kept_integral.get(&e) {
+                Some(bgfdi_diagnosis::KeptWhy::Loop) => "integral (kept: derivative causality would put it on a differential loop; its state is integrated)",
+                Some(bgfdi_diagnosis::KeptWhy::NoDerivativeLaw) => "integral (kept: its law cannot be inverted for derivative causality; its state is integrated)",
+                None if el.kind == bgfdi_model::Kind::I => "integral (forced: its effort is fixed by measured signals; its state is integrated)",
+                None => "integral (forced: its flow is fixed by measured signals; its state is integrated)",
+            },
             bgfdi_structure::StorageCausality::Derivative => "derivative",
         };
         println!("  {:<3} {:<20} {how}", el.kind.keyword(), el.name);

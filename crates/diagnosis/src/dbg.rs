@@ -17,7 +17,7 @@ use bgfdi_structure::{
     assign_causality_with, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
     StorageCausality, Var,
 };
-use std::collections::{BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 /// A storage element that stays in integral causality in the DBG (e.g. a compliance
 /// between two measured velocities): its state is integrated from measured signals.
@@ -62,9 +62,9 @@ pub struct DiagnosticBondGraph {
     /// What the derivation did that the user should know: sensors compared directly,
     /// storage kept integral.
     pub warnings: Vec<Problem>,
-    /// Storage kept in integral causality because derivative causality would put it on a
-    /// differential loop ([`CausalGraph::differential_loops`]).
-    pub kept_integral: BTreeSet<ElementId>,
+    /// Storage kept in integral causality although derivative causality is preferred, and
+    /// why.
+    pub kept_integral: BTreeMap<ElementId, KeptWhy>,
     pub graph: CausalGraph,
     pub pool: Pool,
     pub n_syms: usize,
@@ -112,9 +112,47 @@ impl Layout {
     }
 }
 
+/// Why a storage element was kept in integral causality in the DBG.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KeptWhy {
+    /// Derivative causality would put it on a differential loop.
+    Loop,
+    /// Its derivative law cannot be formed (law not affine in the state, or it would need
+    /// a second derivative of a measured signal).
+    NoDerivativeLaw,
+}
+
+/// The outcome of one attempt at the DBG.
+enum Attempt {
+    Done(Box<DiagnosticBondGraph>),
+    Refused(DbgError),
+    /// Derivative laws that cannot be formed: keep these integral and try again.
+    KeepIntegral(Vec<ElementId>),
+}
+
 impl DiagnosticBondGraph {
     /// Derive the DBG of `model`.
+    ///
+    /// Storage elements prefer derivative causality; one whose derivative law cannot be
+    /// formed (a law not affine in its state, or one that would need a second derivative
+    /// of a measured signal) or that would sit on a differential loop is kept integral, and
+    /// the derivation starts again, until it succeeds or nothing is left to keep.
     pub fn derive(model: &Model) -> Result<DiagnosticBondGraph, DbgError> {
+        let mut kept: BTreeMap<ElementId, KeptWhy> = BTreeMap::new();
+        loop {
+            match Self::attempt(model, &mut kept) {
+                Attempt::Done(d) => return Ok(*d),
+                Attempt::Refused(e) => return Err(e),
+                Attempt::KeepIntegral(list) => {
+                    for e in list {
+                        kept.entry(e).or_insert(KeptWhy::NoDerivativeLaw);
+                    }
+                }
+            }
+        }
+    }
+
+    fn attempt(model: &Model, kept: &mut BTreeMap<ElementId, KeptWhy>) -> Attempt {
         let options = CausalityOptions {
             preference: Preference::Derivative,
             invert_sensors: true,
@@ -122,7 +160,7 @@ impl DiagnosticBondGraph {
         // Storage that derivative causality would put on a differential loop (its derivative
         // law would need its own derivative) stays integral: assign again with it kept
         // integral, one element per loop at a time, until no loop is left or none can move.
-        let mut kept_integral: BTreeSet<ElementId> = BTreeSet::new();
+        let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
         let (causality, graph) = loop {
             let causality = assign_causality_with(model, &options, &kept_integral);
             let graph = CausalGraph::new(model, &causality);
@@ -130,6 +168,7 @@ impl DiagnosticBondGraph {
             for storage in graph.differential_loops() {
                 if let Some(&e) = storage.iter().find(|e| !kept_integral.contains(e)) {
                     kept_integral.insert(e);
+                    kept.entry(e).or_insert(KeptWhy::Loop);
                     moved = true;
                 }
             }
@@ -170,7 +209,7 @@ impl DiagnosticBondGraph {
             );
         }
         if !problems.is_empty() {
-            return Err(DbgError { problems });
+            return Attempt::Refused(DbgError { problems });
         }
         let ns = model.sensors.len();
         let integral_elements: Vec<ElementId> = causality
@@ -201,12 +240,25 @@ impl DiagnosticBondGraph {
         // order in which rates are expanded cannot matter.
         let dq_base = (layout.du(0) as usize + model.signals.len()) as u32;
         let mut ex = Expander::new(model, &graph, model.pool.clone());
+        // Storage whose derivative law cannot be formed, and that could be kept integral
+        // (one already kept whose causality its neighbours fix is refused instead, so that
+        // every new attempt keeps one more element: the retries end).
+        let already: BTreeSet<ElementId> = kept.keys().copied().collect();
+        let mut no_law: Vec<ElementId> = Vec::new();
         let mut rule = |pool: &mut Pool,
                         rel: &Relation,
                         memo: &HashMap<Var, Id>|
          -> Result<Id, Box<Problem>> {
             if rel.rule == Rule::DerivativeLaw {
-                derivative_law(model, pool, rel, memo, &layout, dq_base)
+                let r = derivative_law(model, pool, rel, memo, &layout, dq_base);
+                if r.is_err() {
+                    if let Some(e) = rel.element {
+                        if !already.contains(&e) {
+                            no_law.push(e);
+                        }
+                    }
+                }
+                r
             } else {
                 relation_expr(model, pool, rel, memo)
             }
@@ -220,8 +272,11 @@ impl DiagnosticBondGraph {
             let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
             residuals.push((k, s, expr));
         }
+        if !no_law.is_empty() {
+            return Attempt::KeepIntegral(no_law);
+        }
         if !ex.errors.is_empty() {
-            return Err(DbgError {
+            return Attempt::Refused(DbgError {
                 problems: ex.errors,
             });
         }
@@ -246,7 +301,7 @@ impl DiagnosticBondGraph {
             .position(|&r| ex.pool.vars(r).into_iter().any(is_dq))
         {
             let el = &model.elements[integral_elements[i]];
-            return Err(DbgError {
+            return Attempt::Refused(DbgError {
                 problems: vec![Problem::error(
                     "bgfdi::differential-loop",
                     el.span.clone(),
@@ -276,21 +331,35 @@ impl DiagnosticBondGraph {
             })
             .collect();
         let mut warnings = Vec::new();
-        for &e in &kept_integral {
+        let kept_integral: BTreeMap<ElementId, KeptWhy> = kept_integral
+            .iter()
+            .map(|&e| (e, kept.get(&e).copied().unwrap_or(KeptWhy::Loop)))
+            .collect();
+        for (&e, &reason) in &kept_integral {
             let el = &model.elements[e];
             let measure = if el.kind == Kind::I { "flow" } else { "effort" };
+            let (why, hint) = match reason {
+                KeptWhy::NoDerivativeLaw => (
+                    "its derivative law cannot be formed (its law is not affine in its state, or it would need a second derivative of a measured signal)".to_string(),
+                    "derivative causality would have to invert its law".to_string(),
+                ),
+                KeptWhy::Loop => (
+                    "in derivative causality it would be on a differential loop (its derivative law would need its own derivative)".to_string(),
+                    format!("a sensor of its {measure} would let it take derivative causality"),
+                ),
+            };
             warnings.push(
                 Problem::warning(
                     "bgfdi::dbg-integral-storage",
                     el.span.clone(),
                     format!(
-                        "`{}` stays in integral causality in the Diagnostic Bond Graph: in derivative causality it would be on a differential loop (its derivative law would need its own derivative)",
+                        "`{}` stays in integral causality in the Diagnostic Bond Graph: {why}",
                         el.name
                     ),
                 )
                 .label("kept integral")
                 .help(format!(
-                    "its state is integrated from measured signals and its relations use the moving-window form; a sensor of its {measure} would let it take derivative causality"
+                    "its state is integrated from measured signals and its relations use the moving-window form; {hint}"
                 )),
             );
         }
@@ -348,7 +417,7 @@ impl DiagnosticBondGraph {
         names.extend(model.sensors.iter().map(|s| format!("d({})/dt", s.name)));
         names.extend(integral.iter().map(|q| q.name.clone()));
         names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
-        Ok(DiagnosticBondGraph {
+        Attempt::Done(Box::new(DiagnosticBondGraph {
             causality,
             warnings,
             kept_integral,
@@ -359,7 +428,7 @@ impl DiagnosticBondGraph {
             integral,
             residuals,
             names,
-        })
+        }))
     }
 
     /// The variable layout of [`DiagnosticBondGraph::pool`].

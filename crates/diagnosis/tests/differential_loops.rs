@@ -18,6 +18,7 @@
 //! fix the reachability stopped at them and `R_1` came out undetectable).
 
 use bgfdi_diagnosis::Diagnoser;
+use std::collections::BTreeSet;
 
 const RLC2: &str = "\
 param R_1 = 1
@@ -61,7 +62,7 @@ fn inductors_on_a_differential_loop_stay_integral_with_a_warning() {
     let names: Vec<&str> = d
         .dbg
         .kept_integral
-        .iter()
+        .keys()
         .map(|&e| m.elements[e].name.as_str())
         .collect();
     assert_eq!(names, ["l1", "l2"]);
@@ -171,7 +172,7 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     let kept: Vec<&str> = d
         .dbg
         .kept_integral
-        .iter()
+        .keys()
         .map(|&e| model.elements[e].name.as_str())
         .collect();
     assert_eq!(kept, ["k", "m2"]);
@@ -211,4 +212,91 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
         fine < 0.2 * floor,
         "the floor is a sampling error: {fine:e} at 100 kHz vs {floor:e}"
     );
+}
+
+/// A nonlinear capacitor on a measured node: derivative causality would have to invert
+/// `e = q / C + 0.1 q^3`.
+const NONLINEAR_C: &str = "\
+param U = 1
+param R = 1
+param C = 0.1
+param R_L = 2
+signal on = step(0)
+Se src = U * on
+1 loop
+R r = R
+0 node
+C cap : e = q / C + 0.1 * q^3
+R load = R_L
+src -> loop
+loop -> r, node
+node -> cap, load
+De v on node
+Df i on loop
+fault leaky at 0.5 \"load resistance halved\" { R_L *= 0.5 }
+";
+
+#[test]
+fn a_nonlinear_storage_law_is_kept_integral_and_its_sensor_compared_directly() {
+    // Once refused (`bgfdi::dbg-derivative`). Kept integral, the capacitor's state is
+    // integrated from the measured current, its voltage computed from its law, and the
+    // voltmeter compared with it (hand derivation):
+    //   d(cap.q)/dt = i - (q / C + 0.1 q^3) / R_L
+    //   r_v = v - (q / C + 0.1 q^3)
+    //   r_i = U on - R i - (q / C + 0.1 q^3)
+    let model = bgfdi_model::parse_model("nlc.bg", NONLINEAR_C).unwrap();
+    let d = Diagnoser::new(&model, NONLINEAR_C, Default::default()).expect("no longer refused");
+    let cap = model.element("cap").unwrap();
+    assert_eq!(
+        d.dbg.kept_integral.get(&cap),
+        Some(&bgfdi_diagnosis::KeptWhy::NoDerivativeLaw)
+    );
+    assert_eq!(
+        d.dbg.rate_text(0),
+        "d(cap.q)/dt = i - (cap.q / C + 0.1 * cap.q^3) / R_L"
+    );
+    assert_eq!(d.dbg.arr_text(0), "r_v = v - (cap.q / C + 0.1 * cap.q^3)");
+    assert_eq!(
+        d.dbg.arr_text(1),
+        "r_i = U * on - R * i - (cap.q / C + 0.1 * cap.q^3)"
+    );
+    assert!(d.dbg.residuals[0].direct && !d.dbg.residuals[1].direct);
+    let codes: BTreeSet<&str> = d.dbg.warnings.iter().map(|w| w.code).collect();
+    assert_eq!(
+        codes,
+        BTreeSet::from(["bgfdi::dbg-direct-sensor", "bgfdi::dbg-integral-storage"])
+    );
+    // R_L enters through the integrated state only; both residuals read it.
+    assert_eq!(d.fsm.component("R_L").unwrap().signature, [1, 1]);
+    assert_eq!(d.fsm.component("R").unwrap().signature, [0, 1]);
+    // Numerically. Every signal of a relation passes through the same filter H, which
+    // commutes with linear laws only: through the cubic term, H v - (q_H/C + 0.1 q_H^3)
+    // is not zero during the start-up transient, and the error the relation's model of the
+    // capacitor takes from it is forgotten with that model's own time constant
+    // C R_L = 0.2 s (measured 3.9e-3 V at 0.1 s, 5.4e-4 at 0.5 s, 7.3e-5 at 0.9 s, the
+    // same at 100 kHz; the linear capacitor takes derivative causality and has a floor of
+    // 9e-7 V). After R_L halves at 0.5 s, the plant's voltage falls while the relation's
+    // model (nominal R_L) keeps the old one.
+    let w = d.settings.window_s;
+    let peaks = |fault: Option<&str>, from: f64| {
+        let run = d.simulate(fault, 0.0, 0, 1.0, 10_000.0).unwrap();
+        let r = d.residuals(&run.t, &run.sensors);
+        [0, 1].map(|k| peak(&run.t, &r[k], from, from + w).abs())
+    };
+    let floor = peaks(None, 0.5);
+    let late = peaks(None, 0.9);
+    for k in 0..2 {
+        assert!(floor[k] < 2e-3, "fault-free at 0.5 s: {floor:?}");
+        assert!(
+            late[k] < 0.2 * floor[k],
+            "forgotten with 0.2 s: {late:?} at 0.9 s vs {floor:?}"
+        );
+    }
+    let after = peaks(Some("leaky"), 0.5);
+    for k in 0..2 {
+        assert!(
+            after[k] > 50.0 * floor[k],
+            "after R_L *= 0.5: {after:?} (floor {floor:?})"
+        );
+    }
 }

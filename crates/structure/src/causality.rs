@@ -400,11 +400,13 @@ pub fn assign_causality(model: &Model, options: &CausalityOptions) -> Causality 
     assign_causality_with(model, options, &BTreeSet::new())
 }
 
-/// [`assign_causality`] with the storage elements in `integral` placed first in step (2),
-/// in integral causality whatever the preference. The Diagnostic Bond Graph uses it for
-/// storage that derivative causality would put on a differential loop
-/// ([`CausalGraph::differential_loops`]). A listed element whose bond steps (1) already
-/// fixed keeps that causality.
+/// [`assign_causality`] with the storage elements in `integral` placed in integral
+/// causality whatever the preference, right after the sources (before the sensors, so
+/// that a sensor on such an element's junction is compared with it rather than imposing
+/// on it). The Diagnostic Bond Graph uses it for storage that derivative causality would
+/// put on a differential loop ([`CausalGraph::differential_loops`]) or whose derivative
+/// law cannot be formed. A listed element whose bond the sources already fixed keeps that
+/// causality.
 pub fn assign_causality_with(
     model: &Model,
     options: &CausalityOptions,
@@ -450,6 +452,27 @@ pub fn assign_causality_with(
         }
     }
     s.run();
+    // Storage asked to be integral comes next, before the sensors: a sensor on its junction
+    // is then compared with it rather than imposing its variable on it.
+    for &id in integral {
+        let Some(el) = model.elements.get(id) else {
+            continue;
+        };
+        if !el.kind.is_storage() {
+            continue;
+        }
+        if let Some(b) = one_bond(id) {
+            if s.recv[b].is_none() {
+                let other = model.bonds[b].other(id);
+                let (r, alt) = if el.kind == Kind::C {
+                    (other, id)
+                } else {
+                    (id, other)
+                };
+                s.try_set(b, r, alt, id);
+            }
+        }
+    }
     // A sensor junction whose variable is already imposed keeps its sensor as a detector
     // (residual = measured − computed); otherwise the first waiting junction is inverted
     // (or kept as a detector if inverting it makes a conflict).
