@@ -89,6 +89,18 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
             .filter(|(_, r)| r.direct)
             .map(|(s, _)| json!({"sensor": s.name, "junction": m.elements[s.junction].name}))
             .collect::<Vec<_>>());
+        v["kept_integral"] = json!(d
+            .dbg
+            .kept_integral
+            .iter()
+            .map(|(&e, why)| json!({
+                "element": m.elements[e].name,
+                "why": match why {
+                    bgfdi_diagnosis::KeptWhy::Loop => "differential-loop",
+                    bgfdi_diagnosis::KeptWhy::NoDerivativeLaw => "no-derivative-law",
+                },
+            }))
+            .collect::<Vec<_>>());
         v["integral_states"] = json!(d.dbg.integral.iter().map(|q| json!({"state": q.name, "element": m.elements[q.element].name, "rate": d.dbg.display(q.rate)})).collect::<Vec<_>>());
         v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| json!({
             "name": r.name, "sink": r.sink, "direct": r.direct, "junction": m.elements[r.junction].name,

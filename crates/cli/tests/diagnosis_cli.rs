@@ -234,6 +234,15 @@ fn storage_on_a_differential_loop_is_kept_integral_with_a_warning() {
         err.contains("two_mass_one_sensor.bg:32:4"),
         "the warning points at `k`:\n{err}"
     );
+    let j: serde_json::Value =
+        serde_json::from_slice(&bgfdi(&["dbg", model, "--format", "json"]).stdout).expect("JSON");
+    assert_eq!(
+        j["kept_integral"],
+        serde_json::json!([
+            {"element": "k", "why": "differential-loop"},
+            {"element": "m2", "why": "differential-loop"}
+        ])
+    );
 }
 
 #[test]
