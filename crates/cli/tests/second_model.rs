@@ -241,3 +241,64 @@ fn calibrate_then_diagnose_every_fault() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// With a flow meter at the pump outlet (`tests/models/two_tank_pump_meter.bg`, compared
+/// directly in the DBG), pump wear is isolated: the one candidate is `Q_p`, where the
+/// three-sensor model cannot tell it from a leak or the tank volume.
+#[test]
+fn a_pump_flow_meter_isolates_pump_wear() {
+    const METER: &str = "tests/models/two_tank_pump_meter.bg";
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("bgfdi-pump-meter-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let th = dir.join("th.json");
+    let th_s = th.to_str().unwrap();
+    let o = bgfdi(&[
+        "calibrate",
+        METER,
+        "--runs",
+        "10",
+        "--noise",
+        "0.01",
+        "--t-end",
+        "2",
+        "--out",
+        th_s,
+        "--force",
+    ]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "calibrate failed:\n{}",
+        texts(&o).1
+    );
+    let diagnose = |fault: &str| -> Value {
+        json(&[
+            "diagnose",
+            METER,
+            "--noise",
+            "0.01",
+            "--seed",
+            "1",
+            "--t-end",
+            "2",
+            "--thresholds",
+            th_s,
+            "--format",
+            "json",
+            "--fault",
+            fault,
+        ])
+    };
+    let wear = diagnose("pump_wear");
+    assert_eq!(u8s(&wear["coherence"]), [1, 0, 0, 1], "{wear:#}");
+    assert_eq!(strings(&wear["candidates"]), ["Q_p"], "{wear:#}");
+    let leak = diagnose("leak_tank1");
+    assert_eq!(u8s(&leak["coherence"]), [1, 0, 0, 0], "{leak:#}");
+    let cand = strings(&leak["candidates"]);
+    assert!(
+        cand.contains(&"G_leak".to_string()) && !cand.contains(&"Q_p".to_string()),
+        "{cand:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
