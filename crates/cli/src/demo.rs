@@ -8,7 +8,7 @@ use bgfdi_diagnosis::{
     CalibrationOptions, CampaignOptions, Diagnoser, FaultSignatureMatrix, ResidualSettings,
 };
 use bgfdi_plot::{render, Format};
-use bgfdi_structure::{assign_causality, CausalityOptions, Preference};
+use bgfdi_structure::{assign_causality, CausalityOptions};
 use std::fmt::Write as _;
 use std::path::Path;
 use std::process::ExitCode;
@@ -177,14 +177,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     // Drawings.
     let c = assign_causality(m, &CausalityOptions::default());
     write("model.svg", bgfdi_draw::svg(m, &c).as_bytes())?;
-    let cd = assign_causality(
-        m,
-        &CausalityOptions {
-            preference: Preference::Derivative,
-            invert_sensors: true,
-        },
-    );
-    write("dbg.svg", bgfdi_draw::svg(m, &cd).as_bytes())?;
+    write("dbg.svg", bgfdi_draw::svg(m, &d.dbg.causality).as_bytes())?;
     let eqs = bgfdi_equations::derive_equations(m).map_err(|e| anyhow::anyhow!("{e}"))?;
 
     // Thresholds.

@@ -33,11 +33,21 @@ impl ResidualArgs {
         if !(self.window > 0.0 && self.window.is_finite()) {
             bail!("--window must be positive, got {}", self.window);
         }
-        Ok(ResidualSettings {
+        let settings = ResidualSettings {
             filter_hz: self.filter_hz,
             window_s: self.window,
             ..Default::default()
-        })
+        };
+        if settings.min_rate_hz() > settings.max_rate_hz() {
+            bail!(
+                "--filter-hz {} and --window {} leave no usable sample rate: the filter needs at least {:.3e} Hz, the window holds at most {:.3e} Hz; lower --filter-hz or shorten --window",
+                self.filter_hz,
+                self.window,
+                settings.min_rate_hz(),
+                settings.max_rate_hz()
+            );
+        }
+        Ok(settings)
     }
 }
 

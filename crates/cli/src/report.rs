@@ -304,13 +304,7 @@ pub fn draw(path: &Path, out: &Path, force: bool, derivative: bool, dbg: bool) -
         return Ok(ExitCode::from(1));
     };
     let c = if dbg {
-        assign_causality(
-            &l.model,
-            &CausalityOptions {
-                preference: Preference::Derivative,
-                invert_sensors: true,
-            },
-        )
+        bgfdi_diagnosis::DiagnosticBondGraph::causality_of(&l.model)
     } else {
         causality_for(&l.model, derivative)
     };

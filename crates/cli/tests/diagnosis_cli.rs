@@ -236,6 +236,28 @@ fn storage_on_a_differential_loop_is_kept_integral_with_a_warning() {
     );
     let j: serde_json::Value =
         serde_json::from_slice(&bgfdi(&["dbg", model, "--format", "json"]).stdout).expect("JSON");
+    // `draw --dbg` draws the derived DBG: `k` gives effort (stroke at the junction's end of
+    // bond 4), `m2` receives it (stroke at its own end of bond 6): both integral.
+    let dot = std::env::temp_dir().join(format!("bgfdi-two-mass-{}.dot", std::process::id()));
+    let o = bgfdi(&[
+        "draw",
+        model,
+        "--dbg",
+        "--out",
+        dot.to_str().unwrap(),
+        "--force",
+    ]);
+    assert!(o.status.success(), "{}", texts(&o).1);
+    let text = std::fs::read_to_string(&dot).unwrap();
+    let _ = std::fs::remove_file(&dot);
+    assert!(
+        text.contains(r#"n4 -> n5 [arrowhead=lnormal, arrowtail=tee, label="4"]"#),
+        "{text}"
+    );
+    assert!(
+        text.contains(r#"n6 -> n7 [arrowhead=teelnormal, arrowtail=none, label="6"]"#),
+        "{text}"
+    );
     assert_eq!(
         j["kept_integral"],
         serde_json::json!([
@@ -671,4 +693,26 @@ fn existing_outputs_are_not_overwritten_without_force() {
     let r = std::fs::read_to_string(&out).unwrap();
     assert!(r.starts_with("t,r_i_m,"), "not replaced: {r:.40}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn filter_settings_that_leave_no_sample_rate_are_refused_up_front() {
+    // 20 x 10 kHz = 200 kHz at least, 2^20 samples / 10 s = 105 kHz at most.
+    let out = std::env::temp_dir().join(format!("bgfdi-no-rate-{}.csv", std::process::id()));
+    let o = bgfdi(&[
+        "residuals",
+        EMA,
+        "--filter-hz",
+        "10000",
+        "--window",
+        "10",
+        "--measurements",
+        "tests/malformed_measurements/accepted_extra_columns.csv",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (_, err) = texts(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("leave no usable sample rate"), "{err}");
+    assert!(!out.exists(), "no output written");
 }

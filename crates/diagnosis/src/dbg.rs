@@ -152,6 +152,23 @@ impl DiagnosticBondGraph {
         }
     }
 
+    /// The causality of the DBG of `model`, for drawing: the derived one, or — when the DBG
+    /// is refused — the first assignment (sensors inverted, derivative preference), whose
+    /// report shows what went wrong.
+    pub fn causality_of(model: &Model) -> Causality {
+        match Self::derive(model) {
+            Ok(d) => d.causality,
+            Err(_) => assign_causality_with(
+                model,
+                &CausalityOptions {
+                    preference: Preference::Derivative,
+                    invert_sensors: true,
+                },
+                &BTreeSet::new(),
+            ),
+        }
+    }
+
     fn attempt(model: &Model, kept: &mut BTreeMap<ElementId, KeptWhy>) -> Attempt {
         let options = CausalityOptions {
             preference: Preference::Derivative,
@@ -160,18 +177,33 @@ impl DiagnosticBondGraph {
         // Storage that derivative causality would put on a differential loop (its derivative
         // law would need its own derivative) stays integral: assign again with it kept
         // integral, one element per loop at a time, until no loop is left or none can move.
+        // The first passes keep one element per loop (the fewest integrated states); later
+        // passes keep every derivative-law element of each remaining loop, so that a long
+        // unmeasured chain — one loop that loses one element per pass — does not cost a
+        // pass per element.
         let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
+        let mut pass = 0;
         let (causality, graph) = loop {
             let causality = assign_causality_with(model, &options, &kept_integral);
             let graph = CausalGraph::new(model, &causality);
             let mut moved = false;
             for storage in graph.differential_loops() {
-                if let Some(&e) = storage.iter().find(|e| !kept_integral.contains(e)) {
+                let fresh = storage
+                    .iter()
+                    .copied()
+                    .filter(|e| !kept_integral.contains(e));
+                let take: Vec<ElementId> = if pass < 3 {
+                    fresh.take(1).collect()
+                } else {
+                    fresh.collect()
+                };
+                for e in take {
                     kept_integral.insert(e);
                     kept.entry(e).or_insert(KeptWhy::Loop);
                     moved = true;
                 }
             }
+            pass += 1;
             if !moved {
                 break (causality, graph);
             }
@@ -282,24 +314,45 @@ impl DiagnosticBondGraph {
         }
         let n_int = integral_elements.len() as u32;
         let is_dq = |v: u32| v >= dq_base && v < dq_base + n_int;
-        // Each round replaces the placeholders by the current rates; a rate that still holds
-        // one after as many rounds as there are states depends on its own derivative.
-        for _ in 0..=integral_elements.len() {
-            if !rates
-                .iter()
-                .any(|&r| ex.pool.vars(r).into_iter().any(is_dq))
-            {
-                break;
-            }
-            let current = rates.clone();
-            rates = ex.pool.substitute(&current, |v| {
-                is_dq(v).then(|| current[(v - dq_base) as usize])
-            });
-        }
-        if let Some(i) = rates
+        // Which rates each rate reads through placeholders; resolve them in topological
+        // order (Kahn). A rate left over is on a cycle: it depends on its own derivative.
+        let deps: Vec<Vec<usize>> = rates
             .iter()
-            .position(|&r| ex.pool.vars(r).into_iter().any(is_dq))
-        {
+            .map(|&r| {
+                ex.pool
+                    .vars(r)
+                    .into_iter()
+                    .filter(|&v| is_dq(v))
+                    .map(|v| (v - dq_base) as usize)
+                    .collect()
+            })
+            .collect();
+        let mut users: Vec<Vec<usize>> = vec![Vec::new(); rates.len()];
+        let mut waiting: Vec<usize> = deps.iter().map(|d| d.len()).collect();
+        for (i, d) in deps.iter().enumerate() {
+            for &j in d {
+                users[j].push(i);
+            }
+        }
+        let mut ready: Vec<usize> = (0..rates.len()).filter(|&i| waiting[i] == 0).collect();
+        let mut resolved = vec![false; rates.len()];
+        while let Some(i) = ready.pop() {
+            if !deps[i].is_empty() {
+                let done = &rates;
+                let r = ex.pool.substitute(&[done[i]], |v| {
+                    is_dq(v).then(|| done[(v - dq_base) as usize])
+                })[0];
+                rates[i] = r;
+            }
+            resolved[i] = true;
+            for &u in &users[i] {
+                waiting[u] -= 1;
+                if waiting[u] == 0 {
+                    ready.push(u);
+                }
+            }
+        }
+        if let Some(i) = resolved.iter().position(|r| !r) {
             let el = &model.elements[integral_elements[i]];
             return Attempt::Refused(DbgError {
                 problems: vec![Problem::error(

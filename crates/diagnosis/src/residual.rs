@@ -67,7 +67,8 @@ impl ResidualSettings {
     }
 }
 
-/// Most samples the moving window of one residual holds (8 MiB of `f64` per residual).
+/// Most samples the moving window of one residual holds (8 MiB of `f64` per windowed
+/// residual; relations without integrated states have no window).
 pub const MAX_WINDOW_SAMPLES: usize = 1 << 20;
 
 /// The discrete state-variable filter (first-order-hold exact discretisation).
@@ -139,8 +140,10 @@ pub struct ResidualGenerator {
     regs_rate: Vec<f64>,
     raw: Vec<f64>,
     rate: Vec<f64>,
-    /// Ring buffers of the raw residuals for the moving-window form.
+    /// Ring buffers of the raw residuals for the moving-window form, one per windowed
+    /// residual (`slot[k]`): relations without integrated states need none.
     ring: Vec<f64>,
+    slot: Vec<Option<usize>>,
     window: usize,
     pos: usize,
     filled: usize,
@@ -178,7 +181,17 @@ impl ResidualGenerator {
             regs_rate: c.rates.registers(),
             raw: vec![0.0; ns],
             rate: vec![0.0; c.n_integral],
-            ring: vec![0.0; window * ns],
+            ring: vec![0.0; window * c.windowed.iter().filter(|w| **w).count()],
+            slot: c
+                .windowed
+                .iter()
+                .scan(0, |next, &w| {
+                    Some(w.then(|| {
+                        *next += 1;
+                        *next - 1
+                    }))
+                })
+                .collect(),
             window,
             pos: 0,
             filled: 0,
@@ -258,17 +271,18 @@ impl ResidualGenerator {
         let w = self.window;
         for (k, o) in out.iter_mut().enumerate().take(ns) {
             let r = self.raw[k];
-            *o = if self.c.windowed[k] {
-                let old = if self.filled >= w {
-                    self.ring[k * w + self.pos]
-                } else {
-                    self.first_raw[k]
-                };
-                r - old
-            } else {
-                r
+            *o = match self.slot[k] {
+                Some(sl) => {
+                    let old = if self.filled >= w {
+                        self.ring[sl * w + self.pos]
+                    } else {
+                        self.first_raw[k]
+                    };
+                    self.ring[sl * w + self.pos] = r;
+                    r - old
+                }
+                None => r,
             };
-            self.ring[k * w + self.pos] = r;
         }
         self.pos = (self.pos + 1) % w;
         self.filled = (self.filled + 1).min(w);

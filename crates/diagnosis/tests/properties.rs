@@ -232,7 +232,24 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
     let (n, ns, nsig) = (eqs.states.len(), m.sensors.len(), m.signals.len());
     let signals = |t: f64| -> Vec<f64> { m.signals.iter().map(|s| s.kind.value(t)).collect() };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(raw.points);
+    // No relation or rate may hold a NaN constant (an undefined variable the expander met).
+    for root in dbg
+        .residuals
+        .iter()
+        .map(|r| r.expr)
+        .chain(dbg.integral.iter().map(|q| q.rate))
+    {
+        for id in dbg.pool.reachable(&[root]) {
+            if let Node::Num(bits) = dbg.pool.node(id) {
+                prop_assert!(
+                    !f64::from_bits(bits).is_nan(),
+                    "a NaN in the DBG's relations"
+                );
+            }
+        }
+    }
     let mut worst: f64 = 0.0;
+    let mut evaluated = 0;
     for _ in 0..4 {
         let t = rng.gen_range(0.1..5.0);
         let x: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
@@ -263,6 +280,10 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
             .map(|j| d4(u2[j], u1[j], um1[j], um2[j]))
             .collect();
         let q: Vec<f64> = q_index.iter().map(|&i| x[i]).collect();
+        if !dy.iter().chain(&du).chain(&u).all(|v| v.is_finite()) {
+            continue;
+        }
+        evaluated += 1;
         let p = Point {
             t,
             theta: theta.clone(),
@@ -281,6 +302,13 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
                 .iter()
                 .map(|&(_, id)| val(id).abs())
                 .sum();
+            // Every input is finite here: a NaN is the relation's fault.
+            prop_assert!(
+                !value.is_nan() && !scale.is_nan(),
+                "{} is NaN at t = {t}, x = {x:?}\n{}",
+                r.name,
+                dbg.arr_text(k)
+            );
             if !scale.is_finite() || scale > 1e12 {
                 continue;
             }
@@ -293,6 +321,11 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
                 dbg.arr_text(k)
             );
         }
+    }
+    if evaluated == 0 {
+        why("no finite evaluation point");
+        tally.skip();
+        return Ok(());
     }
     tally.note(worst);
     // (i)
@@ -331,17 +364,25 @@ fn dbg_fsm_components(
 
 #[test]
 fn dbg_relations_vanish_on_the_behavioural_model() {
-    check("dbg", 256, vec![ANY, INTEGRAL, DERIVATIVE], 6, dbg_property);
+    let checked = check("dbg", 256, vec![ANY, INTEGRAL, DERIVATIVE], 6, dbg_property);
+    // About 27 % of the cases have explicit behavioural equations and a DBG; a change that
+    // makes nearly everything skip must not pass unnoticed.
+    assert!(checked >= 40, "only {checked} of 256 cases checked");
 }
 
 #[test]
 #[ignore]
 fn dbg_properties_10k() {
-    check(
+    let cases = cases_10k();
+    let checked = check(
         "dbg",
-        cases_10k(),
+        cases,
         vec![ANY, INTEGRAL, DERIVATIVE],
         8,
         dbg_property,
+    );
+    assert!(
+        checked as u32 >= cases / 10,
+        "only {checked} of {cases} cases checked"
     );
 }

@@ -676,42 +676,57 @@ fn energy_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseErro
 
 const ALL: [Family; 5] = [ANY, INTEGRAL, DERIVATIVE, LOSSLESS_ANY, LOSSLESS_INTEGRAL];
 
+/// Each property must check at least this share of its cases: a change that makes nearly
+/// every case skip (say, equations that always fail) must not pass unnoticed. The shares
+/// measured on 10,000 cases are 100 % (causality), 46 % (equations), 57 % (power) and
+/// 62 % (energy).
+fn enough(name: &str, checked: usize, cases: u32, share: f64) {
+    assert!(
+        checked as f64 >= share * cases as f64,
+        "{name}: only {checked} of {cases} cases checked"
+    );
+}
+
 #[test]
 fn causality_strokes_junction_laws_and_preference() {
-    check("causality", 384, ALL.to_vec(), 8, causality_property);
+    let n = check("causality", 384, ALL.to_vec(), 8, causality_property);
+    enough("causality", n, 384, 1.0);
 }
 
 #[test]
 fn printed_equations_agree_with_compiled() {
-    check(
+    let n = check(
         "equations",
         256,
         vec![ANY, INTEGRAL, LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         8,
         equations_property,
     );
+    enough("equations", n, 256, 0.2);
 }
 
 #[test]
 fn lossless_equations_have_zero_energy_rate() {
-    check(
+    let n = check(
         "power",
         256,
         vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         8,
         power_property,
     );
+    enough("power", n, 256, 0.25);
 }
 
 #[test]
 fn lossless_graphs_conserve_energy() {
-    check(
+    let n = check(
         "energy",
         32,
         vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         4,
         energy_property,
     );
+    enough("energy", n, 32, 0.25);
 }
 
 /// The same properties and generators on 10,000 cases each (`BGFDI_PROPTEST_CASES`).
@@ -719,26 +734,30 @@ fn lossless_graphs_conserve_energy() {
 #[ignore]
 fn properties_10k() {
     let cases = cases_10k();
-    check("causality", cases, ALL.to_vec(), 8, causality_property);
-    check(
+    let n = check("causality", cases, ALL.to_vec(), 8, causality_property);
+    enough("causality", n, cases, 1.0);
+    let n = check(
         "equations",
         cases,
         vec![ANY, INTEGRAL, LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         8,
         equations_property,
     );
-    check(
+    enough("equations", n, cases, 0.2);
+    let n = check(
         "power",
         cases,
         vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         8,
         power_property,
     );
-    check(
+    enough("power", n, cases, 0.25);
+    let n = check(
         "energy",
         cases,
         vec![LOSSLESS_ANY, LOSSLESS_INTEGRAL],
         4,
         energy_property,
     );
+    enough("energy", n, cases, 0.25);
 }

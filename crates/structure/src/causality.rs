@@ -22,8 +22,9 @@
 //! causality avoids is taken back and the other one used (the element is then reported as
 //! out of its preference); (4) any bond still free is chosen arbitrarily (a zero-order loop
 //! of junctions and two-ports), propagate. Propagation is a work list over nodes with
-//! per-node counters, so the procedure is linear in the number of bonds when no choice is
-//! taken back (each take-back costs one more propagation).
+//! per-node counters, and take-backs share a budget of four times the bonds, so the
+//! procedure stays linear in the number of bonds (once the budget is spent, choices are
+//! kept as first made, as in the plain procedure).
 
 use crate::graph::CausalGraph;
 use bgfdi_model::{BondId, ElementId, Kind, Model, PortVar, SensorId};
@@ -156,6 +157,10 @@ struct Scap<'m> {
     /// found in conflict: what [`Scap::undo`] takes back.
     log: Vec<BondId>,
     conflict_log: Vec<ElementId>,
+    /// Bond assignments taken back so far, and how many may be: once spent, choices are
+    /// no longer tried (the assignment stays linear in the bonds).
+    undone: usize,
+    budget: usize,
 }
 
 impl<'m> Scap<'m> {
@@ -212,6 +217,11 @@ impl<'m> Scap<'m> {
         }
     }
 
+    /// Whether the take-back budget allows another trial.
+    fn may_take_back(&self) -> bool {
+        self.undone < self.budget
+    }
+
     /// A point to [`Scap::undo`] back to (after a completed [`Scap::run`]).
     fn mark(&self) -> (usize, usize, usize) {
         (
@@ -227,6 +237,7 @@ impl<'m> Scap<'m> {
         while self.log.len() > bonds {
             let b = self.log.pop().expect("log longer than the mark");
             let receiver = self.recv[b].take().expect("logged bonds are assigned");
+            self.undone += 1;
             let bond = &self.model.bonds[b];
             for end in [bond.from, bond.to] {
                 self.assigned[end] -= 1;
@@ -248,6 +259,11 @@ impl<'m> Scap<'m> {
     /// preference is honoured where the structure allows it, never at the price of a
     /// conflict.
     fn try_set(&mut self, b: BondId, preferred: ElementId, other: ElementId, by: ElementId) {
+        if !self.may_take_back() {
+            self.set(b, preferred, by);
+            self.run();
+            return;
+        }
         let m = self.mark();
         self.set(b, preferred, by);
         self.run();
@@ -433,6 +449,10 @@ pub fn assign_causality_with(
         conflicted: BTreeSet::new(),
         log: Vec::new(),
         conflict_log: Vec::new(),
+        undone: 0,
+        // Four times the bonds: room for every choice in a graph of local conflicts, and
+        // a bound on graphs where each trial would travel far (a ring of compliances).
+        budget: 4 * nb + 64,
     };
     let mut direct: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     let one_bond = |e: ElementId| model.elements[e].bonds.first().copied();
@@ -499,7 +519,7 @@ pub fn assign_causality_with(
                     s.inverted.insert(j, sensors_at[&j].clone());
                     s.queue.push_back(j);
                     s.run();
-                    if s.conflicts.len() > m.1 {
+                    if s.conflicts.len() > m.1 && s.may_take_back() {
                         s.undo(m);
                         s.inverted.remove(&j);
                         direct.insert(j, sensors_at[&j].clone());

@@ -555,14 +555,14 @@ pub fn parse(g: &Graph) -> Result<Model, TestCaseError> {
 }
 
 /// Run `property` on `cases` random graphs of `families`; panic with the minimal failing
-/// model text.
+/// model text. Returns the number of cases the property checked (not skipped).
 pub fn check(
     name: &str,
     cases: u32,
     families: Vec<Family>,
     max_junctions: usize,
     property: impl Fn(&Graph, &Raw, &Tally) -> Result<(), TestCaseError>,
-) {
+) -> usize {
     let config = Config {
         cases,
         failure_persistence: None,
@@ -595,6 +595,7 @@ pub fn check(
         }
         Err(TestError::Abort(why)) => panic!("{name}: aborted: {why}"),
     }
+    tally.checked.get()
 }
 
 pub fn cases_10k() -> u32 {
