@@ -155,16 +155,15 @@ fn fsm_is_golden_and_matches_the_hand_derivation() {
     assert_eq!(sub("p_2"), "sensors");
 }
 
-#[test]
-fn calibrate_then_diagnose_every_fault() {
-    let dir: PathBuf =
-        std::env::temp_dir().join(format!("bgfdi-second-model-{}", std::process::id()));
+/// Thresholds of `model` from 10 fault-free runs (1 % noise, 2 s) in a fresh folder
+/// `bgfdi-<tag>-<pid>`: (folder, thresholds file).
+fn calibrated(model: &str, tag: &str) -> (PathBuf, String) {
+    let dir: PathBuf = std::env::temp_dir().join(format!("bgfdi-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let th = dir.join("two_tank.th.json");
-    let th_s = th.to_str().unwrap();
+    let th = dir.join("th.json").to_str().unwrap().to_string();
     let o = bgfdi(&[
         "calibrate",
-        MODEL,
+        model,
         "--runs",
         "10",
         "--noise",
@@ -172,11 +171,40 @@ fn calibrate_then_diagnose_every_fault() {
         "--t-end",
         "2",
         "--out",
-        th_s,
+        &th,
         "--force",
     ]);
     let (_, err) = texts(&o);
     assert_eq!(o.status.code(), Some(0), "calibrate failed:\n{err}");
+    (dir, th)
+}
+
+/// `bgfdi diagnose` of `model` with thresholds `th` (1 % noise, seed 1, 2 s), as JSON.
+fn diagnosed(model: &str, th: &str, fault: Option<&str>) -> Value {
+    let mut args = vec![
+        "diagnose",
+        model,
+        "--noise",
+        "0.01",
+        "--seed",
+        "1",
+        "--t-end",
+        "2",
+        "--thresholds",
+        th,
+        "--format",
+        "json",
+    ];
+    if let Some(f) = fault {
+        args.extend(["--fault", f]);
+    }
+    json(&args)
+}
+
+#[test]
+fn calibrate_then_diagnose_every_fault() {
+    let (dir, th) = calibrated(MODEL, "second-model");
+    let th_s = th.as_str();
     let thv: Value = serde_json::from_str(&std::fs::read_to_string(&th).unwrap()).unwrap();
     assert_eq!(thv["model"], "two_tank");
     assert_eq!(thv["runs"], 10);
@@ -185,26 +213,7 @@ fn calibrate_then_diagnose_every_fault() {
         assert!(t > 0.0 && t.is_finite(), "{r}");
     }
 
-    let diagnose = |fault: Option<&str>| -> Value {
-        let mut args = vec![
-            "diagnose",
-            MODEL,
-            "--noise",
-            "0.01",
-            "--seed",
-            "1",
-            "--t-end",
-            "2",
-            "--thresholds",
-            th_s,
-            "--format",
-            "json",
-        ];
-        if let Some(f) = fault {
-            args.extend(["--fault", f]);
-        }
-        json(&args)
-    };
+    let diagnose = |fault: Option<&str>| diagnosed(MODEL, th_s, fault);
 
     // Normal operation: no alarm.
     let n = diagnose(None);
@@ -248,48 +257,8 @@ fn calibrate_then_diagnose_every_fault() {
 #[test]
 fn a_pump_flow_meter_isolates_pump_wear() {
     const METER: &str = "tests/models/two_tank_pump_meter.bg";
-    let dir: PathBuf =
-        std::env::temp_dir().join(format!("bgfdi-pump-meter-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let th = dir.join("th.json");
-    let th_s = th.to_str().unwrap();
-    let o = bgfdi(&[
-        "calibrate",
-        METER,
-        "--runs",
-        "10",
-        "--noise",
-        "0.01",
-        "--t-end",
-        "2",
-        "--out",
-        th_s,
-        "--force",
-    ]);
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "calibrate failed:\n{}",
-        texts(&o).1
-    );
-    let diagnose = |fault: &str| -> Value {
-        json(&[
-            "diagnose",
-            METER,
-            "--noise",
-            "0.01",
-            "--seed",
-            "1",
-            "--t-end",
-            "2",
-            "--thresholds",
-            th_s,
-            "--format",
-            "json",
-            "--fault",
-            fault,
-        ])
-    };
+    let (dir, th) = calibrated(METER, "pump-meter");
+    let diagnose = |fault: &str| diagnosed(METER, &th, Some(fault));
     let wear = diagnose("pump_wear");
     assert_eq!(u8s(&wear["coherence"]), [1, 0, 0, 1], "{wear:#}");
     assert_eq!(strings(&wear["candidates"]), ["Q_p"], "{wear:#}");
