@@ -17,7 +17,10 @@
 //! `r_v_1` only through `p_2`: the FSM must see through integrated states (before this
 //! fix the reachability stopped at them and `R_1` came out undetectable).
 
+mod common;
+
 use bgfdi_diagnosis::Diagnoser;
+use common::{peak, read};
 use std::collections::BTreeSet;
 
 const RLC2: &str = "\
@@ -102,15 +105,6 @@ fn the_fsm_sees_through_integrated_states() {
     assert_eq!(sig("v_2"), [1, 1], "into r_v_1 through p_2");
 }
 
-/// Peak of `r` (signed, largest magnitude) over samples with `from <= t < to`.
-fn peak(t: &[f64], r: &[f64], from: f64, to: f64) -> f64 {
-    t.iter()
-        .zip(r)
-        .filter(|(x, _)| **x >= from && **x < to)
-        .map(|(_, v)| *v)
-        .fold(0.0, |a: f64, v| if v.abs() > a.abs() { v } else { a })
-}
-
 #[test]
 fn the_integrated_residuals_respond_as_the_fsm_says() {
     // Hand computation (steady states, U = 1 V): nominal i = 1/12 A. After R_1 *= 3 the
@@ -162,11 +156,7 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
 #[test]
 fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     // tests/models/two_mass_one_sensor.bg: hand derivation in the file.
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../tests/models/two_mass_one_sensor.bg"
-    );
-    let src = std::fs::read_to_string(path).unwrap();
+    let src = read("tests/models/two_mass_one_sensor.bg");
     let model = bgfdi_model::parse_model("two_mass_one_sensor.bg", &src).unwrap();
     let d = Diagnoser::new(&model, &src, Default::default()).unwrap();
     let kept: Vec<&str> = d

@@ -6,43 +6,10 @@
 //! give, and simulation: the residual is zero (to the solver's tolerance) without a fault and
 //! equals the hand-computed offset with one.
 
-use bgfdi_diagnosis::{Diagnoser, DiagnosticBondGraph};
+mod common;
 
-fn read(rel: &str) -> String {
-    std::fs::read_to_string(format!("{}/../../{rel}", env!("CARGO_MANIFEST_DIR")))
-        .unwrap_or_else(|e| panic!("{rel}: {e}"))
-}
-
-fn diagnoser(name: &str, src: &str) -> Diagnoser {
-    let model = bgfdi_model::parse_model(name, src).expect("the model parses");
-    Diagnoser::new(&model, src, Default::default()).expect("a DBG")
-}
-
-fn residual_index(d: &Diagnoser, name: &str) -> usize {
-    d.dbg
-        .residuals
-        .iter()
-        .position(|r| r.name == name)
-        .unwrap_or_else(|| panic!("no residual {name}"))
-}
-
-/// `r` at the first sample at or after `when`.
-fn at(t: &[f64], r: &[f64], when: f64) -> f64 {
-    let i = t
-        .iter()
-        .position(|&x| x >= when)
-        .expect("time inside the run");
-    r[i]
-}
-
-/// Largest `|r|` over samples with `from <= t < to`.
-fn max_abs(t: &[f64], r: &[f64], from: f64, to: f64) -> f64 {
-    t.iter()
-        .zip(r)
-        .filter(|(x, _)| **x >= from && **x < to)
-        .map(|(_, v)| v.abs())
-        .fold(0.0, f64::max)
-}
+use bgfdi_diagnosis::DiagnosticBondGraph;
+use common::{at, diagnoser, max_abs, read, residual_index};
 
 #[test]
 fn a_flow_meter_on_a_flow_source_is_compared_directly() {
