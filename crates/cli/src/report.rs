@@ -216,7 +216,9 @@ pub fn check(path: &Path, json_out: bool, derivative: bool) -> Result<ExitCode> 
     if derivative {
         problems.retain(|p| p.code != "bgfdi::derivative-causality");
     }
-    let ok = problems.is_empty();
+    let ok = problems
+        .iter()
+        .all(|p| p.severity == bgfdi_model::Severity::Warning);
     if json_out {
         let mut v = causality_json(m, &c);
         v["model"] = json!(m.name);
@@ -237,8 +239,10 @@ pub fn check(path: &Path, json_out: bool, derivative: bool) -> Result<ExitCode> 
     } else {
         print!("{}", causality_text(m, &c));
     }
-    if !ok {
+    if !problems.is_empty() {
         print_diagnostics(&problems_of(&l, problems));
+    }
+    if !ok {
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
@@ -261,7 +265,14 @@ pub fn equations(path: &Path, json_out: bool) -> Result<ExitCode> {
         let c = causality_for(m, false);
         let v = json!({
             "model": m.name,
-            "states": eqs.states.iter().map(|s| json!({"name": s.name, "element": m.elements[s.element].name, "initial": s.initial})).collect::<Vec<_>>(),
+            "states": eqs.states.iter().map(|s| {
+                let mut v = json!({"name": s.name, "element": m.elements[s.element].name, "initial": s.initial});
+                // An `init` written as an expression (not a plain number) is shown too.
+                if let Some(e) = s.initial_expr.filter(|e| eqs.pool.as_num(*e).is_none()) {
+                    v["initial_expr"] = json!(eqs.display(e));
+                }
+                v
+            }).collect::<Vec<_>>(),
             "lets": eqs.lets.iter().map(|(n, e)| json!({"name": n, "expr": eqs.display(*e)})).collect::<Vec<_>>(),
             "equations": (0..eqs.states.len()).map(|i| json!({"state": eqs.states[i].name, "rate": eqs.display(eqs.rates[i]), "text": eqs.state_equation_text(i)})).collect::<Vec<_>>(),
             "outputs": eqs.outputs.iter().map(|o| json!({"sensor": o.name, "expr": eqs.display(o.expr)})).collect::<Vec<_>>(),

@@ -47,65 +47,30 @@ fn golden_ok(stem: &str, model: &str) {
     }
 }
 
-/// A model without explicit equations: `check` (text and JSON) and `equations` (text and
-/// JSON) exit 1; `check` still prints its report (golden), the diagnostics on stderr are
-/// golden and name every element in `names`; `equations` prints nothing on stdout.
-fn golden_refused(stem: &str, model: &str, names: &[&str]) {
+/// A model whose causality has dependent storage or an algebraic loop: `check` exits 0 and
+/// says so on stderr as warnings (golden) naming every element of `names`; `equations`
+/// (text and JSON) exits 0 with the eliminated form (golden).
+fn golden_solved(stem: &str, model: &str, names: &[&str]) {
     let (code, out, check_err) = run("check", model, false);
-    assert_eq!(
-        code,
-        Some(1),
-        "bgfdi check {model} should exit 1:\n{check_err}"
-    );
+    assert_eq!(code, Some(0), "bgfdi check {model} should exit 0:\n{check_err}");
     golden(&format!("{stem}.check.txt"), &out);
     golden(&format!("{stem}.check.stderr.txt"), &check_err);
-
-    let (code, out, err) = run("check", model, true);
-    assert_eq!(
-        code,
-        Some(1),
-        "bgfdi check {model} --format json should exit 1:\n{err}"
-    );
-    let v: Value = serde_json::from_str(&out).expect("check --format json prints JSON");
-    assert_eq!(v["ok"], Value::Bool(false));
-    golden(&format!("{stem}.check.json"), &out);
-    assert_eq!(err, check_err, "check: the JSON format changes stdout only");
-
-    let (code, out, eq_err) = run("equations", model, false);
-    assert_eq!(
-        code,
-        Some(1),
-        "bgfdi equations {model} should exit 1:\n{eq_err}"
-    );
-    assert!(out.is_empty(), "equations printed something:\n{out}");
-    golden(&format!("{stem}.equations.stderr.txt"), &eq_err);
-
-    let (code, out, err) = run("equations", model, true);
-    assert_eq!(
-        code,
-        Some(1),
-        "bgfdi equations {model} --format json should exit 1:\n{err}"
-    );
-    assert!(
-        out.is_empty(),
-        "equations --format json printed something:\n{out}"
-    );
-    assert_eq!(
-        err, eq_err,
-        "equations: the JSON format changes stdout only"
-    );
-
-    for (what, err) in [("check", &check_err), ("equations", &eq_err)] {
+    assert!(check_err.contains(model), "warnings are located:\n{check_err}");
+    for name in names {
         assert!(
-            err.contains(model),
-            "{what} stderr does not locate the problem in {model}:\n{err}"
+            check_err.contains(&format!("`{name}`")),
+            "check stderr does not name `{name}`:\n{check_err}"
         );
-        for name in names {
-            assert!(
-                err.contains(&format!("`{name}`")),
-                "{what} stderr does not name `{name}`:\n{err}"
-            );
-        }
+    }
+    let (code, out, err) = run("check", model, true);
+    assert_eq!(code, Some(0), "{err}");
+    let v: Value = serde_json::from_str(&out).expect("check --format json prints JSON");
+    assert_eq!(v["ok"], Value::Bool(true));
+    golden(&format!("{stem}.check.json"), &out);
+    for (json, ext) in [(false, "equations.txt"), (true, "equations.json")] {
+        let (code, out, err) = run("equations", model, json);
+        assert_eq!(code, Some(0), "bgfdi equations {model}:\n{err}");
+        golden(&format!("{stem}.{ext}"), &out);
     }
 }
 
@@ -142,7 +107,7 @@ fn two_tank() {
 #[test]
 fn derivative_causality() {
     let model = "tests/models/derivative_causality.bg";
-    golden_refused("derivative_causality", model, &["flywheel"]);
+    golden_solved("derivative_causality", model, &["flywheel"]);
     let (_, out, _) = run("check", model, true);
     let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["non_preferred"], serde_json::json!(["flywheel"]));
@@ -165,7 +130,7 @@ fn derivative_causality() {
 #[test]
 fn algebraic_loop() {
     let model = "tests/models/algebraic_loop.bg";
-    golden_refused("algebraic_loop", model, &["r1", "r2", "r3"]);
+    golden_solved("algebraic_loop", model, &["r1", "r2", "r3"]);
     let (_, out, _) = run("check", model, true);
     let v: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["non_preferred"], serde_json::json!([]));

@@ -541,7 +541,11 @@ impl DiagnosticBondGraph {
                     Sym::Signal(j) => t.var((base_u + j) as u32),
                     Sym::Pi => t.num(std::f64::consts::PI),
                     Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
-                    Sym::Local(_) | Sym::Sensor(_) => t.num(f64::NAN),
+                    Sym::Local(_)
+                    | Sym::Sensor(_)
+                    | Sym::State(_)
+                    | Sym::Effort(_)
+                    | Sym::Flow(_) => t.num(f64::NAN),
                 };
             }
             // y, dy and q sit in that order right after t; the signal derivatives at the end.

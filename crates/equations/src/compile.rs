@@ -1,8 +1,18 @@
 //! Compilation of the equations into flat evaluation tapes, with a sparse Jacobian.
 //!
-//! Input layout of every tape: `[t, x_0 .. x_{n-1}, θ_0 .. θ_{p-1}, u_0 .. u_{s-1}]`
-//! (time, states, parameters in model order, signal values in model order). Lets are
-//! inlined and `pi` becomes a constant, so a tape reads nothing by name.
+//! Input layout of every tape: `[t, x_0 .. x_{n-1}, θ_0 .. θ_{p-1}, u_0 .. u_{s-1},
+//! w_0 .. w_{m-1}]` (time, states, parameters in model order, signal values in model
+//! order, then the unknowns of [`Equations::unknowns`]). Lets are inlined and `pi` becomes
+//! a constant, so a tape reads nothing by name.
+//!
+//! **Unknowns** (nonlinear algebraic loops, laws used in the causality they are not
+//! written in and with no closed-form inverse, nonlinearly coupled dependent storage) are
+//! solved before every evaluation: Newton's method on `G(t, x, θ, u, w) = 0` with the
+//! symbolic Jacobian `∂G/∂w`, a backtracking line search on `|G|`, started from the last
+//! solution (so that along a trajectory it converges in one or two iterations), with a
+//! bracketing fallback for a single unknown. The Jacobian of the right-hand side includes
+//! the implicit part, `df/dx = ∂f/∂x - ∂f/∂w (∂G/∂w)⁻¹ ∂G/∂x`. A solve that fails leaves
+//! NaN and is reported by [`Compiled::implicit_failure`].
 
 use crate::Equations;
 use bgfdi_expr::{Id, Pool, Tape};
@@ -25,7 +35,53 @@ pub struct Compiled {
     pub pool: Pool,
     pub rate_roots: Vec<Id>,
     pub output_roots: Vec<Id>,
+    block: Option<Block>,
 }
+
+/// The tapes of the unknowns solved at every evaluation, with what the Jacobian of the
+/// right-hand side needs of them.
+#[derive(Clone, Debug)]
+struct Block {
+    imp: ImplicitBlock,
+    /// `∂G/∂x` for the states in `g_states`, dense row-major `m × g_states.len()`.
+    gx: Tape,
+    /// `∂f/∂w`, dense row-major `n × m`.
+    fw: Tape,
+    g_states: Vec<usize>,
+}
+
+/// Unknowns `w` solved from `G(…, w) = 0` before a tape is evaluated: the last `m` slots of
+/// the tape's input vector. Shared by the behavioural equations and the residuals of the
+/// Diagnostic Bond Graph.
+///
+/// Newton's method with the symbolic Jacobian `∂G/∂w` and a backtracking line search on
+/// `max |G|`, from the last solution (so that along a trajectory it converges in one or
+/// two iterations), then from zero; for a single unknown, a bracketing search outwards
+/// from the start and bisection. A failed solve leaves NaN and records why.
+#[derive(Clone, Debug)]
+pub struct ImplicitBlock {
+    m: usize,
+    /// `G(w)`, `m` values.
+    g: Tape,
+    /// `∂G/∂w`, dense row-major `m × m`.
+    gw: Tape,
+    names: Vec<String>,
+}
+
+/// Scratch memory and the warm start of an [`ImplicitBlock`].
+#[derive(Clone, Debug)]
+pub struct BlockScratch {
+    w: Vec<f64>,
+    regs_g: Vec<f64>,
+    regs_gw: Vec<f64>,
+    g: Vec<f64>,
+    gw: Vec<f64>,
+    /// Set when a solve failed: the time input, and what failed.
+    failure: Option<(f64, String)>,
+}
+
+/// Largest number of Newton iterations per solve.
+const NEWTON_MAX: usize = 60;
 
 /// Scratch memory for evaluation: make one per thread with [`Compiled::workspace`].
 #[derive(Clone, Debug)]
@@ -34,6 +90,9 @@ pub struct Workspace {
     regs_rhs: Vec<f64>,
     regs_jac: Vec<f64>,
     regs_out: Vec<f64>,
+    block: Option<BlockScratch>,
+    regs_gx: Vec<f64>,
+    regs_fw: Vec<f64>,
 }
 
 impl Equations {
@@ -41,12 +100,18 @@ impl Equations {
     pub fn compile(&self) -> Compiled {
         let n = self.states.len();
         let np = self.n_params;
+        let ns = self.n_signals;
+        let m = self.unknowns.len();
         let mut target = Pool::new();
         let pi = std::f64::consts::PI;
         // Lets first (they only use parameters, pi and earlier lets).
         let mut let_ids: Vec<Id> = Vec::with_capacity(self.lets.len());
         let map_var = |t: &mut Pool, v: u32, let_ids: &[Id], syms: &[Sym], n_syms: usize| -> Id {
             let v = v as usize;
+            if v >= n_syms + n {
+                // Unknown k.
+                return t.var((1 + n + np + ns + (v - n_syms - n)) as u32);
+            }
             if v >= n_syms {
                 return t.var((1 + (v - n_syms)) as u32);
             }
@@ -57,7 +122,7 @@ impl Equations {
                 Sym::Pi => t.num(pi),
                 Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
                 // Locals and sensors are substituted during derivation.
-                Sym::Local(_) | Sym::Sensor(_) => t.num(f64::NAN),
+                Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => t.num(f64::NAN),
             }
         };
         for (_, e) in &self.lets {
@@ -74,26 +139,74 @@ impl Equations {
             map_var(t, v, &let_ids, &self.syms, self.n_syms)
         });
 
+        let res_exprs: Vec<Id> = self.unknowns.iter().map(|u| u.residual).collect();
+        let res_roots = self.pool.export(&res_exprs, &mut target, |t, v| {
+            map_var(t, v, &let_ids, &self.syms, self.n_syms)
+        });
+        let w0 = (1 + n + np + ns) as u32;
+        let is_state = |v: u32| v >= 1 && (v as usize) <= n;
+        let is_w = |v: u32| v >= w0 && v < w0 + m as u32;
+
         // Sparse Jacobian by symbolic differentiation, row by row, only with respect to
-        // the states each row actually uses.
-        let mut pattern = Vec::new();
-        let mut entries = Vec::new();
-        for (i, &r) in rate_roots.iter().enumerate() {
-            let cols: Vec<usize> = target
-                .vars(r)
-                .into_iter()
-                .filter(|&v| v >= 1 && (v as usize) <= n)
+        // the states each row actually uses — directly, or through the unknowns.
+        let g_states: Vec<usize> = {
+            let mut c: Vec<usize> = res_roots
+                .iter()
+                .flat_map(|&r| target.vars(r))
+                .filter(|&v| is_state(v))
                 .map(|v| v as usize - 1)
                 .collect();
+            c.sort_unstable();
+            c.dedup();
+            c
+        };
+        let mut pattern = Vec::new();
+        let mut entries = Vec::new();
+        let mut f_w = Vec::new();
+        for (i, &r) in rate_roots.iter().enumerate() {
+            let vars = target.vars(r);
+            let mut cols: Vec<usize> = vars
+                .iter()
+                .filter(|&&v| is_state(v))
+                .map(|&v| v as usize - 1)
+                .collect();
+            let through_w = vars.iter().any(|&v| is_w(v));
+            if through_w {
+                cols.extend(g_states.iter().copied());
+                cols.sort_unstable();
+                cols.dedup();
+            }
             for j in cols {
                 let d = target.diff(r, (1 + j) as u32);
-                if target.as_num(d) == Some(0.0) {
+                if !through_w && target.as_num(d) == Some(0.0) {
                     continue;
                 }
                 pattern.push((i, j));
                 entries.push(d);
             }
+            for k in 0..m {
+                f_w.push(target.diff(r, w0 + k as u32));
+            }
         }
+        let block = (m > 0).then(|| {
+            let mut gx = Vec::with_capacity(m * g_states.len());
+            for &g in &res_roots {
+                for &j in &g_states {
+                    gx.push(target.diff(g, (1 + j) as u32));
+                }
+            }
+            Block {
+                imp: ImplicitBlock::new(
+                    &mut target,
+                    &res_roots,
+                    w0,
+                    self.unknowns.iter().map(|u| u.name.clone()).collect(),
+                ),
+                gx: Tape::compile(&target, &gx),
+                fw: Tape::compile(&target, &f_w),
+                g_states: g_states.clone(),
+            }
+        });
         let rhs = Tape::compile(&target, &rate_roots);
         let jac = Tape::compile(&target, &entries);
         let out = Tape::compile(&target, &output_roots);
@@ -109,23 +222,60 @@ impl Equations {
             pool: target,
             rate_roots,
             output_roots,
+            block,
         }
     }
 }
 
 impl Compiled {
-    /// Length of the input vector.
+    /// Length of the input vector (time, states, parameters, signals, unknowns).
     pub fn n_inputs(&self) -> usize {
-        1 + self.n_states + self.n_params + self.n_signals
+        1 + self.n_states + self.n_params + self.n_signals + self.n_unknowns()
+    }
+
+    /// Number of unknowns solved at every evaluation (0 for explicit systems).
+    pub fn n_unknowns(&self) -> usize {
+        self.block.as_ref().map_or(0, |b| b.imp.m)
     }
 
     /// Scratch memory for [`Compiled::rhs`], [`Compiled::jacobian`] and [`Compiled::outputs`].
     pub fn workspace(&self) -> Workspace {
+        let b = self.block.as_ref();
         Workspace {
             inputs: vec![0.0; self.n_inputs()],
             regs_rhs: self.rhs.registers(),
             regs_jac: self.jac.registers(),
             regs_out: self.out.registers(),
+            block: b.map(|b| b.imp.scratch()),
+            regs_gx: b.map(|b| b.gx.registers()).unwrap_or_default(),
+            regs_fw: b.map(|b| b.fw.registers()).unwrap_or_default(),
+        }
+    }
+
+    /// Fill the input vector: time, states, parameters, signals, and the unknowns solved
+    /// for them. Returns the inputs (the layout of the module docs).
+    pub fn load_inputs<'w>(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        ws: &'w mut Workspace,
+    ) -> &'w [f64] {
+        self.load(t, x, theta, u, ws);
+        &ws.inputs
+    }
+
+    /// The failure of a solve of the unknowns since the workspace was made (or since
+    /// [`Compiled::clear_failure`]), as a message naming them.
+    pub fn implicit_failure(&self, ws: &Workspace) -> Option<String> {
+        ws.block.as_ref().and_then(|b| b.failure())
+    }
+
+    /// Forget a recorded failure.
+    pub fn clear_failure(&self, ws: &mut Workspace) {
+        if let Some(b) = &mut ws.block {
+            b.failure = None;
         }
     }
 
@@ -133,10 +283,14 @@ impl Compiled {
     fn load(&self, t: f64, x: &[f64], theta: &[f64], u: &[f64], ws: &mut Workspace) {
         let n = self.n_states;
         let np = self.n_params;
+        let ns = self.n_signals;
         ws.inputs[0] = t;
         ws.inputs[1..1 + n].copy_from_slice(&x[..n]);
         ws.inputs[1 + n..1 + n + np].copy_from_slice(&theta[..np]);
-        ws.inputs[1 + n + np..].copy_from_slice(&u[..self.n_signals]);
+        ws.inputs[1 + n + np..1 + n + np + ns].copy_from_slice(&u[..ns]);
+        if let (Some(b), Some(bs)) = (&self.block, &mut ws.block) {
+            b.imp.solve(&mut ws.inputs, bs);
+        }
     }
 
     /// `dx = f(t, x, θ, u)`. No allocation.
@@ -170,6 +324,50 @@ impl Compiled {
     ) {
         self.load(t, x, theta, u, ws);
         self.jac.eval(&ws.inputs, &mut ws.regs_jac, values);
+        if let Some(b) = &self.block {
+            self.implicit_jacobian(b, values, ws);
+        }
+    }
+
+    /// Add `-∂f/∂w (∂G/∂w)⁻¹ ∂G/∂x` to the direct entries.
+    fn implicit_jacobian(&self, b: &Block, values: &mut [f64], ws: &mut Workspace) {
+        let (m, n, ng) = (b.imp.m, self.n_states, b.g_states.len());
+        let mut gx = vec![0.0; m * ng];
+        let mut fw = vec![0.0; n * m];
+        let Some(bs) = ws.block.as_mut() else { return };
+        b.imp.gw.eval(&ws.inputs, &mut bs.regs_gw, &mut bs.gw);
+        b.gx.eval(&ws.inputs, &mut ws.regs_gx, &mut gx);
+        b.fw.eval(&ws.inputs, &mut ws.regs_fw, &mut fw);
+        // dw/dx = -(∂G/∂w)⁻¹ ∂G/∂x, column by column.
+        let mut lu = bs.gw.clone();
+        let mut dw = vec![0.0; m * ng];
+        let mut col = vec![0.0; m];
+        let mut factored = lu_factor(&mut lu, m);
+        for c in 0..ng {
+            for k in 0..m {
+                col[k] = -gx[k * ng + c];
+            }
+            match &mut factored {
+                Some(piv) => lu_apply(&lu, piv, &mut col, m),
+                None => col.iter_mut().for_each(|v| *v = f64::NAN),
+            }
+            for k in 0..m {
+                dw[k * ng + c] = col[k];
+            }
+        }
+        for (e, &(i, j)) in self.jac_pattern.iter().enumerate() {
+            let Some(c) = b.g_states.iter().position(|&s| s == j) else {
+                continue;
+            };
+            let mut acc = 0.0;
+            for k in 0..m {
+                let f = fw[i * m + k];
+                if f != 0.0 {
+                    acc += f * dw[k * ng + c];
+                }
+            }
+            values[e] += acc;
+        }
     }
 
     /// Dense row-major Jacobian (`n × n`), for small systems and tests.
@@ -205,8 +403,279 @@ impl Compiled {
         self.out.eval(&ws.inputs, &mut ws.regs_out, y);
     }
 
+    /// Names of the unknowns solved at every evaluation.
+    pub fn unknown_names(&self) -> &[String] {
+        self.block.as_ref().map_or(&[], |b| &b.imp.names)
+    }
+
     /// Number of tape instructions (right-hand side, Jacobian, outputs).
     pub fn tape_sizes(&self) -> (usize, usize, usize) {
         (self.rhs.len(), self.jac.len(), self.out.len())
+    }
+}
+
+/// LU factorization with partial pivoting in place (row-major `m × m`); the pivots, or
+/// `None` when a pivot is zero or not finite.
+fn lu_factor(a: &mut [f64], m: usize) -> Option<Vec<usize>> {
+    let mut piv: Vec<usize> = (0..m).collect();
+    for k in 0..m {
+        let (p, best) = (k..m)
+            .map(|r| (r, a[r * m + k].abs()))
+            .fold((k, -1.0), |acc, x| if x.1 > acc.1 { x } else { acc });
+        if best == 0.0 || !best.is_finite() {
+            return None;
+        }
+        if p != k {
+            for c in 0..m {
+                a.swap(k * m + c, p * m + c);
+            }
+            piv.swap(k, p);
+        }
+        let d = a[k * m + k];
+        for r in k + 1..m {
+            let f = a[r * m + k] / d;
+            a[r * m + k] = f;
+            for c in k + 1..m {
+                a[r * m + c] -= f * a[k * m + c];
+            }
+        }
+    }
+    Some(piv)
+}
+
+/// Solve with a factorization of [`lu_factor`], in place.
+fn lu_apply(lu: &[f64], piv: &[usize], b: &mut [f64], m: usize) {
+    let pb: Vec<f64> = piv.iter().map(|&p| b[p]).collect();
+    b.copy_from_slice(&pb);
+    for r in 0..m {
+        for c in 0..r {
+            b[r] -= lu[r * m + c] * b[c];
+        }
+    }
+    for r in (0..m).rev() {
+        for c in r + 1..m {
+            b[r] -= lu[r * m + c] * b[c];
+        }
+        b[r] /= lu[r * m + r];
+    }
+}
+
+/// Solve `a x = b` (overwrites both); false when singular.
+fn lu_solve(a: &mut [f64], b: &mut [f64], m: usize) -> bool {
+    match lu_factor(a, m) {
+        Some(piv) => {
+            lu_apply(a, &piv, b, m);
+            b.iter().all(|v| v.is_finite())
+        }
+        None => false,
+    }
+}
+
+impl ImplicitBlock {
+    /// Compile the residuals `G` (roots in `pool`) whose unknowns are the variables
+    /// `w0 .. w0 + residuals.len()`, the last slots of the tapes' input vector.
+    pub fn new(pool: &mut Pool, residuals: &[Id], w0: u32, names: Vec<String>) -> ImplicitBlock {
+        let m = residuals.len();
+        let mut gw = Vec::with_capacity(m * m);
+        for &g in residuals {
+            for k in 0..m {
+                gw.push(pool.diff(g, w0 + k as u32));
+            }
+        }
+        ImplicitBlock {
+            m,
+            g: Tape::compile(pool, residuals),
+            gw: Tape::compile(pool, &gw),
+            names,
+        }
+    }
+
+    /// Number of unknowns.
+    pub fn len(&self) -> usize {
+        self.m
+    }
+
+    /// True when there is no unknown.
+    pub fn is_empty(&self) -> bool {
+        self.m == 0
+    }
+
+    /// Names of the unknowns.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Scratch memory (one per thread).
+    pub fn scratch(&self) -> BlockScratch {
+        BlockScratch {
+            w: vec![0.0; self.m],
+            regs_g: self.g.registers(),
+            regs_gw: self.gw.registers(),
+            g: vec![0.0; self.m],
+            gw: vec![0.0; self.m * self.m],
+            failure: None,
+        }
+    }
+
+    /// Solve for the unknowns in the last `m` slots of `inputs` (the other slots filled
+    /// in); true on success. On failure they are NaN and the scratch records why.
+    pub fn solve(&self, inputs: &mut [f64], s: &mut BlockScratch) -> bool {
+        let m = self.m;
+        let w0 = inputs.len() - m;
+        let start: Vec<f64> = if s.w.iter().all(|v| v.is_finite()) {
+            s.w.clone()
+        } else {
+            vec![0.0; m]
+        };
+        let ok = self.newton(inputs, s, &start)
+            || (start.iter().any(|&v| v != 0.0) && self.newton(inputs, s, &vec![0.0; m]))
+            || (m == 1 && self.bracket(inputs, s, start[0]));
+        if ok {
+            s.w.copy_from_slice(&inputs[w0..]);
+            return true;
+        }
+        for v in &mut inputs[w0..] {
+            *v = f64::NAN;
+        }
+        if s.failure.is_none() {
+            s.failure = Some((
+                inputs[0],
+                format!(
+                    "no solution found for {} (Newton's method{} failed): the algebraic loop or inverted law has no solution here, or it is not monotone on the range it is used",
+                    self.names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", "),
+                    if m == 1 { " and bracketing" } else { "" }
+                ),
+            ));
+        }
+        false
+    }
+
+    fn residual(&self, inputs: &[f64], s: &mut BlockScratch) -> f64 {
+        self.g.eval(inputs, &mut s.regs_g, &mut s.g);
+        s.g.iter().fold(0.0f64, |a, v| {
+            if v.is_nan() {
+                f64::INFINITY
+            } else {
+                a.max(v.abs())
+            }
+        })
+    }
+
+    fn newton(&self, inputs: &mut [f64], s: &mut BlockScratch, start: &[f64]) -> bool {
+        let m = self.m;
+        let w0 = inputs.len() - m;
+        inputs[w0..].copy_from_slice(start);
+        let mut norm = self.residual(inputs, s);
+        let mut delta = vec![0.0; m];
+        for _ in 0..NEWTON_MAX {
+            if norm == 0.0 {
+                return true;
+            }
+            if !norm.is_finite() {
+                return false;
+            }
+            self.gw.eval(inputs, &mut s.regs_gw, &mut s.gw);
+            delta.copy_from_slice(&s.g);
+            if !lu_solve(&mut s.gw, &mut delta, m) {
+                return false;
+            }
+            let w: Vec<f64> = inputs[w0..].to_vec();
+            // A full step below rounding: converged (a local minimum of |G| that is not a
+            // root gives a large step, G / G' with G' -> 0).
+            if (0..m).all(|k| delta[k].abs() <= 1e-12 * (1.0 + w[k].abs())) {
+                for k in 0..m {
+                    inputs[w0 + k] = w[k] - delta[k];
+                }
+                return true;
+            }
+            // Backtracking: accept the first step that reduces |G|.
+            let mut lambda = 1.0;
+            let mut accepted = false;
+            for _ in 0..40 {
+                for k in 0..m {
+                    inputs[w0 + k] = w[k] - lambda * delta[k];
+                }
+                let nn = self.residual(inputs, s);
+                if nn.is_finite() && nn < norm {
+                    norm = nn;
+                    accepted = true;
+                    break;
+                }
+                lambda *= 0.5;
+            }
+            if !accepted {
+                inputs[w0..].copy_from_slice(&w);
+                return false;
+            }
+        }
+        false
+    }
+
+    /// One unknown: search outwards from `start` for a sign change of `G`, then bisect.
+    fn bracket(&self, inputs: &mut [f64], s: &mut BlockScratch, start: f64) -> bool {
+        let w0 = inputs.len() - 1;
+        let eval = |w: f64, inputs: &mut [f64], s: &mut BlockScratch| {
+            inputs[w0] = w;
+            self.g.eval(inputs, &mut s.regs_g, &mut s.g);
+            s.g[0]
+        };
+        let x0 = if start.is_finite() { start } else { 0.0 };
+        let g0 = eval(x0, inputs, s);
+        if g0 == 0.0 {
+            return true;
+        }
+        // Infinite values still have a sign (an exponential law far from its root); only
+        // NaN (outside a law's domain) carries none.
+        if g0.is_nan() {
+            return false;
+        }
+        let mut step = 1e-6 * (1.0 + x0.abs());
+        let mut found = None;
+        for _ in 0..1100 {
+            for cand in [x0 + step, x0 - step] {
+                let g = eval(cand, inputs, s);
+                if !g.is_nan() && g.signum() != g0.signum() {
+                    found = Some(cand);
+                    break;
+                }
+            }
+            step *= 2.0;
+            if found.is_some() || !step.is_finite() {
+                break;
+            }
+        }
+        let Some(other) = found else { return false };
+        let (mut lo, mut hi) = if other < x0 { (other, x0) } else { (x0, other) };
+        let mut glo = eval(lo, inputs, s);
+        for _ in 0..2000 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            let gm = eval(mid, inputs, s);
+            if gm == 0.0 {
+                lo = mid;
+                hi = mid;
+                break;
+            }
+            if gm.signum() == glo.signum() {
+                lo = mid;
+                glo = gm;
+            } else {
+                hi = mid;
+            }
+        }
+        // A sign change across a pole is not a root: check the residual is small next to
+        // its values at the bracket's ends.
+        let g_mid = eval(0.5 * (lo + hi), inputs, s);
+        let scale = g0.abs().min(glo.abs()).max(f64::MIN_POSITIVE);
+        g_mid.is_finite() && (g_mid.abs() <= 1e-6 * scale || hi - lo <= 4.0 * f64::EPSILON * hi.abs().max(lo.abs()))
+    }
+}
+
+impl BlockScratch {
+    /// Why the last failed solve failed, with the time input.
+    pub fn failure(&self) -> Option<String> {
+        self.failure.clone().map(|(t, m)| format!("at t = {t}: {m}"))
     }
 }

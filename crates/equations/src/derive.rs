@@ -13,6 +13,9 @@ pub struct State {
     pub name: String,
     pub element: ElementId,
     pub initial: f64,
+    /// The `init` expression (in [`Equations::pool`], of parameters, lets and `pi`), when
+    /// one was written; `initial` is its value at the nominal parameters.
+    pub initial_expr: Option<Id>,
 }
 
 /// A sensor output equation.
@@ -59,6 +62,15 @@ pub struct Equations {
     pub lets: Vec<(String, Id)>,
     pub n_params: usize,
     pub n_signals: usize,
+    /// Unknowns solved numerically at every evaluation (nonlinear algebraic loops, laws
+    /// without a closed-form inverse, dependent storage with nonlinear coupling); their
+    /// pool variables are `n_syms + states.len() + k`.
+    pub unknowns: Vec<Unknown>,
+    /// For printing: `Some((m, rhs))` where state `i`'s equation reads `m * dx_i/dt = rhs`
+    /// (the effective inertia or capacitance of eliminated dependent storage).
+    pub mass: Vec<Option<(Id, Id)>>,
+    /// Storage elements in derivative causality, eliminated symbolically or numerically.
+    pub dependent: Vec<ElementId>,
     names: Vec<String>,
 }
 
@@ -81,7 +93,9 @@ fn el_problem(
         .help(help)
 }
 
-/// Problems that make explicit equations impossible, from a causality report.
+/// What a causality report says about a model: causal conflicts (errors: no equations
+/// exist), and, as warnings, storage in derivative causality (dependent storage, which
+/// the equations eliminate) and zero-order causal loops (which the equations solve).
 pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
     let mut out = Vec::new();
     for k in &c.report.conflicts {
@@ -125,17 +139,18 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
             } else {
                 (on.join(", "), on.join(", "))
             };
-            out.push(el_problem(
-                model,
-                e,
-                "bgfdi::derivative-causality",
-                format!("{} `{}` is forced into derivative causality (dependent storage): its state is fixed by {what}", el.kind.keyword(), el.name),
-                "not an independent state",
-                &format!(
-                    "add a compliance or resistance between `{}` and {by}, or merge it with the storage it depends on into one element",
+            out.push(
+                Problem::warning(
+                    "bgfdi::derivative-causality",
+                    el.span.clone(),
+                    format!("{} `{}` is in derivative causality (dependent storage): its state is fixed by {what}", el.kind.keyword(), el.name),
+                )
+                .label("dependent storage")
+                .help(format!(
+                    "bgfdi eliminates it: `equations` shows the effective inertia or capacitance it adds to {by}; to make it an independent state, add a compliance or resistance between `{}` and {by}",
                     el.name
-                ),
-            ));
+                )),
+            );
         }
     }
     for l in &c.report.algebraic_loops {
@@ -145,14 +160,13 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
             .map(|&e| format!("`{}`", model.elements[e].name))
             .collect();
         let first = l.elements.first().copied().unwrap_or(0);
-        let mut p = el_problem(
-            model,
-            first,
+        let mut p = Problem::warning(
             "bgfdi::algebraic-loop",
+            model.elements[first].span.clone(),
             format!("algebraic loop (zero-order causal loop) through {}", names.join(", ")),
-            "part of the loop",
-            "bgfdi does not solve algebraic loops; break it with a small storage element (an I in series with an R, or a C in parallel), or merge the resistors it runs through into one",
-        );
+        )
+        .label("part of the loop")
+        .help("bgfdi solves it: in closed form where the loop is linear (see `equations`), by Newton's method at every evaluation otherwise");
         for &b in l.bonds.iter().take(8) {
             p = p.also(model.bonds[b].span.clone(), "bond in the loop");
         }
@@ -161,9 +175,27 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
     out
 }
 
-/// Derive equations for a given causality (integral, no conflict, no loop).
+/// Derive equations for a given causality (integral preference; no causal conflict).
+///
+/// Storage in derivative causality (dependent storage) and zero-order causal loops are
+/// eliminated here, in three steps:
+///
+/// 1. every relation is expanded into an expression of the states, symbols and a few
+///    *unknowns*: the rate `ẋ_i` of a state wherever a dependent storage's derivative law
+///    reads it (chain rule: `d/dt Φ⁻¹(g(x)) = Σ ∂/∂x_i · ẋ_i`), a torn variable where the
+///    expansion meets a variable being expanded (an algebraic loop), and the input of a
+///    law used in the other causality with no closed-form inverse;
+/// 2. each unknown has one equation (`ẋ_i = rate_i`, `w = h(w)`, `g(w) = y`); where they
+///    are all affine in the unknowns (always for linear storage and resistors), the
+///    system is solved symbolically and substituted: the printed equations show the
+///    effective inertia or the series resistance;
+/// 3. otherwise the unknowns stay in [`Equations::unknowns`], and the compiled system
+///    solves them by Newton's method at every evaluation ([`crate::Compiled`]).
 pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, EquationError> {
-    let problems = causality_problems(model, c);
+    let problems: Vec<Problem> = causality_problems(model, c)
+        .into_iter()
+        .filter(|p| p.severity == bgfdi_model::Severity::Error)
+        .collect();
     if !problems.is_empty() {
         return Err(EquationError { problems });
     }
@@ -173,37 +205,182 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
 
     let mut states = Vec::new();
     let mut state_of: HashMap<ElementId, usize> = HashMap::new();
+    let mut dependent: Vec<ElementId> = Vec::new();
     for (id, el) in model.elements.iter().enumerate() {
-        if el.kind.is_storage() && c.storage.get(&id) == Some(&StorageCausality::Integral) {
-            state_of.insert(id, states.len());
-            states.push(State {
-                name: el.state.clone().unwrap_or_else(|| el.name.clone()),
-                element: id,
-                initial: el.initial,
-            });
+        if !el.kind.is_storage() {
+            continue;
+        }
+        match c.storage.get(&id) {
+            Some(StorageCausality::Integral) => {
+                state_of.insert(id, states.len());
+                states.push(State {
+                    name: el.state.clone().unwrap_or_else(|| el.name.clone()),
+                    element: id,
+                    initial: el.initial,
+                    initial_expr: el.initial_expr,
+                });
+            }
+            Some(_) => dependent.push(id),
+            None => {}
         }
     }
+    let n = states.len();
+    let layout = Layout {
+        n_syms,
+        n_states: n,
+        rate_base: (n_syms + n) as u32,
+    };
+    let tear_base = layout.rate_base + n as u32;
+    let law_base = tear_base + graph.relations.len() as u32 + 1;
 
     let mut ex = Expander::new(model, &graph, pool);
-    let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
-    roots.extend((0..model.sensors.len()).map(Var::Measured));
+    ex.tearing = true;
+    ex.next_unknown = tear_base;
+    let mut implicit = ImplicitLaws {
+        next: law_base,
+        laws: Vec::new(),
+    };
     let leaf = |v: Var, pool: &mut Pool| match v {
-        Var::State(el) => Some(pool.var((n_syms + state_of.get(&el).copied().unwrap_or(0)) as u32)),
+        Var::State(el) => state_of
+            .get(&el)
+            .map(|&i| pool.var((n_syms + i) as u32)),
         Var::Sym(k) => Some(pool.var(k)),
         _ => None,
     };
-    for root in roots {
-        ex.expand(root, &leaf, &mut |pool, rel, memo| {
-            relation_expr(model, pool, rel, memo)
-        });
+    {
+        let mut rule = |pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: &HashMap<Var, Id>| {
+            if rel.rule == Rule::DerivativeLaw {
+                dependent_rate(model, pool, rel, memo, &layout)
+            } else {
+                relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
+            }
+        };
+        // The states of dependent storage first (other laws may read them).
+        for &e in &dependent {
+            let Some(rel) = graph
+                .relations
+                .iter()
+                .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
+            else {
+                continue;
+            };
+            let gives = rel.inputs[0];
+            ex.expand(gives, &leaf, &mut rule);
+            match dependent_state(model, &mut ex.pool, rel, &ex.memo) {
+                Ok(s) => {
+                    ex.memo.insert(Var::State(e), s);
+                }
+                Err(p) => ex.errors.push(*p),
+            }
+        }
+        let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
+        roots.extend((0..model.sensors.len()).map(Var::Measured));
+        for root in roots {
+            ex.expand(root, &leaf, &mut rule);
+        }
     }
     let Expander {
-        pool, memo, errors, ..
+        mut pool,
+        memo,
+        mut errors,
+        tears,
+        ..
     } = ex;
     if !errors.is_empty() {
+        errors.dedup_by(|a, b| a.code == b.code && a.span == b.span);
         return Err(EquationError { problems: errors });
     }
-    let rates = states.iter().map(|s| memo[&Var::Rate(s.element)]).collect();
+    let mut rates: Vec<Id> = states.iter().map(|s| memo[&Var::Rate(s.element)]).collect();
+    let mut out_exprs: Vec<Id> = (0..model.sensors.len())
+        .map(|k| memo[&Var::Measured(k)])
+        .collect();
+
+    // The equations of the unknowns, in residual form `G(w) = 0`.
+    let mut eqs: Vec<UnknownEq> = Vec::new();
+    for (i, st) in states.iter().enumerate() {
+        let w = layout.rate_base + i as u32;
+        let wv = pool.var(w);
+        let g = pool.sub(wv, rates[i]);
+        eqs.push(UnknownEq {
+            var: w,
+            residual: g,
+            what: format!("d{}/dt", st.name),
+            elements: dependent.clone(),
+        });
+    }
+    for (v, w, h) in &tears {
+        let wv = pool.var(*w);
+        let g = pool.sub(wv, *h);
+        let rel = graph.definition(*v);
+        eqs.push(UnknownEq {
+            var: *w,
+            residual: g,
+            what: var_name(model, *v),
+            elements: loop_elements(c, rel.and_then(|r| r.element)),
+        });
+    }
+    for (w, g, e) in &implicit.laws {
+        let el = &model.elements[*e];
+        let input = match el.law.as_ref().map(|l| l.output) {
+            Some(PortVar::Effort) => "f",
+            _ => "e",
+        };
+        eqs.push(UnknownEq {
+            var: *w,
+            residual: *g,
+            what: format!("{}.{input}", el.name),
+            elements: vec![*e],
+        });
+    }
+    let mut roots: Vec<Id> = rates.clone();
+    roots.extend(out_exprs.iter().copied());
+    let mut mass: Vec<Option<(Id, Id)>> = vec![None; n];
+    let mut unknowns: Vec<Unknown> = Vec::new();
+    match eliminate(&mut pool, &eqs, &mut roots, layout.rate_base) {
+        Elimination::Solved { solution, single } => {
+            rates = roots[..n].to_vec();
+            out_exprs = roots[n..].to_vec();
+            // A rate that is itself an unknown reads best as its solution; one alone with
+            // its own coefficient prints as `m dx/dt = rhs`.
+            for (i, r) in rates.iter_mut().enumerate() {
+                let w = layout.rate_base + i as u32;
+                if let Some(&s) = solution.get(&w) {
+                    *r = s;
+                }
+                if let Some((v, m, rhs)) = single {
+                    if v == w && pool.as_num(m) != Some(1.0) {
+                        mass[i] = Some((m, rhs));
+                    }
+                }
+            }
+        }
+        Elimination::Numeric { unknowns: list } => {
+            // Renumber the unknowns after the states.
+            let ids: HashMap<u32, Id> = list
+                .iter()
+                .enumerate()
+                .map(|(k, u)| (u.var, pool.var((n_syms + n + k) as u32)))
+                .collect();
+            let mut all = roots.clone();
+            all.extend(list.iter().map(|u| u.residual));
+            let subst = pool.substitute(&all, |v| ids.get(&v).copied());
+            rates = subst[..n].to_vec();
+            out_exprs = subst[n..roots.len()].to_vec();
+            for (k, u) in list.into_iter().enumerate() {
+                unknowns.push(Unknown {
+                    name: u.what,
+                    residual: subst[roots.len() + k],
+                    elements: u.elements,
+                });
+            }
+        }
+        Elimination::Singular { elements } => {
+            return Err(EquationError {
+                problems: vec![singular_problem(model, &elements)],
+            });
+        }
+    }
+    // Dependent storage driven by a signal would need the signal's derivative.
     let outputs = model
         .sensors
         .iter()
@@ -211,7 +388,7 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         .map(|(k, s)| Output {
             sensor: k,
             name: s.name.clone(),
-            expr: memo[&Var::Measured(k)],
+            expr: out_exprs[k],
         })
         .collect();
     let mut names: Vec<String> = model
@@ -220,6 +397,7 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         .map(|s| model.sym_name(*s, None))
         .collect();
     names.extend(states.iter().map(|s| s.name.clone()));
+    names.extend(unknowns.iter().map(|u| u.name.clone()));
     Ok(Equations {
         pool,
         n_syms,
@@ -234,7 +412,296 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
             .collect(),
         n_params: model.params.len(),
         n_signals: model.signals.len(),
+        unknowns,
+        mass,
+        dependent,
         names,
+    })
+}
+
+/// Most unknowns solved symbolically; larger linear systems are solved numerically
+/// (symbolic elimination grows quickly and prints unreadably).
+const MAX_SYMBOLIC: usize = 6;
+
+/// Pool variable numbering during derivation.
+struct Layout {
+    n_syms: usize,
+    n_states: usize,
+    /// `rate_base + i` is the unknown `ẋ_i`.
+    rate_base: u32,
+}
+
+/// One equation of an unknown, in residual form `residual = 0`.
+#[derive(Clone, Debug)]
+pub struct UnknownEq {
+    /// The unknown's pool variable.
+    pub var: u32,
+    pub residual: Id,
+    /// What it stands for, for printing and messages.
+    pub what: String,
+    /// The elements it comes from.
+    pub elements: Vec<ElementId>,
+}
+
+/// What [`eliminate`] did with the unknowns.
+#[derive(Debug)]
+pub enum Elimination {
+    /// Solved in closed form and substituted into the roots. `single` is `(w, a, b)` when
+    /// one unknown was solved alone from `a w = b`.
+    Solved {
+        solution: HashMap<u32, Id>,
+        single: Option<(u32, Id, Id)>,
+    },
+    /// Not affine in the unknowns (or too many): these must be solved numerically.
+    Numeric { unknowns: Vec<UnknownEq> },
+    /// The unknowns' equations are structurally singular.
+    Singular { elements: Vec<ElementId> },
+}
+
+/// Eliminate the unknowns (pool variables `>= first`, each with one equation in `eqs`)
+/// from `roots`: find those the roots need (closed over their equations), and where those
+/// equations are all affine in them solve the linear system symbolically and substitute
+/// it into `roots` in place. Otherwise return the needed equations for a numeric solve.
+pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u32) -> Elimination {
+    let by_var: HashMap<u32, usize> = eqs.iter().enumerate().map(|(k, e)| (e.var, k)).collect();
+    let mut needed: Vec<usize> = Vec::new();
+    let mut seen: HashSet<u32> = HashSet::new();
+    let mut stack: Vec<u32> = Vec::new();
+    for &r in roots.iter() {
+        stack.extend(pool.vars(r).into_iter().filter(|&v| v >= first));
+    }
+    while let Some(v) = stack.pop() {
+        if !seen.insert(v) {
+            continue;
+        }
+        let Some(&k) = by_var.get(&v) else { continue };
+        needed.push(k);
+        stack.extend(pool.vars(eqs[k].residual).into_iter().filter(|&u| u >= first));
+    }
+    needed.sort_unstable();
+    if needed.is_empty() {
+        return Elimination::Solved {
+            solution: HashMap::new(),
+            single: None,
+        };
+    }
+    let vars: Vec<u32> = needed.iter().map(|&k| eqs[k].var).collect();
+    let linear = needed.len() <= MAX_SYMBOLIC
+        && needed
+            .iter()
+            .all(|&k| vars.iter().all(|&w| pool.is_affine_in(eqs[k].residual, w)));
+    if !linear {
+        return Elimination::Numeric {
+            unknowns: needed.iter().map(|&k| eqs[k].clone()).collect(),
+        };
+    }
+    // G(w) = A w - b with A = ∂G/∂w, b = -G(0).
+    let zero = pool.num(0.0);
+    let mut a: Vec<Vec<Id>> = Vec::with_capacity(vars.len());
+    let mut rhs: Vec<Id> = Vec::with_capacity(vars.len());
+    for &k in &needed {
+        let g = eqs[k].residual;
+        a.push(vars.iter().map(|&w| pool.diff(g, w)).collect());
+        let g0 = pool.substitute(&[g], |v| vars.contains(&v).then_some(zero))[0];
+        rhs.push(pool.neg(g0));
+    }
+    let Some(sol) = pool.solve_linear(&a, &rhs) else {
+        let mut elements: Vec<ElementId> =
+            needed.iter().flat_map(|&k| eqs[k].elements.clone()).collect();
+        elements.sort_unstable();
+        elements.dedup();
+        return Elimination::Singular { elements };
+    };
+    let single = (vars.len() == 1).then(|| (vars[0], a[0][0], rhs[0]));
+    let solution: HashMap<u32, Id> = vars.iter().copied().zip(sol).collect();
+    let new = pool.substitute(roots, |v| solution.get(&v).copied());
+    roots.copy_from_slice(&new);
+    Elimination::Solved { solution, single }
+}
+
+/// An unknown solved numerically: the compiled system finds `w` with `residual(w) = 0` by
+/// Newton's method at every evaluation. Its pool variable is `n_syms + n_states + k`.
+#[derive(Clone, Debug)]
+pub struct Unknown {
+    /// What it stands for (`r_2.f`, `dp_1/dt`).
+    pub name: String,
+    pub residual: Id,
+    /// The elements of the loop or law it comes from (for messages).
+    pub elements: Vec<ElementId>,
+}
+
+fn var_name(model: &Model, v: Var) -> String {
+    let bond_end = |b: usize| {
+        let bond = &model.bonds[b];
+        let (a, z) = (&model.elements[bond.from], &model.elements[bond.to]);
+        if z.kind.is_one_port() {
+            z.name.clone()
+        } else if a.kind.is_one_port() {
+            a.name.clone()
+        } else {
+            format!("{}->{}", a.name, z.name)
+        }
+    };
+    match v {
+        Var::Effort(b) => format!("{}.e", bond_end(b)),
+        Var::Flow(b) => format!("{}.f", bond_end(b)),
+        Var::State(e) => model.elements[e].name.clone(),
+        Var::Rate(e) => format!("d({})/dt", model.elements[e].name),
+        Var::Sym(k) => model.sym_name(model.syms[k as usize], None),
+        Var::Measured(k) | Var::Residual(k) => model.sensors[k].name.clone(),
+    }
+}
+
+/// The elements of the algebraic loop that `element` is on (or that element alone).
+fn loop_elements(c: &Causality, element: Option<ElementId>) -> Vec<ElementId> {
+    let Some(e) = element else { return Vec::new() };
+    c.report
+        .algebraic_loops
+        .iter()
+        .find(|l| l.elements.contains(&e))
+        .map(|l| l.elements.clone())
+        .unwrap_or_else(|| vec![e])
+}
+
+fn singular_problem(model: &Model, els: &[ElementId]) -> Problem {
+    let names: Vec<String> = els
+        .iter()
+        .map(|&e| format!("`{}`", model.elements[e].name))
+        .collect();
+    let first = els.first().copied().unwrap_or(0);
+    let mut p = el_problem(
+        model,
+        first,
+        "bgfdi::singular-loop",
+        format!(
+            "the algebraic loop (or dependent storage) through {} is singular: its equations do not determine its variables",
+            names.join(", ")
+        ),
+        "on the singular loop",
+        "the loop's variables cancel out (e.g. two effort sources in parallel through ideal elements, or storage whose effective inertia is zero); check the graph and the signs of the elements on it",
+    );
+    for &e in els.iter().skip(1).take(8) {
+        p = p.also(model.elements[e].span.clone(), "on the loop");
+    }
+    p
+}
+
+/// The state of a storage element in derivative causality, from its law solved for the
+/// state: `q = Φ⁻¹(e)` of a C, `p = Φ⁻¹(f)` of an I.
+fn dependent_state(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &bgfdi_structure::Relation,
+    memo: &HashMap<Var, Id>,
+) -> Result<Id, Box<Problem>> {
+    let e = rel.element.expect("derivative law belongs to an element");
+    let el = &model.elements[e];
+    let law = el.law.as_ref().expect("validated storage has a law");
+    let b = el.bonds[0];
+    let gives = memo[&rel.inputs[0]];
+    // The law's output in the element's power-in convention.
+    let target = if el.kind == Kind::I && own_sign(model, e, b) < 0.0 {
+        pool.neg(gives)
+    } else {
+        gives
+    };
+    let expr = substitute_graph_reads(model, pool, law.expr, memo);
+    let other = if el.kind == Kind::C {
+        PortVar::Flow
+    } else {
+        PortVar::Effort
+    };
+    let reads = |pv: PortVar, pool: &Pool| {
+        model
+            .sym_var(Sym::Local(pv))
+            .is_some_and(|v| pool.vars(expr).contains(&v))
+    };
+    if reads(other, pool) {
+        return Err(Box::new(el_problem(
+            model,
+            e,
+            "bgfdi::dependent-storage-law",
+            format!(
+                "`{}` is dependent storage (derivative causality) and its law reads its own {}, which would then be the derivative of its own input",
+                el.name,
+                if other == PortVar::Flow { "flow" } else { "effort" }
+            ),
+            "dependent storage with a law of its rate",
+            "split the law: keep the storage law a function of the state alone and put the rate-dependent part in an R element on the same junction",
+        )));
+    }
+    let sv = model.sym_var(Sym::Local(PortVar::State));
+    let solved = sv.and_then(|sv| pool.solve_for(expr, sv, target));
+    solved.ok_or_else(|| {
+        Box::new(el_problem(
+            model,
+            e,
+            "bgfdi::dependent-storage-law",
+            format!(
+                "`{}` is dependent storage (derivative causality): its state must be computed from its {} by inverting its law, and the law has no closed-form inverse in its state",
+                el.name,
+                if el.kind == Kind::C { "effort" } else { "flow" }
+            ),
+            "law not invertible in its state",
+            "write the law so that it can be solved for the state (affine, a power, sqrt, exp/log, an odd power law), or add a compliance or resistance so that the element keeps integral causality",
+        ))
+    })
+}
+
+/// The input of a dependent storage element: `f = ± d/dt q(…)` of a C, `e = d/dt p(…)` of
+/// an I, by the chain rule over the independent states (whose rates are unknowns) and time.
+fn dependent_rate(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &bgfdi_structure::Relation,
+    memo: &HashMap<Var, Id>,
+    layout: &Layout,
+) -> Result<Id, Box<Problem>> {
+    let e = rel.element.expect("derivative law belongs to an element");
+    let el = &model.elements[e];
+    let s = match memo.get(&Var::State(e)) {
+        Some(&s) => s,
+        None => dependent_state(model, pool, rel, memo)?,
+    };
+    let mut d = pool.num(0.0);
+    for v in pool.vars(s) {
+        let vi = v as usize;
+        let term = if vi >= layout.n_syms && vi < layout.n_syms + layout.n_states {
+            let dv = pool.diff(s, v);
+            let r = pool.var(layout.rate_base + (vi - layout.n_syms) as u32);
+            pool.mul(dv, r)
+        } else if vi >= layout.n_syms {
+            return Err(Box::new(el_problem(
+                model,
+                e,
+                "bgfdi::dependent-storage-chain",
+                format!("`{}` is dependent storage whose state follows another dependent storage element or an algebraic loop: its derivative would need a second derivative", el.name),
+                "dependent on dependent storage",
+                "merge the rigidly coupled storage elements into one, or add a compliance or resistance between them",
+            )));
+        } else {
+            match model.syms[vi] {
+                Sym::Time => pool.diff(s, v),
+                Sym::Signal(k) => {
+                    return Err(Box::new(el_problem(
+                        model,
+                        e,
+                        "bgfdi::dependent-storage-signal",
+                        format!("`{}` is dependent storage driven by the signal `{}`: its input is the signal's time derivative, which bgfdi does not form", el.name, model.signals[k].name),
+                        "storage fixed by a source signal",
+                        "write the source as an expression of `t` (its derivative is then exact), or add a resistance between the source and the storage",
+                    )));
+                }
+                _ => continue,
+            }
+        };
+        d = pool.add(d, term);
+    }
+    let b = el.bonds[0];
+    Ok(if el.kind == Kind::C && own_sign(model, e, b) < 0.0 {
+        pool.neg(d)
+    } else {
+        d
     })
 }
 
@@ -250,6 +717,11 @@ fn own_sign(model: &Model, el: ElementId, bond: usize) -> f64 {
 
 /// Expands causal relations into expressions: a memoized, iterative (explicit stack)
 /// substitution of every relation's inputs, from the roots asked for down to the leaves.
+///
+/// With [`Expander::tearing`] on, a variable met again while its own expansion is in
+/// progress (a zero-order causal loop) is *torn*: it reads as a fresh unknown `w` (a pool
+/// variable numbered from [`Expander::next_unknown`]), and once its relation is built the
+/// loop equation `w = h(w, ...)` is recorded in [`Expander::tears`] for the caller to solve.
 pub struct Expander<'g> {
     pub model: &'g Model,
     pub graph: &'g CausalGraph,
@@ -260,6 +732,13 @@ pub struct Expander<'g> {
     /// Problems met (one per element).
     pub errors: Vec<Problem>,
     reported: HashSet<ElementId>,
+    /// Tear algebraic loops instead of reporting them.
+    pub tearing: bool,
+    /// Next free pool variable for unknowns.
+    pub next_unknown: u32,
+    /// Torn variables: `(variable, unknown, h)` with the loop equation `unknown = h`.
+    pub tears: Vec<(Var, u32, Id)>,
+    torn: HashMap<Var, u32>,
 }
 
 /// How [`Expander::expand`] builds a relation's output from its inputs' expressions.
@@ -278,6 +757,10 @@ impl<'g> Expander<'g> {
             memo: HashMap::new(),
             errors: Vec::new(),
             reported: HashSet::new(),
+            tearing: false,
+            next_unknown: u32::MAX,
+            tears: Vec::new(),
+            torn: HashMap::new(),
         }
     }
 
@@ -293,6 +776,28 @@ impl<'g> Expander<'g> {
         let mut stack: Vec<(Var, bool)> = vec![(root, false)];
         let mut in_progress: HashSet<Var> = HashSet::new();
         while let Some((v, expanded)) = stack.pop() {
+            if expanded {
+                let ri = self.defs[&v];
+                let rel = &self.graph.relations[ri];
+                let id = match rule(&mut self.pool, rel, &self.memo) {
+                    Ok(id) => id,
+                    Err(p) => {
+                        if let Some(e) = rel.element {
+                            if self.reported.insert(e) {
+                                self.errors.push(*p);
+                            }
+                        }
+                        self.pool.num(f64::NAN)
+                    }
+                };
+                match self.torn.get(&v) {
+                    Some(&w) => self.tears.push((v, w, id)),
+                    None => {
+                        self.memo.insert(v, id);
+                    }
+                }
+                continue;
+            }
             if self.memo.contains_key(&v) {
                 continue;
             }
@@ -308,49 +813,42 @@ impl<'g> Expander<'g> {
                 continue;
             };
             let rel = &self.graph.relations[ri];
-            if !expanded {
-                if !in_progress.insert(v) {
-                    // A cycle the algebraic-loop search does not see: one through a
-                    // derivative-causality relation (a storage element whose derivative
-                    // depends on itself, a differential loop). Reported, never a NaN.
-                    if let Some(e) = rel.element {
-                        if self.reported.insert(e) {
-                            let el = &self.model.elements[e];
-                            self.errors.push(
-                                Problem::error(
-                                    "bgfdi::differential-loop",
-                                    el.span.clone(),
-                                    format!("`{}` is on a causal loop through a derivative: its variables depend on their own time derivative", el.name),
-                                )
-                                .label("on the loop")
-                                .help("a storage element in derivative causality needs its input from measured signals; here it comes back through the element itself: measure its flow or effort directly, or keep that storage in integral causality"),
-                            );
-                        }
-                    }
-                    let z = self.pool.num(f64::NAN);
-                    self.memo.insert(v, z);
+            if !in_progress.insert(v) {
+                if self.tearing && rel.algebraic {
+                    let w = self.next_unknown;
+                    self.next_unknown += 1;
+                    self.torn.insert(v, w);
+                    let id = self.pool.var(w);
+                    self.memo.insert(v, id);
                     continue;
                 }
-                stack.push((v, true));
-                for i in &rel.inputs {
-                    if !self.memo.contains_key(i) {
-                        stack.push((*i, false));
+                // A cycle the algebraic-loop search does not see: one through a
+                // derivative-causality relation (a storage element whose derivative
+                // depends on itself, a differential loop). Reported, never a NaN.
+                if let Some(e) = rel.element {
+                    if self.reported.insert(e) {
+                        let el = &self.model.elements[e];
+                        self.errors.push(
+                            Problem::error(
+                                "bgfdi::differential-loop",
+                                el.span.clone(),
+                                format!("`{}` is on a causal loop through a derivative: its variables depend on their own time derivative", el.name),
+                            )
+                            .label("on the loop")
+                            .help("a storage element in derivative causality needs its input from measured signals; here it comes back through the element itself: measure its flow or effort directly, or keep that storage in integral causality"),
+                        );
                     }
                 }
+                let z = self.pool.num(f64::NAN);
+                self.memo.insert(v, z);
                 continue;
             }
-            let id = match rule(&mut self.pool, rel, &self.memo) {
-                Ok(id) => id,
-                Err(p) => {
-                    if let Some(e) = rel.element {
-                        if self.reported.insert(e) {
-                            self.errors.push(*p);
-                        }
-                    }
-                    self.pool.num(f64::NAN)
+            stack.push((v, true));
+            for i in &rel.inputs {
+                if !self.memo.contains_key(i) {
+                    stack.push((*i, false));
                 }
-            };
-            self.memo.insert(v, id);
+            }
         }
         self.memo[&root]
     }
@@ -364,6 +862,34 @@ pub fn relation_expr(
     pool: &mut Pool,
     rel: &bgfdi_structure::Relation,
     memo: &HashMap<Var, Id>,
+) -> Result<Id, Box<Problem>> {
+    relation_expr_with(model, pool, rel, memo, None)
+}
+
+/// Unknowns introduced for laws used in the causality they are not written in and that
+/// have no closed-form inverse: `(unknown, residual, element)` with `residual = 0`.
+#[derive(Debug)]
+pub struct ImplicitLaws {
+    pub next: u32,
+    pub laws: Vec<(u32, Id, ElementId)>,
+}
+
+impl ImplicitLaws {
+    fn alloc(&mut self) -> u32 {
+        let w = self.next;
+        self.next += 1;
+        w
+    }
+}
+
+/// [`relation_expr`], with laws that cannot be inverted in closed form turned into
+/// unknowns of `implicit` (solved numerically later) instead of errors.
+pub fn relation_expr_with(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &bgfdi_structure::Relation,
+    memo: &HashMap<Var, Id>,
+    implicit: Option<&mut ImplicitLaws>,
 ) -> Result<Id, Box<Problem>> {
     let get = |v: &Var| memo[v];
     match &rel.rule {
@@ -386,7 +912,7 @@ pub fn relation_expr(
         Rule::Scale { multiply } => {
             let el = &model.elements[rel.element.expect("two-port relation has an element")];
             let m = el.modulus.expect("validated two-port has a modulus");
-            let m = substitute_sensors(model, pool, m, memo);
+            let m = substitute_graph_reads(model, pool, m, memo);
             let x = get(&rel.inputs[0]);
             Ok(if *multiply {
                 pool.mul(m, x)
@@ -420,7 +946,7 @@ pub fn relation_expr(
             let f_known = memo.get(&Var::Flow(b)).copied();
             let f_in = f_known.map(|f| sign(pool, f));
             let state = memo.get(&Var::State(e)).copied();
-            let expr = substitute_sensors(model, pool, law.expr, memo);
+            let expr = substitute_graph_reads(model, pool, law.expr, memo);
             if rel.rule == Rule::Law {
                 let val = subst_locals(model, pool, expr, e_known, f_in, state);
                 // Output of the law is in element convention; flows go back to the bond's.
@@ -430,7 +956,8 @@ pub fn relation_expr(
                     val
                 });
             }
-            // Inverse: solve `out = g(in)` for `in`, with `g` affine in `in`.
+            // Inverse: solve `out = g(in)` for `in`: affine laws and the closed forms of
+            // `Pool::solve_for` symbolically, others numerically (an implicit unknown).
             let (unknown, known) = match law.output {
                 PortVar::Effort => (PortVar::Flow, e_known),
                 _ => (PortVar::Effort, f_in),
@@ -445,23 +972,47 @@ pub fn relation_expr(
                     "write the law in the causality the graph needs, e.g. `R r : f = e / R_1` for conductance causality",
                 )));
             };
-            let affine = pool.is_affine_in(expr, uv);
-            let a = pool.diff(expr, uv);
-            if !affine || pool.as_num(a) == Some(0.0) {
+            if !pool.vars(expr).contains(&uv) {
                 return Err(Box::new(el_problem(
                     model,
                     e,
                     "bgfdi::non-invertible",
-                    format!("the law of `{}` must be inverted for its causality, but it is not affine in its input", el.name),
-                    "nonlinear law in the wrong causality",
-                    "write the law in the form the causality needs (`f = g(e)` instead of `e = g(f)`), or change the graph so that the element takes its law's causality",
+                    format!("the law of `{}` does not depend on its {}, so the assigned causality cannot use it", el.name, if unknown == PortVar::Flow { "flow" } else { "effort" }),
+                    "law cannot be inverted",
+                    "the graph gives this element its output as an input here: a law that ignores it cannot be solved for it; check the law or the graph",
                 )));
             }
             let zero = pool.num(0.0);
-            let b0 = pool.substitute(&[expr], |v| if v == uv { Some(zero) } else { None })[0];
             let y = known.unwrap_or(zero);
-            let num = pool.sub(y, b0);
-            let solved = pool.div(num, a);
+            let affine = pool.is_affine_in(expr, uv);
+            let a = pool.diff(expr, uv);
+            let solved = if affine && pool.as_num(a) != Some(0.0) {
+                let b0 = pool.substitute(&[expr], |v| if v == uv { Some(zero) } else { None })[0];
+                let num = pool.sub(y, b0);
+                pool.div(num, a)
+            } else if let Some(s) = pool.solve_for(expr, uv, y) {
+                s
+            } else if let Some(imp) = implicit {
+                // No closed-form inverse: the input becomes an unknown `w` with the
+                // residual `g(w) - y = 0`, solved numerically where the equations are
+                // evaluated.
+                let w = imp.alloc();
+                let wv = pool.var(w);
+                let g = pool.substitute(&[expr], |v| if v == uv { Some(wv) } else { None })[0];
+                let res = pool.sub(g, y);
+                let res = subst_locals(model, pool, res, e_known, f_in, state);
+                imp.laws.push((w, res, e));
+                wv
+            } else {
+                return Err(Box::new(el_problem(
+                    model,
+                    e,
+                    "bgfdi::non-invertible",
+                    format!("the law of `{}` must be inverted for its causality, and it has no closed-form inverse (it is not affine, sqrt, a power, exp/log or an odd power law in its input)", el.name),
+                    "law used in the other causality",
+                    "here the law is used the other way round from how it is written, and this stage cannot solve it numerically; write it solved for the other variable if you can",
+                )));
+            };
             let solved = subst_locals(model, pool, solved, e_known, f_in, state);
             Ok(if unknown == PortVar::Flow {
                 sign(pool, solved)
@@ -506,9 +1057,19 @@ fn subst_locals(
     })[0]
 }
 
-fn substitute_sensors(model: &Model, pool: &mut Pool, expr: Id, memo: &HashMap<Var, Id>) -> Id {
+/// Substitute what a law or modulus reads from outside its element: sensors (feedback) and
+/// the graph's own variables (states by name, `effort(X)`, `flow(X)`), by their expressions.
+fn substitute_graph_reads(
+    model: &Model,
+    pool: &mut Pool,
+    expr: Id,
+    memo: &HashMap<Var, Id>,
+) -> Id {
     pool.substitute(&[expr], |v| match model.syms.get(v as usize) {
         Some(Sym::Sensor(k)) => memo.get(&Var::Measured(*k)).copied(),
+        Some(Sym::State(el)) => memo.get(&Var::State(*el)).copied(),
+        Some(Sym::Effort(b)) => memo.get(&Var::Effort(*b)).copied(),
+        Some(Sym::Flow(b)) => memo.get(&Var::Flow(*b)).copied(),
         _ => None,
     })[0]
 }
@@ -532,7 +1093,10 @@ impl Equations {
         } else {
             format!("d{n}/dt")
         };
-        format!("{lhs} = {}", self.display(self.rates[i]))
+        match self.mass.get(i).copied().flatten() {
+            Some((m, rhs)) => format!("({}) * {lhs} = {}", self.display(m), self.display(rhs)),
+            None => format!("{lhs} = {}", self.display(self.rates[i])),
+        }
     }
 
     /// `<sensor> = ...` for output `k`.
@@ -558,11 +1122,40 @@ impl Equations {
         for i in 0..self.states.len() {
             s.push_str(&format!("  {}\n", self.state_equation_text(i)));
         }
+        if !self.unknowns.is_empty() {
+            s.push_str(&format!(
+                "\nalgebraic unknowns ({}), solved by Newton's method at every evaluation\n",
+                self.unknowns.len()
+            ));
+            for u in &self.unknowns {
+                s.push_str(&format!("  0 = {}    ({})\n", self.display(u.residual), u.name));
+            }
+        }
         if !self.outputs.is_empty() {
             s.push_str(&format!("\noutputs ({})\n", self.outputs.len()));
             for k in 0..self.outputs.len() {
                 s.push_str(&format!("  {}\n", self.output_equation_text(k)));
             }
+        }
+        // Initial values written as expressions (plain numbers are not repeated here).
+        let inits: Vec<String> = self
+            .states
+            .iter()
+            .filter_map(|st| {
+                let e = st.initial_expr?;
+                self.pool.as_num(e).is_none().then(|| {
+                    format!(
+                        "  {}(0) = {} = {}\n",
+                        st.name,
+                        self.display(e),
+                        bgfdi_expr::fmt_num(st.initial)
+                    )
+                })
+            })
+            .collect();
+        if !inits.is_empty() {
+            s.push_str(&format!("\ninitial values ({})\n", inits.len()));
+            s.extend(inits);
         }
         s
     }

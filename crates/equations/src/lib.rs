@@ -27,5 +27,5 @@
 mod compile;
 mod derive;
 
-pub use compile::{Compiled, Workspace};
+pub use compile::{BlockScratch, Compiled, ImplicitBlock, Workspace};
 pub use derive::*;

@@ -31,8 +31,11 @@
 
 mod func;
 mod pool;
+mod solve;
 mod tape;
 
 pub use func::Func;
 pub use pool::{CmpOp, Id, Node, Pool};
 pub use tape::Tape;
+/// Shortest round-trip text of a number, as expressions print it.
+pub use pool::fmt_num;

@@ -15,6 +15,9 @@ use std::ops::Range;
 
 const RESERVED: [&str; 2] = ["t", "pi"];
 
+/// Help of a graph read (a state, `effort(X)`, `flow(X)`) where it is not allowed.
+const GRAPH_READ_HELP: &str = "the graph's own variables (states by name, `effort(X)`, `flow(X)`) are read by the moduli of MTF and MGY and the laws of MSe and MSf; an R, C or I law reads its own element's variables";
+
 /// Deepest submodel nesting accepted (instantiation recurses once per level).
 const MAX_NESTING: usize = 200;
 
@@ -60,7 +63,10 @@ struct Cx<'a> {
     sensor_index: HashMap<String, SensorId>,
     pending: Vec<Pending<'a>>,
     pending_modulus: Vec<(ElementId, &'a ast::Expr, HashMap<String, Id>)>,
-    pending_init: Vec<(ElementId, &'a ast::Expr)>,
+    pending_init: Vec<(ElementId, &'a ast::Expr, HashMap<String, Id>)>,
+    /// Storage elements by qualified state name (several when a name is used twice), filled
+    /// as elements are declared (complete when laws and moduli are converted).
+    state_index: HashMap<String, Vec<ElementId>>,
     /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
     tainted: HashSet<ElementId>,
     /// A bond named an unknown node: an unconnected element is then most likely the one
@@ -95,6 +101,8 @@ struct Ctx<'e> {
     prefix: &'e str,
     time: bool,
     sensors: bool,
+    /// May read the graph's own variables: storage states by name, `effort(X)`, `flow(X)`.
+    graph: bool,
     what: &'e str,
 }
 
@@ -126,6 +134,7 @@ pub fn elaborate(
         pending: Vec::new(),
         pending_modulus: Vec::new(),
         pending_init: Vec::new(),
+        state_index: HashMap::new(),
         tainted: HashSet::new(),
         dropped_bond: false,
     };
@@ -197,6 +206,7 @@ pub fn elaborate(
                     prefix: "",
                     time: false,
                     sensors: false,
+                    graph: false,
                     what: "a `let` definition",
                 };
                 let id = cx
@@ -260,7 +270,7 @@ pub fn elaborate(
     let _ = body_owned;
     cx.instantiate(&body, "", &HashMap::new(), &mut stack, true);
 
-    // Laws, moduli and initial values, now that every sensor is known.
+    // Laws, moduli and initial values, now that every sensor, element and bond is known.
     let pending = std::mem::take(&mut cx.pending);
     for p in pending {
         cx.convert_law(p.element, p.law, Some(&p.env), &p.prefix, false);
@@ -270,26 +280,8 @@ pub fn elaborate(
         cx.convert_modulus(el, expr, &env);
     }
     let pi = std::mem::take(&mut cx.pending_init);
-    for (el, expr) in pi {
-        let what = "an initial value";
-        if let Some(v) = cx.const_value(expr, what) {
-            if v.is_finite() {
-                cx.elements[el].initial = v;
-            } else {
-                cx.problems.push(
-                    Problem::error(
-                        "bgfdi::bad-value",
-                        expr.span(),
-                        format!(
-                            "initial value of `{}` is {}",
-                            cx.elements[el].name,
-                            describe_nonfinite(v)
-                        ),
-                    )
-                    .label("not a finite number"),
-                );
-            }
-        }
+    for (el, expr, env) in pi {
+        cx.convert_init(el, expr, &env);
     }
 
     cx.check_graph();
@@ -475,6 +467,7 @@ impl<'a> Cx<'a> {
             prefix: "",
             time: false,
             sensors: false,
+            graph: false,
             what,
         };
         let before = self.problems.len();
@@ -493,8 +486,10 @@ impl<'a> Cx<'a> {
                 ok = false;
                 let help = if n.text == "t" {
                     "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source"
-                } else {
+                } else if ctx.what == "a parameter value" {
                     "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`"
+                } else {
+                    "write a number here (arithmetic and `pi` are allowed)"
                 };
                 self.problems.push(
                     Problem::error(
@@ -563,6 +558,12 @@ impl<'a> Cx<'a> {
                 let b = self.convert(b, ctx);
                 let (a, b) = (a?, b?);
                 Some(self.pool.cmp(*op, a, b))
+            }
+            ast::Expr::Call(name, args, span)
+                if matches!(name.text.as_str(), "effort" | "flow")
+                    && Func::from_name(&name.text).is_none() =>
+            {
+                self.graph_read(name, args, span, ctx)
             }
             ast::Expr::Call(name, args, span) => {
                 let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
@@ -637,6 +638,45 @@ impl<'a> Cx<'a> {
                 return Some(id);
             }
         }
+        let qualified = format!("{}{}", ctx.prefix, text);
+        let state_els = self
+            .state_index
+            .get(&qualified)
+            .or_else(|| self.state_index.get(text))
+            .cloned();
+        if let (true, Some(els)) = (ctx.graph, &state_els) {
+            // Where a state could be read, a state name that is also something else is
+            // ambiguous: refused rather than silently one of the two.
+            let other = if self.param_index.contains_key(text) {
+                Some("parameter")
+            } else if self.let_index.contains_key(text) {
+                Some("let")
+            } else if self.signal_index.contains_key(text) {
+                Some("signal")
+            } else if self.sensor_index.contains_key(&qualified)
+                || self.sensor_index.contains_key(text)
+            {
+                Some("sensor")
+            } else {
+                None
+            };
+            if let Some(o) = other {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::ambiguous-name",
+                        n.span.clone(),
+                        format!(
+                            "`{text}` in {} is both a {o} and the state of `{}`",
+                            ctx.what, self.elements[els[0]].name
+                        ),
+                    )
+                    .label("ambiguous name")
+                    .also(self.elements[els[0]].span.clone(), "the storage element")
+                    .help(format!("rename the state (`state NAME`) or the {o}")),
+                );
+                return None;
+            }
+        }
         if let Some(&i) = self.param_index.get(text) {
             return Some(self.sym(Sym::Param(i)));
         }
@@ -672,7 +712,6 @@ impl<'a> Cx<'a> {
             }
             return Some(self.sym(Sym::Time));
         }
-        let qualified = format!("{}{}", ctx.prefix, text);
         let sensor = self
             .sensor_index
             .get(&qualified)
@@ -689,11 +728,107 @@ impl<'a> Cx<'a> {
             }
             return Some(self.sym(Sym::Sensor(i)));
         }
+        if let Some(els) = state_els {
+            let owner = self.elements[els[0]].name.clone();
+            if !ctx.graph {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::graph-read",
+                        n.span.clone(),
+                        format!(
+                            "{} cannot read the state `{text}` (of `{owner}`)",
+                            capitalize(ctx.what)
+                        ),
+                    )
+                    .label("a state of the bond graph")
+                    .help(GRAPH_READ_HELP),
+                );
+                return None;
+            }
+            if els.len() > 1 {
+                let mut p = Problem::error(
+                    "bgfdi::ambiguous-name",
+                    n.span.clone(),
+                    format!("state name `{text}` in {} names several elements", ctx.what),
+                )
+                .label("ambiguous state");
+                for &e in &els {
+                    p = p.also(
+                        self.elements[e].span.clone(),
+                        format!("`{}` has this state name", self.elements[e].name),
+                    );
+                }
+                self.problems
+                    .push(p.help("give each storage element its own state name (`state NAME`)"));
+                return None;
+            }
+            return Some(self.sym(Sym::State(els[0])));
+        }
+        // `ELEMENT.q` / `ELEMENT.p` of an element that has no such state.
+        if let Some((stem, suffix)) = text.rsplit_once('.') {
+            let el = self
+                .element_index
+                .get(&format!("{}{stem}", ctx.prefix))
+                .or_else(|| self.element_index.get(stem))
+                .copied();
+            if let (Some(el), true) = (el, suffix == "q" || suffix == "p") {
+                let e = &self.elements[el];
+                let (code, msg, label, help) = if e.kind.is_storage() {
+                    (
+                        "bgfdi::unknown-name",
+                        format!("unknown name `{text}` in {}", ctx.what),
+                        "not the name of this element's state".to_string(),
+                        format!(
+                            "the state of `{}` is named `{}`",
+                            e.name,
+                            e.state.as_deref().unwrap_or("?")
+                        ),
+                    )
+                } else {
+                    let read = match e.kind {
+                        Kind::Zero => format!("read its common effort with `effort({stem})`"),
+                        Kind::One => format!("read its common flow with `flow({stem})`"),
+                        k if k.is_one_port() => format!(
+                            "read its bond's variables with `effort({stem})` or `flow({stem})`"
+                        ),
+                        _ => "read the junction on the side you mean".to_string(),
+                    };
+                    (
+                        "bgfdi::graph-read",
+                        format!(
+                            "`{stem}` is {} and has no state",
+                            if e.kind.is_junction() {
+                                format!("a {}", describe_kind(e.kind))
+                            } else {
+                                with_article(e.kind)
+                            }
+                        ),
+                        "no state to read".to_string(),
+                        format!("only C and I elements have states; {read}"),
+                    )
+                };
+                self.problems.push(
+                    Problem::error(code, n.span.clone(), msg)
+                        .label(label)
+                        .help(help),
+                );
+                return None;
+            }
+        }
         // Unknown: suggest.
         let mut cands: Vec<&str> = self.param_index.keys().map(|s| s.as_str()).collect();
         cands.extend(self.let_index.keys().map(|s| s.as_str()));
         if ctx.time {
             cands.extend(self.signal_index.keys().map(|s| s.as_str()));
+        }
+        if ctx.graph {
+            cands.extend(self.state_index.keys().map(|s| s.as_str()));
+            cands.extend(
+                self.state_index
+                    .keys()
+                    .filter_map(|s| s.strip_prefix(ctx.prefix))
+                    .filter(|_| !ctx.prefix.is_empty()),
+            );
         }
         cands.extend(ctx.locals.iter().map(|(l, _)| *l));
         if let Some(env) = ctx.env {
@@ -727,6 +862,214 @@ impl<'a> Cx<'a> {
             .help(help),
         );
         None
+    }
+
+    /// `effort(X)` / `flow(X)`: the effort or flow of the bond of one-port element `X`
+    /// (positive along the bond's half-arrow), or the common effort of a 0-junction / the
+    /// common flow of a 1-junction `X`.
+    fn graph_read(
+        &mut self,
+        name: &Name,
+        args: &[ast::Expr],
+        span: &Range<usize>,
+        ctx: &Ctx,
+    ) -> Option<Id> {
+        let which = name.text.as_str();
+        let effort = which == "effort";
+        let common = if effort { "effort" } else { "flow" };
+        let target = match args {
+            [ast::Expr::Name(t)] => t,
+            _ => {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::arity",
+                        span.clone(),
+                        format!("`{which}` takes the name of one element or junction"),
+                    )
+                    .label("not a single name")
+                    .help(format!(
+                        "write `{which}(j)` for the common {common} of a {}-junction `j`, or `{which}(ELEMENT)` for the {common} on a one-port element's bond",
+                        if effort { 0 } else { 1 }
+                    )),
+                );
+                return None;
+            }
+        };
+        let t = target.text.as_str();
+        if !ctx.graph {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::graph-read",
+                    span.clone(),
+                    format!("{} cannot read `{which}({t})`", capitalize(ctx.what)),
+                )
+                .label("a variable of the bond graph")
+                .help(GRAPH_READ_HELP),
+            );
+            return None;
+        }
+        let found = self
+            .element_index
+            .get(&format!("{}{t}", ctx.prefix))
+            .or_else(|| self.element_index.get(t))
+            .copied();
+        let Some(el) = found else {
+            let sug = suggest(
+                t,
+                self.element_index
+                    .keys()
+                    .map(|s| s.strip_prefix(ctx.prefix).unwrap_or(s)),
+            );
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::unknown-node",
+                    target.span.clone(),
+                    format!("unknown element or junction `{t}` in `{which}(...)`, in {}", ctx.what),
+                )
+                .label("no element or junction of this name")
+                .help(match sug {
+                    Some(s) => format!("did you mean `{s}`? (elements inside instances are named `instance.element`)"),
+                    None => "name a one-port element or a junction; elements inside instances are named `instance.element`".into(),
+                }),
+            );
+            return None;
+        };
+        let kind = self.elements[el].kind;
+        let refuse = |cx: &mut Cx, msg: String, label: &str, help: String| {
+            cx.problems.push(
+                Problem::error("bgfdi::graph-read", target.span.clone(), msg)
+                    .label(label.to_string())
+                    .help(help),
+            );
+            None
+        };
+        match kind {
+            Kind::Zero if !effort => {
+                return refuse(
+                    self,
+                    format!("`flow({t})` reads a 0-junction, whose bonds share their effort, not their flow"),
+                    "a 0-junction",
+                    format!("read `effort({t})`, or the flow on one of its elements' bonds with `flow(ELEMENT)`"),
+                )
+            }
+            Kind::One if effort => {
+                return refuse(
+                    self,
+                    format!("`effort({t})` reads a 1-junction, whose bonds share their flow, not their effort"),
+                    "a 1-junction",
+                    format!("read `flow({t})`, or the effort on one of its elements' bonds with `effort(ELEMENT)`"),
+                )
+            }
+            k if k.is_two_port() => {
+                return refuse(
+                    self,
+                    format!("`{which}({t})` reads {}, which has two bonds", with_article(k)),
+                    "a two-port",
+                    format!("read the junction or the element on the side you mean (`{which}(j)`)"),
+                )
+            }
+            _ => {}
+        }
+        // No bond: the element is reported as unconnected by the graph check.
+        let b = *self.elements[el].bonds.first()?;
+        Some(self.sym(if effort { Sym::Effort(b) } else { Sym::Flow(b) }))
+    }
+
+    /// The `init` expression of a storage element: parameters, lets, `pi` and numbers,
+    /// evaluated at the nominal parameter values.
+    fn convert_init(&mut self, el: ElementId, expr: &ast::Expr, env: &HashMap<String, Id>) {
+        let what = format!("the initial value of `{}`", self.elements[el].name);
+        let prefix = instance_prefix(&self.elements[el].subsystem);
+        let ctx = Ctx {
+            locals: &[],
+            output: None,
+            env: Some(env),
+            prefix: &prefix,
+            time: false,
+            sensors: false,
+            graph: false,
+            what: &what,
+        };
+        let before = self.problems.len();
+        let Some(id) = self.convert(expr, &ctx) else {
+            return;
+        };
+        if self.problems.len() > before {
+            return;
+        }
+        // A submodel argument may carry a signal or time.
+        let syms: Vec<Sym> = self
+            .pool
+            .vars(id)
+            .into_iter()
+            .map(|v| self.syms[v as usize])
+            .collect();
+        if let Some(s) = syms
+            .iter()
+            .find(|s| !matches!(s, Sym::Param(_) | Sym::Let(_) | Sym::Pi))
+        {
+            let name = match *s {
+                Sym::Signal(i) => format!("the signal `{}`", self.signals[i].name),
+                Sym::Time => "time `t`".to_string(),
+                _ => "a variable".to_string(),
+            };
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::time-varying",
+                    expr.span(),
+                    format!(
+                        "{} uses {name} through a submodel argument",
+                        capitalize(&what)
+                    ),
+                )
+                .label("not a constant expression")
+                .help("an initial value is evaluated once, at the nominal parameter values: pass a parameter expression for this argument"),
+            );
+            return;
+        }
+        self.elements[el].initial_expr = Some(id);
+        // A parameter already reported as not finite gives no second message here.
+        if self.uses_bad_param(id) {
+            return;
+        }
+        let v = self.pool.eval(id, &|v| match self.syms[v as usize] {
+            Sym::Param(i) => self.params[i].value,
+            Sym::Let(i) => self.let_values[i],
+            Sym::Pi => std::f64::consts::PI,
+            _ => f64::NAN,
+        });
+        if v.is_finite() {
+            self.elements[el].initial = v;
+        } else {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::bad-value",
+                    expr.span(),
+                    format!(
+                        "initial value of `{}` is {}",
+                        self.elements[el].name,
+                        describe_nonfinite(v)
+                    ),
+                )
+                .label("not a finite number at the nominal parameter values"),
+            );
+        }
+    }
+
+    /// Whether `id` reads (through lets) a parameter whose value is not finite (reported).
+    fn uses_bad_param(&self, id: Id) -> bool {
+        let mut stack = vec![id];
+        let mut seen = HashSet::new();
+        while let Some(e) = stack.pop() {
+            for v in self.pool.vars(e) {
+                match self.syms[v as usize] {
+                    Sym::Param(i) if !self.params[i].value.is_finite() => return true,
+                    Sym::Let(i) if seen.insert(i) => stack.push(self.lets[i].expr),
+                    _ => {}
+                }
+            }
+        }
+        false
     }
 
     fn signal_kind(
@@ -894,6 +1237,9 @@ impl<'a> Cx<'a> {
         let id = self.elements.len();
         self.element_index
             .insert(format!("{prefix}{}", name.text), id);
+        if let Some(st) = &el.state {
+            self.state_index.entry(st.clone()).or_default().push(id);
+        }
         self.elements.push(el);
         scope.nodes.insert(name.text.clone(), id);
         Some(id)
@@ -1005,6 +1351,7 @@ impl<'a> Cx<'a> {
                             None
                         },
                         initial: 0.0,
+                        initial_expr: None,
                         bonds: Vec::new(),
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
@@ -1083,7 +1430,7 @@ impl<'a> Cx<'a> {
                     }
                     if let Some(i) = initial {
                         if k.is_storage() {
-                            self.pending_init.push((id, i));
+                            self.pending_init.push((id, i, env.clone()));
                         }
                     }
                 }
@@ -1095,6 +1442,7 @@ impl<'a> Cx<'a> {
                         modulus: None,
                         state: None,
                         initial: 0.0,
+                        initial_expr: None,
                         bonds: Vec::new(),
                         subsystem: subsystem.clone(),
                         span: span.clone(),
@@ -1214,6 +1562,7 @@ impl<'a> Cx<'a> {
                             prefix,
                             time: true,
                             sensors: false,
+                            graph: false,
                             what: "a submodel argument",
                         };
                         if let Some(id) = self.convert(ae, &ctx) {
@@ -1552,6 +1901,7 @@ impl<'a> Cx<'a> {
             prefix,
             time,
             sensors: matches!(kind, Kind::MSe | Kind::MSf),
+            graph: matches!(kind, Kind::MSe | Kind::MSf),
             what: &what,
         };
         let rhs = self.convert(&law.expr, &ctx)?;
@@ -1611,13 +1961,15 @@ impl<'a> Cx<'a> {
         let kind = self.elements[el].kind;
         let what = format!("the modulus of `{}`", self.elements[el].name);
         let modulated = matches!(kind, Kind::MTF | Kind::MGY);
+        let prefix = instance_prefix(&self.elements[el].subsystem);
         let ctx = Ctx {
             locals: &[],
             output: None,
             env: Some(env),
-            prefix: "",
+            prefix: &prefix,
             time: modulated,
             sensors: false,
+            graph: modulated,
             what: &what,
         };
         let Some(id) = self.convert(expr, &ctx) else {
@@ -1951,6 +2303,9 @@ impl<'a> Cx<'a> {
             if let Some(m) = el.modulus {
                 roots.push(m);
             }
+            if let Some(i) = el.initial_expr {
+                roots.push(i);
+            }
         }
         for f in faults {
             for c in &f.changes {
@@ -2027,6 +2382,15 @@ fn walk_names(e: &ast::Expr, f: &mut dyn FnMut(&Name)) {
                 walk_names(a, f);
             }
         }
+    }
+}
+
+/// The name prefix of an instance path (`"front"` -> `"front."`, `""` -> `""`).
+fn instance_prefix(subsystem: &str) -> String {
+    if subsystem.is_empty() {
+        String::new()
+    } else {
+        format!("{subsystem}.")
     }
 }
 

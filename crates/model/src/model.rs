@@ -142,6 +142,14 @@ pub enum Sym {
     Pi,
     /// A variable of the element that owns the law.
     Local(PortVar),
+    /// The energy state of a storage element (C or I), read by name from a modulus or a
+    /// modulated source's law (modulation by the graph's own variables).
+    State(ElementId),
+    /// The effort of a bond, read by `effort(X)` (X a one-port element, or a 0-junction).
+    Effort(BondId),
+    /// The flow of a bond, positive along its half-arrow, read by `flow(X)` (X a one-port
+    /// element, or a 1-junction).
+    Flow(BondId),
 }
 
 /// A named parameter: the components of the Fault Signature Matrix are these.
@@ -289,8 +297,10 @@ pub struct Element {
     pub modulus: Option<Id>,
     /// State name of a C or I element.
     pub state: Option<String>,
-    /// Initial value of the state.
+    /// Initial value of the state (the `init` expression at the nominal parameter values).
     pub initial: f64,
+    /// The `init` expression as written (parameters, lets, `pi` and numbers), when one was.
+    pub initial_expr: Option<Id>,
     /// Incident bonds. For two-ports: `[in, out]` (power flows in through the first).
     pub bonds: Vec<BondId>,
     /// Instance path of the submodel it came from (`""` at top level).
@@ -413,6 +423,20 @@ impl Model {
             Sym::Sensor(i) => self.sensors[i].name.clone(),
             Sym::Time => "t".into(),
             Sym::Pi => "pi".into(),
+            Sym::State(e) => self.elements[e]
+                .state
+                .clone()
+                .unwrap_or_else(|| self.elements[e].name.clone()),
+            Sym::Effort(b) => format!(
+                "effort({}->{})",
+                self.elements[self.bonds[b].from].name,
+                self.elements[self.bonds[b].to].name
+            ),
+            Sym::Flow(b) => format!(
+                "flow({}->{})",
+                self.elements[self.bonds[b].from].name,
+                self.elements[self.bonds[b].to].name
+            ),
             Sym::Local(v) => {
                 let is_i = owner
                     .map(|o| self.elements[o].kind == Kind::I)

@@ -310,19 +310,15 @@ fn segment(
         }
     };
     let n_roots = sw.map(|s| s.n).unwrap_or(1);
-    let root_in = RefCell::new(vec![0.0; 1 + n + theta.len() + signals.len()]);
     let root_regs = RefCell::new(sw.map(|s| s.tape.registers()).unwrap_or_default());
     let root = |x: &[f64], _p: &[f64], t: f64, g: &mut [f64]| match sw {
         None => g.iter_mut().for_each(|v| *v = 1.0),
         Some(s) => {
-            let mut inp = root_in.borrow_mut();
-            inp[0] = t;
-            inp[1..1 + n].copy_from_slice(x);
-            inp[1 + n..1 + n + theta.len()].copy_from_slice(theta);
             let mut uu = u.borrow_mut();
             eval_signals(signals, clamp(t), &mut uu);
-            inp[1 + n + theta.len()..].copy_from_slice(&uu);
-            s.tape.eval(&inp, &mut root_regs.borrow_mut(), g);
+            let mut w = ws.borrow_mut();
+            let inp = sys.load_inputs(t, x, theta, &uu, &mut w);
+            s.tape.eval(inp, &mut root_regs.borrow_mut(), g);
         }
     };
     let x_init = x0.to_vec();
@@ -358,7 +354,21 @@ fn segment(
             drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
         }
     };
-    outcome
+    match outcome {
+        Err(e) => {
+            let w = ws.borrow();
+            match sys.implicit_failure(&w) {
+                Some(msg) => Err(SimError::Solver {
+                    time: a,
+                    message: msg,
+                    state: state_text(names, x0),
+                    hint: "the unknowns named are solved at every step (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the simulation reaches, or write it in the causality the graph needs".into(),
+                }),
+                None => Err(e),
+            }
+        }
+        ok => ok,
+    }
 }
 
 fn solver_error(t: f64, x: &[f64], names: &[String], msg: &str) -> SimError {

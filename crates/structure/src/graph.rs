@@ -101,6 +101,9 @@ fn law_inputs(model: &Model, expr: bgfdi_expr::Id, bond: BondId, el: ElementId) 
             Sym::Local(PortVar::Flow) => Var::Flow(bond),
             Sym::Local(PortVar::State) => Var::State(el),
             Sym::Sensor(k) => Var::Measured(k),
+            Sym::State(e) => Var::State(e),
+            Sym::Effort(b) => Var::Effort(b),
+            Sym::Flow(b) => Var::Flow(b),
             _ => Var::Sym(v),
         })
         .collect()
@@ -113,6 +116,10 @@ fn sym_inputs(model: &Model, expr: bgfdi_expr::Id) -> Vec<Var> {
         .into_iter()
         .map(|v| match model.syms[v as usize] {
             Sym::Sensor(k) => Var::Measured(k),
+            // Modulation by the graph's own variables: signal links of the causal graph.
+            Sym::State(e) => Var::State(e),
+            Sym::Effort(b) => Var::Effort(b),
+            Sym::Flow(b) => Var::Flow(b),
             _ => Var::Sym(v),
         })
         .collect()
