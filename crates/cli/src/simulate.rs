@@ -137,6 +137,12 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         run.stats.switches,
         started.elapsed().as_secs_f64() * 1e3
     );
+    if run.stats.jacobian_regularized > 0 {
+        eprintln!(
+            "note: the Jacobian had infinite entries at {} evaluation(s) (a law with an infinite slope, e.g. sqrt at 0); they were replaced by difference quotients (docs/numerics.md)",
+            run.stats.jacobian_regularized
+        );
+    }
     if let (Some(p), Some(fmt)) = (&a.plot, plot_fmt) {
         let fig = sensor_figure(&l.model.name, &run, a.fault.as_deref());
         let bytes = render(&fig, fmt)?;

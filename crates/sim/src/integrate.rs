@@ -277,6 +277,27 @@ fn segment(
     // Signals are evaluated left-continuously at the segment end: a step at `b` belongs to
     // the next segment.
     let b_left = b.next_down();
+    if n == 0 {
+        // A purely algebraic model: nothing to integrate, the outputs are evaluated at
+        // each sample (the sample at the end of the run is emitted by `run`).
+        let mut w = sys.workspace();
+        let mut y = vec![0.0; sys.n_outputs];
+        let mut u = vec![0.0; signals.len()];
+        while sink.next < sink.times.len() && sink.times[sink.next] < b {
+            let ts = sink.times[sink.next];
+            sink.emit(phase, signals, ts.clamp(a, b_left), x0, &mut y, &mut u, &mut w);
+        }
+        if let Some(msg) = sys.implicit_failure(&w) {
+            return Err(SimError::Solver {
+                time: a,
+                message: msg,
+                state: String::new(),
+                hint: "the unknowns named are solved at every sample (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the inputs reach".into(),
+            });
+        }
+        progress(b);
+        return Ok((b, Vec::new()));
+    }
     let clamp = move |t: f64| t.clamp(a, b_left);
     let ws = RefCell::new(sys.workspace());
     let u = RefCell::new(vec![0.0; signals.len()]);
@@ -290,6 +311,7 @@ fn segment(
     // diffsol builds the Jacobian from n products with unit vectors at the same point: the
     // compiled Jacobian is evaluated once per point and reused for the other products.
     let jac_at = RefCell::new((f64::NAN, vec![f64::NAN; n]));
+    let regularized = std::cell::Cell::new(0usize);
     let jac = |x: &[f64], _p: &[f64], t: f64, v: &[f64], jv: &mut [f64]| {
         let mut vals = jvals.borrow_mut();
         {
@@ -299,7 +321,12 @@ fn segment(
             {
                 let mut u = u.borrow_mut();
                 eval_signals(signals, clamp(t), &mut u);
-                sys.jacobian(t, x, theta, &u, &mut vals, &mut ws.borrow_mut());
+                let mut w = ws.borrow_mut();
+                sys.jacobian(t, x, theta, &u, &mut vals, &mut w);
+                if vals.iter().any(|v| !v.is_finite()) {
+                    regularize(sys, &pattern, t, x, theta, &u, &mut vals, &mut w);
+                    regularized.set(regularized.get() + 1);
+                }
                 at.0 = t;
                 at.1.copy_from_slice(x);
             }
@@ -354,6 +381,7 @@ fn segment(
             drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
         }
     };
+    stats.jacobian_regularized += regularized.get();
     match outcome {
         Err(e) => {
             let w = ws.borrow();
@@ -368,6 +396,63 @@ fn segment(
             }
         }
         ok => ok,
+    }
+}
+
+/// Replace the non-finite entries of a Jacobian (a law with an infinite slope where it is
+/// evaluated: `sqrt` or `|x|^n` with n < 1 at 0) by one-sided difference quotients of the
+/// right-hand side, with the step taken towards where the law is defined.
+///
+/// Left infinite, they poison the Newton iteration of the implicit methods: the iteration
+/// matrix then has no usable LU, and ESDIRK34 was seen to step on with the law's term
+/// missing (a tank filling past its equilibrium, exit 0). A difference quotient over a
+/// step of `sqrt(ε)` relative is large but finite, which is what Newton needs near the
+/// singular point; away from it the compiled Jacobian is used unchanged.
+#[allow(clippy::too_many_arguments)]
+fn regularize(
+    sys: &bgfdi_equations::Compiled,
+    pattern: &[(usize, usize)],
+    t: f64,
+    x: &[f64],
+    theta: &[f64],
+    u: &[f64],
+    vals: &mut [f64],
+    ws: &mut bgfdi_equations::Workspace,
+) {
+    let n = x.len();
+    let mut f0 = vec![0.0; n];
+    sys.rhs(t, x, theta, u, &mut f0, ws);
+    let mut cols: Vec<usize> = pattern
+        .iter()
+        .zip(vals.iter())
+        .filter(|(_, v)| !v.is_finite())
+        .map(|(&(_, j), _)| j)
+        .collect();
+    cols.sort_unstable();
+    cols.dedup();
+    let mut xp = x.to_vec();
+    let mut f1 = vec![0.0; n];
+    for j in cols {
+        let h0 = f64::EPSILON.sqrt() * x[j].abs().max(1e-8);
+        let mut col: Option<(f64, Vec<f64>)> = None;
+        for h in [h0, -h0] {
+            xp[j] = x[j] + h;
+            sys.rhs(t, &xp, theta, u, &mut f1, ws);
+            if f1.iter().all(|v| v.is_finite()) {
+                col = Some((h, f1.clone()));
+                break;
+            }
+        }
+        xp[j] = x[j];
+        for (k, &(i, jj)) in pattern.iter().enumerate() {
+            if jj != j || vals[k].is_finite() {
+                continue;
+            }
+            vals[k] = match &col {
+                Some((h, f)) if f0[i].is_finite() => (f[i] - f0[i]) / h,
+                _ => 0.0,
+            };
+        }
     }
 }
 

@@ -81,6 +81,9 @@ pub struct SimStats {
     /// Zero crossings of switching functions located (nonsmooth laws).
     pub switches: usize,
     pub error_test_failures: usize,
+    /// Jacobian evaluations whose non-finite entries (a law with an infinite slope, such
+    /// as `sqrt` at 0) were replaced by difference quotients.
+    pub jacobian_regularized: usize,
 }
 
 /// A sampled simulation: sensors (as measured) then states, at fixed times.
