@@ -190,6 +190,13 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
         };
         println!("  {}{form}", d.dbg.arr_text(k));
     }
+    if !d.dbg.unknowns.is_empty() {
+        println!();
+        println!("algebraic unknowns (solved by Newton's method with every sample):");
+        for u in &d.dbg.unknowns {
+            println!("  0 = {}    ({})", d.dbg.display(u.residual), u.name);
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -10,7 +10,10 @@
 //! detector, and its residual is the measured value minus the value the DBG computes. The
 //! derivation says so with a warning ([`DiagnosticBondGraph::warnings`]).
 
-use bgfdi_equations::{relation_expr, Expander};
+use bgfdi_equations::{
+    eliminate, relation_expr_with, var_name, Elimination, Expander, ImplicitBlock, ImplicitLaws,
+    Unknown, UnknownEq,
+};
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
 use bgfdi_structure::{
@@ -71,6 +74,10 @@ pub struct DiagnosticBondGraph {
     pub n_sensors: usize,
     pub integral: Vec<IntegralState>,
     pub residuals: Vec<Residual>,
+    /// Unknowns solved numerically with every sample (nonlinear algebraic loops and laws
+    /// used in the other causality with no closed-form inverse); pool variables
+    /// `Layout::du(0) + n_signals + k`, the last inputs of the compiled tapes.
+    pub unknowns: Vec<Unknown>,
     names: Vec<String>,
 }
 
@@ -232,14 +239,6 @@ impl DiagnosticBondGraph {
                 .help("the sensors over-determine this part of the graph in a way the DBG cannot read as one residual per sensor: move or remove one of the sensors here"),
             );
         }
-        for l in &causality.report.algebraic_loops {
-            let e = l.elements.first().copied().unwrap_or(0);
-            problems.push(
-                Problem::error("bgfdi::dbg-loop", model.elements[e].span.clone(), "algebraic loop in the Diagnostic Bond Graph")
-                    .label("in the loop")
-                    .help("residuals through an algebraic loop need an implicit solve, which bgfdi does not do yet"),
-            );
-        }
         if !problems.is_empty() {
             return Attempt::Refused(DbgError { problems });
         }
@@ -272,6 +271,16 @@ impl DiagnosticBondGraph {
         // order in which rates are expanded cannot matter.
         let dq_base = (layout.du(0) as usize + model.signals.len()) as u32;
         let mut ex = Expander::new(model, &graph, model.pool.clone());
+        // Algebraic loops are torn and laws used in their other causality without a
+        // closed-form inverse become unknowns: both solved after the expansion (in closed
+        // form when affine, by Newton's method in the residual generator otherwise).
+        let tear_base = dq_base + integral_elements.len() as u32;
+        ex.tearing = true;
+        ex.next_unknown = tear_base;
+        let mut implicit = ImplicitLaws {
+            next: tear_base + graph.relations.len() as u32 + 1,
+            laws: Vec::new(),
+        };
         // Storage whose derivative law cannot be formed, and that could be kept integral
         // (one already kept whose causality its neighbours fix is refused instead, so that
         // every new attempt keeps one more element: the retries end).
@@ -292,7 +301,7 @@ impl DiagnosticBondGraph {
                 }
                 r
             } else {
-                relation_expr(model, pool, rel, memo)
+                relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
             }
         };
         let mut rates: Vec<Id> = integral_elements
@@ -304,6 +313,7 @@ impl DiagnosticBondGraph {
             let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
             residuals.push((k, s, expr));
         }
+        drop(rule);
         if !no_law.is_empty() {
             return Attempt::KeepIntegral(no_law);
         }
@@ -370,6 +380,87 @@ impl DiagnosticBondGraph {
             .substitute(&roots, |v| is_dq(v).then(|| rates[(v - dq_base) as usize]));
         for (r, id) in residuals.iter_mut().zip(resolved) {
             r.2 = id;
+        }
+        // The unknowns of torn loops and implicit laws, in residual form.
+        let mut eqs: Vec<UnknownEq> = Vec::new();
+        for (v, w, h) in std::mem::take(&mut ex.tears) {
+            let wv = ex.pool.var(w);
+            let g = ex.pool.sub(wv, h);
+            let element = graph.definition(v).and_then(|r| r.element);
+            let elements = causality
+                .report
+                .algebraic_loops
+                .iter()
+                .find(|l| element.is_some_and(|e| l.elements.contains(&e)))
+                .map(|l| l.elements.clone())
+                .unwrap_or_else(|| element.into_iter().collect());
+            eqs.push(UnknownEq {
+                var: w,
+                residual: g,
+                what: var_name(model, v),
+                elements,
+            });
+        }
+        for (w, g, e) in &implicit.laws {
+            eqs.push(UnknownEq {
+                var: *w,
+                residual: *g,
+                what: format!("{}.{}", model.elements[*e].name, match model.elements[*e].law.as_ref().map(|l| l.output) {
+                    Some(PortVar::Effort) => "f",
+                    _ => "e",
+                }),
+                elements: vec![*e],
+            });
+        }
+        for q in eqs.iter_mut() {
+            q.residual = ex.pool.substitute(&[q.residual], |v| {
+                is_dq(v).then(|| rates[(v - dq_base) as usize])
+            })[0];
+        }
+        let mut roots: Vec<Id> = rates.clone();
+        roots.extend(residuals.iter().map(|r| r.2));
+        let nr = rates.len();
+        let mut unknowns: Vec<Unknown> = Vec::new();
+        match eliminate(&mut ex.pool, &eqs, &mut roots, tear_base) {
+            Elimination::Solved { .. } => {}
+            Elimination::Numeric { unknowns: list } => {
+                // Numbered after the signal derivatives: the last slots of the tapes.
+                let ids: HashMap<u32, Id> = list
+                    .iter()
+                    .enumerate()
+                    .map(|(k, u)| (u.var, ex.pool.var(dq_base + k as u32)))
+                    .collect();
+                let mut all = roots.clone();
+                all.extend(list.iter().map(|u| u.residual));
+                let subst = ex.pool.substitute(&all, |v| ids.get(&v).copied());
+                roots = subst[..nr + residuals.len()].to_vec();
+                for (k, u) in list.into_iter().enumerate() {
+                    unknowns.push(Unknown {
+                        name: u.what,
+                        residual: subst[nr + residuals.len() + k],
+                        elements: u.elements,
+                    });
+                }
+            }
+            Elimination::Singular { elements } => {
+                let e = elements.first().copied().unwrap_or(0);
+                return Attempt::Refused(DbgError {
+                    problems: vec![Problem::error(
+                        "bgfdi::dbg-singular-loop",
+                        model.elements[e].span.clone(),
+                        format!(
+                            "the algebraic loop through {} in the Diagnostic Bond Graph is singular: its equations do not determine its variables",
+                            elements.iter().map(|&e| format!("`{}`", model.elements[e].name)).collect::<Vec<_>>().join(", ")
+                        ),
+                    )
+                    .label("on the singular loop")
+                    .help("with the sensors inverted, the loop's variables cancel out; move a sensor off the loop")],
+                });
+            }
+        }
+        rates.copy_from_slice(&roots[..nr]);
+        for (r, id) in residuals.iter_mut().zip(&roots[nr..]) {
+            r.2 = *id;
         }
         let integral: Vec<IntegralState> = integral_elements
             .iter()
@@ -470,6 +561,7 @@ impl DiagnosticBondGraph {
         names.extend(model.sensors.iter().map(|s| format!("d({})/dt", s.name)));
         names.extend(integral.iter().map(|q| q.name.clone()));
         names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
+        names.extend(unknowns.iter().map(|u| u.name.clone()));
         Attempt::Done(Box::new(DiagnosticBondGraph {
             causality,
             warnings,
@@ -480,6 +572,7 @@ impl DiagnosticBondGraph {
             n_sensors: ns,
             integral,
             residuals,
+            unknowns,
             names,
         }))
     }
@@ -570,9 +663,22 @@ impl DiagnosticBondGraph {
         let rate_t = self
             .pool
             .export(&rates, &mut target, |t, v| map(t, v, &let_ids));
+        let m = self.unknowns.len();
+        let block = (m > 0).then(|| {
+            let g: Vec<Id> = self.unknowns.iter().map(|u| u.residual).collect();
+            let g_t = self.pool.export(&g, &mut target, |t, v| map(t, v, &let_ids));
+            let w0 = (base_du + nsig) as u32;
+            ImplicitBlock::new(
+                &mut target,
+                &g_t,
+                w0,
+                self.unknowns.iter().map(|u| u.name.clone()).collect(),
+            )
+        });
         CompiledDbg {
             residuals: Tape::compile(&target, &res_t),
             rates: Tape::compile(&target, &rate_t),
+            block,
             n_sensors: ns,
             n_integral: nq,
             n_params: np,
@@ -587,6 +693,8 @@ impl DiagnosticBondGraph {
 pub struct CompiledDbg {
     pub residuals: Tape,
     pub rates: Tape,
+    /// Unknowns solved before the tapes are evaluated (the last inputs), if any.
+    pub block: Option<ImplicitBlock>,
     pub n_sensors: usize,
     pub n_integral: usize,
     pub n_params: usize,
@@ -598,7 +706,11 @@ pub struct CompiledDbg {
 impl CompiledDbg {
     /// Length of the tapes' input vector.
     pub fn n_inputs(&self) -> usize {
-        1 + 2 * self.n_sensors + self.n_integral + self.n_params + 2 * self.n_signals
+        1 + 2 * self.n_sensors
+            + self.n_integral
+            + self.n_params
+            + 2 * self.n_signals
+            + self.block.as_ref().map_or(0, |b| b.len())
     }
 }
 

@@ -138,6 +138,7 @@ pub struct ResidualGenerator {
     inputs: Vec<f64>,
     regs_res: Vec<f64>,
     regs_rate: Vec<f64>,
+    block: Option<bgfdi_equations::BlockScratch>,
     raw: Vec<f64>,
     rate: Vec<f64>,
     /// Ring buffers of the raw residuals for the moving-window form, one per windowed
@@ -179,6 +180,7 @@ impl ResidualGenerator {
             inputs: vec![0.0; c.n_inputs()],
             regs_res: c.residuals.registers(),
             regs_rate: c.rates.registers(),
+            block: c.block.as_ref().map(|b| b.scratch()),
             raw: vec![0.0; ns],
             rate: vec![0.0; c.n_integral],
             ring: vec![0.0; window * c.windowed.iter().filter(|w| **w).count()],
@@ -252,6 +254,9 @@ impl ResidualGenerator {
         // 3. Integrated states: trapezoid on their rates.
         if nq > 0 {
             inp[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(&self.q);
+            if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
+                b.solve(inp, s);
+            }
             self.c.rates.eval(inp, &mut self.regs_rate, &mut self.rate);
             if self.started {
                 for i in 0..nq {
@@ -262,6 +267,9 @@ impl ResidualGenerator {
             inp[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(&self.q);
         }
         // 4. Residuals, moving-window form where a relation integrates.
+        if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
+            b.solve(inp, s);
+        }
         self.c
             .residuals
             .eval(inp, &mut self.regs_res, &mut self.raw);

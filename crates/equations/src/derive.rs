@@ -530,7 +530,8 @@ pub struct Unknown {
     pub elements: Vec<ElementId>,
 }
 
-fn var_name(model: &Model, v: Var) -> String {
+/// A readable name of a causal-graph variable: `r1.e`, `tank.f`, `d(m)/dt`.
+pub fn var_name(model: &Model, v: Var) -> String {
     let bond_end = |b: usize| {
         let bond = &model.bonds[b];
         let (a, z) = (&model.elements[bond.from], &model.elements[bond.to]);

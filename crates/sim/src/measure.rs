@@ -11,7 +11,11 @@ use rand_distr::{Distribution, StandardNormal};
 pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Option<Vec<f64>> {
     let sys = &prep.nominal.sys;
     let n = sys.n_states;
-    if n == 0 || n > 2000 {
+    if n == 0 {
+        // Purely algebraic: the outputs at the inputs' values are the steady state.
+        return Some(Vec::new());
+    }
+    if n > 2000 {
         return None;
     }
     let mut u = vec![0.0; prep.signals.len()];
