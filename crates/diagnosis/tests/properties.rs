@@ -60,6 +60,8 @@ struct Point {
     q: Vec<f64>,
     u: Vec<f64>,
     du: Vec<f64>,
+    /// The DBG's numeric unknowns, solved at the point by its compiled block.
+    w: Vec<f64>,
 }
 
 fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64 {
@@ -73,7 +75,7 @@ fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64 {
             Sym::Time => p.t,
             Sym::Pi => std::f64::consts::PI,
             Sym::Sensor(k) => p.y[k],
-            Sym::Local(_) => f64::NAN,
+            Sym::Local(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => f64::NAN,
         };
     }
     let r = v - dbg.n_syms;
@@ -83,8 +85,10 @@ fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64 {
         p.dy[r - ns]
     } else if r < 2 * ns + nq {
         p.q[r - 2 * ns]
-    } else {
+    } else if r < 2 * ns + nq + p.du.len() {
         p.du[r - 2 * ns - nq]
+    } else {
+        p.w[r - 2 * ns - nq - p.du.len()]
     }
 }
 
@@ -214,6 +218,7 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
         }
     };
     let compiled = eqs.compile();
+    let cdbg = dbg.compile(&m);
     let mut ws = compiled.workspace();
     let theta = m.nominal_values();
     let lets: Vec<f64> = {
@@ -239,7 +244,21 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
         .map(|r| r.expr)
         .chain(dbg.integral.iter().map(|q| q.rate))
     {
+        // (A NaN branch of an `if` is a law's domain guard, e.g. the inverse of `sqrt`
+        // below 0, not an undefined variable.)
+        let guards: BTreeSet<Id> = dbg
+            .pool
+            .reachable(&[root])
+            .into_iter()
+            .filter_map(|id| match dbg.pool.node(id) {
+                Node::Call3(bgfdi_expr::Func::If, _, _, b) => Some(b),
+                _ => None,
+            })
+            .collect();
         for id in dbg.pool.reachable(&[root]) {
+            if guards.contains(&id) {
+                continue;
+            }
             if let Node::Num(bits) = dbg.pool.node(id) {
                 prop_assert!(
                     !f64::from_bits(bits).is_nan(),
@@ -283,6 +302,25 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
         if !dy.iter().chain(&du).chain(&u).all(|v| v.is_finite()) {
             continue;
         }
+        // The DBG's numeric unknowns at this point, by its compiled Newton block.
+        let w: Vec<f64> = match &cdbg.block {
+            None => Vec::new(),
+            Some(b) => {
+                let mut inp: Vec<f64> = vec![t];
+                inp.extend(&y);
+                inp.extend(&dy);
+                inp.extend(&q);
+                inp.extend(&theta);
+                inp.extend(&u);
+                inp.extend(&du);
+                inp.extend(std::iter::repeat_n(0.0, b.len()));
+                let mut scratch = b.scratch();
+                if !b.solve(&mut inp, &mut scratch) {
+                    continue;
+                }
+                inp[inp.len() - b.len()..].to_vec()
+            }
+        };
         evaluated += 1;
         let p = Point {
             t,
@@ -293,6 +331,7 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
             q,
             u,
             du,
+            w,
         };
         // (h)
         for (k, r) in dbg.residuals.iter().enumerate() {

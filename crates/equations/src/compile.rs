@@ -122,7 +122,9 @@ impl Equations {
                 Sym::Pi => t.num(pi),
                 Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
                 // Locals and sensors are substituted during derivation.
-                Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => t.num(f64::NAN),
+                Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => {
+                    t.num(f64::NAN)
+                }
             }
         };
         for (_, e) in &self.lets {

@@ -1060,12 +1060,7 @@ fn subst_locals(
 
 /// Substitute what a law or modulus reads from outside its element: sensors (feedback) and
 /// the graph's own variables (states by name, `effort(X)`, `flow(X)`), by their expressions.
-fn substitute_graph_reads(
-    model: &Model,
-    pool: &mut Pool,
-    expr: Id,
-    memo: &HashMap<Var, Id>,
-) -> Id {
+fn substitute_graph_reads(model: &Model, pool: &mut Pool, expr: Id, memo: &HashMap<Var, Id>) -> Id {
     pool.substitute(&[expr], |v| match model.syms.get(v as usize) {
         Some(Sym::Sensor(k)) => memo.get(&Var::Measured(*k)).copied(),
         Some(Sym::State(el)) => memo.get(&Var::State(*el)).copied(),

@@ -35,7 +35,5 @@ mod solve;
 mod tape;
 
 pub use func::Func;
-pub use pool::{CmpOp, Id, Node, Pool};
+pub use pool::{fmt_num, CmpOp, Id, Node, Pool};
 pub use tape::Tape;
-/// Shortest round-trip text of a number, as expressions print it.
-pub use pool::fmt_num;

@@ -35,6 +35,17 @@ impl Pool {
         if !has.get(&root).copied().unwrap_or(false) {
             return None;
         }
+        // Affine (the variable may appear several times): (y - g(0)) / g'.
+        if self.is_affine_in(root, var) {
+            let a = self.diff(root, var);
+            if self.as_num(a) == Some(0.0) {
+                return None;
+            }
+            let zero = self.num(0.0);
+            let b0 = self.substitute(&[root], |v| (v == var).then_some(zero))[0];
+            let num = self.sub(y, b0);
+            return Some(self.div(num, a));
+        }
         let mut node = root;
         let mut target = y;
         // Each step strictly descends the DAG: bounded by its depth.
@@ -433,6 +444,9 @@ mod tests {
         assert_eq!(p.solve_for(s, 0, y), None);
         let xx = p.mul(x, x);
         assert_eq!(p.solve_for(xx, 0, y), None);
+        // Affine with the variable twice is solved.
+        let two_x = p.add(x, x);
+        assert!(p.solve_for(two_x, 0, y).is_some());
         // x + sin(x): x twice, not an odd power law.
         let xs = p.add(x, s);
         assert_eq!(p.solve_for(xs, 0, y), None);

@@ -429,13 +429,11 @@ impl Model {
                 .unwrap_or_else(|| self.elements[e].name.clone()),
             Sym::Effort(b) => format!(
                 "effort({}->{})",
-                self.elements[self.bonds[b].from].name,
-                self.elements[self.bonds[b].to].name
+                self.elements[self.bonds[b].from].name, self.elements[self.bonds[b].to].name
             ),
             Sym::Flow(b) => format!(
                 "flow({}->{})",
-                self.elements[self.bonds[b].from].name,
-                self.elements[self.bonds[b].to].name
+                self.elements[self.bonds[b].from].name, self.elements[self.bonds[b].to].name
             ),
             Sym::Local(v) => {
                 let is_i = owner

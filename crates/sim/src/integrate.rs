@@ -69,11 +69,21 @@ pub(crate) struct Switching {
 /// The switching functions of the compiled right-hand side: `a - b` of every comparison
 /// and `min`/`max`, the argument of `abs`/`sign`, `x - lo`, `x - hi` of `sat`, `x - h`,
 /// `x + h` of `deadzone`, and an `if` condition that is not itself a comparison.
+///
+/// `abs(w)` and `sign(w)` inside an odd or even power law that vanishes at `w = 0`
+/// (`sign(e) * sqrt(abs(e))`, `e * abs(e)`, `sign(w) * abs(w)^1.5`) are left out: the law is
+/// continuous there, so a restart gains nothing, and where the solution comes to rest at
+/// `w = 0` (two tanks equalizing through an orifice, in finite time) every step would
+/// cross it again: the run would stop as chattering.
 pub(crate) fn switching(sys: &bgfdi_equations::Compiled) -> Option<Switching> {
     let mut pool: Pool = sys.pool.clone();
     let order = pool.reachable(&sys.rate_roots);
+    let continuous = continuous_power_factors(&pool, &order, &sys.rate_roots);
     let mut roots: Vec<Id> = Vec::new();
     for id in order {
+        if continuous.contains(&id) {
+            continue;
+        }
         match pool.node(id) {
             Node::Cmp(_, a, b) => roots.push(pool.sub(a, b)),
             Node::Call1(Func::Abs | Func::Sign, a) => roots.push(a),
@@ -103,6 +113,94 @@ pub(crate) fn switching(sys: &bgfdi_equations::Compiled) -> Option<Switching> {
         n: roots.len(),
         tape: Tape::compile(&pool, &roots),
     })
+}
+
+/// The `abs(w)`/`sign(w)` nodes (and the `sqrt`/`pow` of `abs(w)` between them and a
+/// product) whose every use is as a factor of a product that vanishes at `w = 0`: a
+/// product of factors `sign(w)`, `abs(w)`, `sqrt(abs(w))`, `abs(w)^c`, `w` (and factors
+/// free of `w`) with a positive total power of `|w|`.
+fn continuous_power_factors(pool: &Pool, order: &[Id], roots: &[Id]) -> std::collections::HashSet<Id> {
+    use std::collections::{HashMap, HashSet};
+    // The inner `w` of a power-law factor, and whether it adds to the power of |w|.
+    let factor = |id: Id| -> Option<(Id, f64)> {
+        match pool.node(id) {
+            Node::Call1(Func::Sign, w) => Some((w, 0.0)),
+            Node::Call1(Func::Abs, w) => Some((w, 1.0)),
+            Node::Call1(Func::Sqrt, a) => match pool.node(a) {
+                Node::Call1(Func::Abs, w) => Some((w, 0.5)),
+                _ => None,
+            },
+            Node::Call2(Func::Pow, a, c) => match (pool.node(a), pool.as_num(c)) {
+                (Node::Call1(Func::Abs, w), Some(c)) if c > 0.0 => Some((w, c)),
+                _ => None,
+            },
+            _ => None,
+        }
+    };
+    // Top-level products (a product whose parent is not a product) and their factors.
+    let mut parents: HashMap<Id, Vec<Id>> = HashMap::new();
+    for &id in order {
+        for c in pool.node(id).children() {
+            parents.entry(c).or_default().push(id);
+        }
+    }
+    let is_prod = |id: Id| matches!(pool.node(id), Node::Mul(..) | Node::Div(..));
+    let mut covered: HashSet<Id> = HashSet::new();
+    for &id in order {
+        if !is_prod(id) || parents.get(&id).is_some_and(|ps| ps.iter().all(|&p| is_prod(p))) {
+            continue;
+        }
+        // Flatten (numerator factors only count towards the power).
+        let mut stack = vec![(id, true)];
+        let mut facs: Vec<(Id, bool)> = Vec::new();
+        while let Some((n, num)) = stack.pop() {
+            match pool.node(n) {
+                Node::Mul(a, b) => {
+                    stack.push((a, num));
+                    stack.push((b, num));
+                }
+                Node::Div(a, b) => {
+                    stack.push((a, num));
+                    stack.push((b, !num));
+                }
+                _ => facs.push((n, num)),
+            }
+        }
+        let mut power: HashMap<Id, f64> = HashMap::new();
+        for &(f, num) in &facs {
+            if let Some((w, p)) = factor(f) {
+                *power.entry(w).or_default() += if num { p } else { -p };
+            }
+        }
+        for &(f, num) in &facs {
+            let Some((w, _)) = factor(f) else { continue };
+            let positive = power.get(&w).is_some_and(|&p| p > 0.0);
+            // A bare `w` factor also vanishes at 0, so it adds to the power.
+            let bare = facs.iter().any(|&(g, n)| g == w && n);
+            if num && (positive || bare) {
+                covered.insert(f);
+                if let Node::Call1(Func::Sqrt, a) | Node::Call2(Func::Pow, a, _) = pool.node(f) {
+                    covered.insert(a);
+                }
+            }
+        }
+    }
+    // Keep only nodes whose every use is covered (or is a covered sqrt/pow of them).
+    let mut out = HashSet::new();
+    for &id in &covered {
+        if roots.contains(&id) {
+            continue;
+        }
+        let ok = parents.get(&id).is_some_and(|ps| {
+            ps.iter().all(|&p| {
+                is_prod(p) || (covered.contains(&p) && matches!(pool.node(p), Node::Call1(Func::Sqrt, _) | Node::Call2(Func::Pow, ..)))
+            })
+        });
+        if ok {
+            out.insert(id);
+        }
+    }
+    out
 }
 
 fn eval_signals(signals: &[SignalKind], t: f64, u: &mut [f64]) {
