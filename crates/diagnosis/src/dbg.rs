@@ -759,21 +759,6 @@ fn derivative_law(
             "write the nominal law as a function of the state only",
         ));
     }
-    if !pool.is_affine_in(law.expr, qv) {
-        return Err(fail(
-            format!("the law of `{}` is not affine in its state, so derivative causality cannot invert it", el.name),
-            "nonlinear storage laws in derivative causality are not supported yet",
-        ));
-    }
-    let a = pool.diff(law.expr, qv);
-    if pool.as_num(a) == Some(0.0) {
-        return Err(fail(
-            format!("the law of `{}` does not depend on its state", el.name),
-            "check the law",
-        ));
-    }
-    let zero = pool.num(0.0);
-    let b0 = pool.substitute(&[law.expr], |v| if v == qv { Some(zero) } else { None })[0];
     // The known port variable (what the junction imposes), in element convention.
     let known = memo[&rel.inputs[0]];
     let y = if law.output == PortVar::Flow && s < 0.0 {
@@ -781,8 +766,19 @@ fn derivative_law(
     } else {
         known
     };
-    let num = pool.sub(y, b0);
-    let state = pool.div(num, a);
+    if !pool.vars(law.expr).contains(&qv) {
+        return Err(fail(
+            format!("the law of `{}` does not depend on its state", el.name),
+            "check the law",
+        ));
+    }
+    // The state from the law: affine laws and the closed forms of `Pool::solve_for`.
+    let Some(state) = pool.solve_for(law.expr, qv, y) else {
+        return Err(fail(
+            format!("the law of `{}` has no closed-form inverse in its state, so derivative causality cannot invert it", el.name),
+            "the element stays in integral causality (its state is integrated from measured signals)",
+        ));
+    };
     // Time derivative by the chain rule.
     let vars = pool.vars(state);
     let mut acc = pool.num(0.0);
