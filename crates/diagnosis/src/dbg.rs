@@ -11,7 +11,7 @@
 //! derivation says so with a warning ([`DiagnosticBondGraph::warnings`]).
 
 use bgfdi_equations::{
-    eliminate, relation_expr_with, var_name, Elimination, Expander, ImplicitBlock, ImplicitLaws,
+    eliminate, relation_expr_with, substitute_graph_reads, var_name, Elimination, Expander, ImplicitBlock, ImplicitLaws,
     Unknown, UnknownEq,
 };
 use bgfdi_expr::{Id, Pool, Tape};
@@ -304,6 +304,31 @@ impl DiagnosticBondGraph {
                 relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
             }
         };
+        // The states of storage in derivative causality first, each after those its input
+        // reads (other laws, e.g. a field's other ports, may read them).
+        let derivative: Vec<ElementId> = causality
+            .storage
+            .iter()
+            .filter(|(_, c)| **c == StorageCausality::Derivative)
+            .map(|(e, _)| *e)
+            .collect();
+        if let Ok(order) = bgfdi_equations::dependent_order(model, &graph, &derivative) {
+            for e in order {
+                let Some(rel) = graph
+                    .relations
+                    .iter()
+                    .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
+                else {
+                    continue;
+                };
+                for &v in &rel.inputs {
+                    ex.expand(v, &leaf, &mut rule);
+                }
+                if let Ok(st) = derivative_state(model, &mut ex.pool, rel, &ex.memo) {
+                    ex.memo.insert(Var::State(e), st);
+                }
+            }
+        }
         let mut rates: Vec<Id> = integral_elements
             .iter()
             .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
@@ -314,6 +339,17 @@ impl DiagnosticBondGraph {
             residuals.push((k, s, expr));
         }
         drop(rule);
+        // A law reading the state of storage in derivative causality (a field port, a
+        // modulus): nothing defines that state here, so that storage is kept integral.
+        // One per attempt: keeping one port of a field integral may let the others take
+        // derivative causality.
+        if no_law.is_empty() {
+            let first = ex.undefined.iter().find_map(|v| match *v {
+                Var::State(e) if !already.contains(&e) => Some(e),
+                _ => None,
+            });
+            no_law.extend(first);
+        }
         if !no_law.is_empty() {
             return Attempt::KeepIntegral(no_law);
         }
@@ -729,6 +765,33 @@ fn derivative_law(
     let e = rel.element.expect("derivative law belongs to an element");
     let el = &model.elements[e];
     let law = el.law.as_ref().expect("validated storage has a law");
+    let s = if model.bonds[el.bonds[0]].to == e { 1.0 } else { -1.0 };
+    let fail = |msg: String, help: &str| {
+        Box::new(
+            Problem::error("bgfdi::dbg-derivative", el.span.clone(), msg)
+                .label("derivative causality in the DBG")
+                .help(help.to_string()),
+        )
+    };
+    let state = match memo.get(&Var::State(e)) {
+        Some(&st) => st,
+        None => derivative_state(model, pool, rel, memo)?,
+    };
+    chain_rule(model, pool, state, law.output, s, lay, dq_base, &el.name, &fail)
+}
+
+/// The state of a storage element in derivative causality in the DBG: its law (with the
+/// reads of other graph variables substituted) solved for the state, given what the
+/// junction imposes.
+fn derivative_state(
+    model: &Model,
+    pool: &mut Pool,
+    rel: &Relation,
+    memo: &HashMap<Var, Id>,
+) -> Result<Id, Box<Problem>> {
+    let e = rel.element.expect("derivative law belongs to an element");
+    let el = &model.elements[e];
+    let law = el.law.as_ref().expect("validated storage has a law");
     let b = el.bonds[0];
     let s = if model.bonds[b].to == e { 1.0 } else { -1.0 };
     let fail = |msg: String, help: &str| {
@@ -748,7 +811,10 @@ fn derivative_law(
         PortVar::Effort => PortVar::Flow,
         _ => PortVar::Effort,
     };
-    let law_vars = pool.vars(law.expr);
+    // Reads of sensors and of other graph variables (a field's other ports, a modulus)
+    // take their expressions in the DBG first, so that the chain rule sees them.
+    let law_expr = substitute_graph_reads(model, pool, law.expr, memo);
+    let law_vars = pool.vars(law_expr);
     if model
         .sym_var(Sym::Local(other_local))
         .map(|v| law_vars.contains(&v))
@@ -766,19 +832,36 @@ fn derivative_law(
     } else {
         known
     };
-    if !pool.vars(law.expr).contains(&qv) {
+    if !pool.vars(law_expr).contains(&qv) {
         return Err(fail(
             format!("the law of `{}` does not depend on its state", el.name),
             "check the law",
         ));
     }
     // The state from the law: affine laws and the closed forms of `Pool::solve_for`.
-    let Some(state) = pool.solve_for(law.expr, qv, y) else {
+    let Some(state) = pool.solve_for(law_expr, qv, y) else {
         return Err(fail(
             format!("the law of `{}` has no closed-form inverse in its state, so derivative causality cannot invert it", el.name),
             "the element stays in integral causality (its state is integrated from measured signals)",
         ));
     };
+    Ok(state)
+}
+
+/// `d/dt state` by the chain rule over measured signals, integrated states and signals,
+/// back in the bond's convention (an I gives its effort, a C its flow, signed).
+#[allow(clippy::too_many_arguments)]
+fn chain_rule(
+    model: &Model,
+    pool: &mut Pool,
+    state: Id,
+    output: PortVar,
+    s: f64,
+    lay: &Layout,
+    dq_base: u32,
+    name: &str,
+    fail: &dyn Fn(String, &str) -> Box<Problem>,
+) -> Result<Id, Box<Problem>> {
     // Time derivative by the chain rule.
     let vars = pool.vars(state);
     let mut acc = pool.num(0.0);
@@ -796,11 +879,18 @@ fn derivative_law(
             match model.syms[vu] {
                 Sym::Signal(j) => Some(pool.var(lay.du(j))),
                 Sym::Time => Some(pool.num(1.0)),
-                _ => None,
+                Sym::Param(_) | Sym::Let(_) | Sym::Pi => None,
+                // A read not substituted would be taken for a constant: refuse instead.
+                _ => {
+                    return Err(fail(
+                        format!("the law of `{name}` reads a variable the Diagnostic Bond Graph does not define here"),
+                        "the element stays in integral causality",
+                    ))
+                }
             }
         } else {
             return Err(fail(
-                format!("`{}` in derivative causality needs a second derivative of a measured signal", el.name),
+                format!("`{name}` in derivative causality needs a second derivative of a measured signal"),
                 "a chain of storage elements in derivative causality is not supported: place a sensor closer to it",
             ));
         };
@@ -811,7 +901,7 @@ fn derivative_law(
         }
     }
     // Back to the bond's convention: an I gives its effort, a C its flow (signed).
-    Ok(if law.output == PortVar::Effort && s < 0.0 {
+    Ok(if output == PortVar::Effort && s < 0.0 {
         pool.neg(acc)
     } else {
         acc

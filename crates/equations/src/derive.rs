@@ -255,8 +255,10 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
                 relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
             }
         };
-        // The states of dependent storage first (other laws may read them).
-        for &e in &dependent {
+        // The states of dependent storage first (other laws may read them), each after
+        // the dependent states its input reads.
+        let order = dependent_order(model, &graph, &dependent)?;
+        for &e in &order {
             let Some(rel) = graph
                 .relations
                 .iter()
@@ -264,8 +266,9 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
             else {
                 continue;
             };
-            let gives = rel.inputs[0];
-            ex.expand(gives, &leaf, &mut rule);
+            for &v in &rel.inputs {
+                ex.expand(v, &leaf, &mut rule);
+            }
             match dependent_state(model, &mut ex.pool, rel, &ex.memo) {
                 Ok(s) => {
                     ex.memo.insert(Var::State(e), s);
@@ -277,6 +280,19 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         roots.extend((0..model.sensors.len()).map(Var::Measured));
         for root in roots {
             ex.expand(root, &leaf, &mut rule);
+        }
+    }
+    for v in std::mem::take(&mut ex.undefined) {
+        if let Var::State(e) = v {
+            let el = &model.elements[e];
+            ex.errors.push(el_problem(
+                model,
+                e,
+                "bgfdi::undefined-state",
+                format!("the state of `{}` is read by another law, but nothing defines it in this causality", el.name),
+                "state read here",
+                "this happens when storage in derivative causality is read through a coupling that itself needs its state; make the storage independent (a compliance or resistance next to it)",
+            ));
         }
     }
     let Expander {
@@ -587,6 +603,66 @@ fn singular_problem(model: &Model, els: &[ElementId]) -> Problem {
     p
 }
 
+/// Dependent storage in an order where each comes after the dependent storage whose
+/// states its input or law reads (a field with several dependent ports, storage coupled
+/// through a modulus). Coupled both ways, the states would have to be solved jointly:
+/// refused, with both named.
+pub fn dependent_order(
+    model: &Model,
+    graph: &CausalGraph,
+    dependent: &[ElementId],
+) -> Result<Vec<ElementId>, EquationError> {
+    let rel_of = |e: ElementId| {
+        graph
+            .relations
+            .iter()
+            .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
+    };
+    let reads: Vec<Vec<ElementId>> = dependent
+        .iter()
+        .map(|&e| {
+            let Some(rel) = rel_of(e) else { return Vec::new() };
+            let anc = graph.ancestors(&rel.inputs);
+            dependent
+                .iter()
+                .copied()
+                .filter(|&d| d != e && anc.contains(&Var::State(d)))
+                .collect()
+        })
+        .collect();
+    let mut done: Vec<ElementId> = Vec::new();
+    let mut left: Vec<usize> = (0..dependent.len()).collect();
+    while !left.is_empty() {
+        let before = left.len();
+        left.retain(|&i| {
+            if reads[i].iter().all(|d| done.contains(d)) {
+                done.push(dependent[i]);
+                false
+            } else {
+                true
+            }
+        });
+        if left.len() == before {
+            let els: Vec<ElementId> = left.iter().map(|&i| dependent[i]).collect();
+            let names: Vec<String> = els
+                .iter()
+                .map(|&e| format!("`{}`", model.elements[e].name))
+                .collect();
+            return Err(EquationError {
+                problems: vec![el_problem(
+                    model,
+                    els[0],
+                    "bgfdi::dependent-storage-coupled",
+                    format!("dependent storage {} read each other's states (e.g. several ports of a field in derivative causality): their states would have to be solved jointly", names.join(", ")),
+                    "coupled dependent storage",
+                    "give the field (or the coupled storage) integral causality on all but one port: add a compliance or resistance at the ports that are driven rigidly",
+                )],
+            });
+        }
+    }
+    Ok(done)
+}
+
 /// The state of a storage element in derivative causality, from its law solved for the
 /// state: `q = Φ⁻¹(e)` of a C, `p = Φ⁻¹(f)` of an I.
 fn dependent_state(
@@ -740,6 +816,8 @@ pub struct Expander<'g> {
     /// Torn variables: `(variable, unknown, h)` with the loop equation `unknown = h`.
     pub tears: Vec<(Var, u32, Id)>,
     torn: HashMap<Var, u32>,
+    /// Variables met that no relation defines (they read as NaN).
+    pub undefined: Vec<Var>,
 }
 
 /// How [`Expander::expand`] builds a relation's output from its inputs' expressions.
@@ -762,6 +840,7 @@ impl<'g> Expander<'g> {
             next_unknown: u32::MAX,
             tears: Vec::new(),
             torn: HashMap::new(),
+            undefined: Vec::new(),
         }
     }
 
@@ -807,8 +886,10 @@ impl<'g> Expander<'g> {
                 continue;
             }
             let Some(&ri) = self.defs.get(&v) else {
-                // Undefined variable: only possible in an inconsistent graph, already
-                // reported by the causality report.
+                // Undefined variable: an inconsistent graph (already reported by the
+                // causality report), or a law reading the state of storage in derivative
+                // causality that nothing defines: recorded for the caller to report.
+                self.undefined.push(v);
                 let z = self.pool.num(f64::NAN);
                 self.memo.insert(v, z);
                 continue;
@@ -1060,7 +1141,9 @@ fn subst_locals(
 
 /// Substitute what a law or modulus reads from outside its element: sensors (feedback) and
 /// the graph's own variables (states by name, `effort(X)`, `flow(X)`), by their expressions.
-fn substitute_graph_reads(model: &Model, pool: &mut Pool, expr: Id, memo: &HashMap<Var, Id>) -> Id {
+/// Replace a law's reads of sensors and of the graph's own variables (states, efforts,
+/// flows) by their expressions in `memo`.
+pub fn substitute_graph_reads(model: &Model, pool: &mut Pool, expr: Id, memo: &HashMap<Var, Id>) -> Id {
     pool.substitute(&[expr], |v| match model.syms.get(v as usize) {
         Some(Sym::Sensor(k)) => memo.get(&Var::Measured(*k)).copied(),
         Some(Sym::State(el)) => memo.get(&Var::State(*el)).copied(),

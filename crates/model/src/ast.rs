@@ -89,6 +89,15 @@ pub enum Stmt {
         law: Option<LawAst>,
         state: Option<Name>,
         initial: Option<Expr>,
+        /// The field this element is a port of (`field C NAME (a, b) : ...` becomes the
+        /// port elements `NAME.a`, `NAME.b`), whose laws may read the other ports.
+        field: Option<Name>,
+    },
+    /// A multiport field, as parsed: its port elements (flattened into the block).
+    Field {
+        name: Name,
+        ports: Vec<Stmt>,
+        span: Range<usize>,
     },
     Junction {
         one: bool,

@@ -285,6 +285,7 @@ pub fn elaborate(
     }
 
     cx.check_graph();
+    cx.check_field_reciprocity();
 
     // Faults.
     let mut fault_list = Vec::new();
@@ -560,7 +561,7 @@ impl<'a> Cx<'a> {
                 Some(self.pool.cmp(*op, a, b))
             }
             ast::Expr::Call(name, args, span)
-                if matches!(name.text.as_str(), "effort" | "flow")
+                if matches!(name.text.as_str(), "effort" | "flow" | crate::parser::FIELD_FLOW)
                     && Func::from_name(&name.text).is_none() =>
             {
                 self.graph_read(name, args, span, ctx)
@@ -874,7 +875,11 @@ impl<'a> Cx<'a> {
         span: &Range<usize>,
         ctx: &Ctx,
     ) -> Option<Id> {
-        let which = name.text.as_str();
+        let which = if name.text == crate::parser::FIELD_FLOW {
+            "flow"
+        } else {
+            name.text.as_str()
+        };
         let effort = which == "effort";
         let common = if effort { "effort" } else { "flow" };
         let target = match args {
@@ -972,7 +977,12 @@ impl<'a> Cx<'a> {
         }
         // No bond: the element is reported as unconnected by the graph check.
         let b = *self.elements[el].bonds.first()?;
-        Some(self.sym(if effort { Sym::Effort(b) } else { Sym::Flow(b) }))
+        let v = self.sym(if effort { Sym::Effort(b) } else { Sym::Flow(b) });
+        // A field port's flow, in the port's power-in convention.
+        if name.text == crate::parser::FIELD_FLOW && self.bonds[b].from == el {
+            return Some(self.pool.neg(v));
+        }
+        Some(v)
     }
 
     /// The `init` expression of a storage element: parameters, lets, `pi` and numbers,
@@ -1265,6 +1275,7 @@ impl<'a> Cx<'a> {
                     law,
                     state,
                     initial,
+                    field,
                 } => {
                     let Some(k) = Kind::from_keyword(&kind.text) else {
                         let kw = [
@@ -1352,6 +1363,7 @@ impl<'a> Cx<'a> {
                         },
                         initial: 0.0,
                         initial_expr: None,
+                        field: field.as_ref().map(|f| format!("{prefix}{}", f.text)),
                         bonds: Vec::new(),
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
@@ -1443,6 +1455,7 @@ impl<'a> Cx<'a> {
                         state: None,
                         initial: 0.0,
                         initial_expr: None,
+                        field: None,
                         bonds: Vec::new(),
                         subsystem: subsystem.clone(),
                         span: span.clone(),
@@ -1901,7 +1914,8 @@ impl<'a> Cx<'a> {
             prefix,
             time,
             sensors: matches!(kind, Kind::MSe | Kind::MSf),
-            graph: matches!(kind, Kind::MSe | Kind::MSf),
+            // Modulated sources, and field ports (their laws read the other ports).
+            graph: matches!(kind, Kind::MSe | Kind::MSf) || self.elements[el].field.is_some(),
             what: &what,
         };
         let rhs = self.convert(&law.expr, &ctx)?;
@@ -1989,6 +2003,97 @@ impl<'a> Cx<'a> {
             }
         }
         self.elements[el].modulus = Some(id);
+    }
+
+    /// Maxwell reciprocity of C- and I-fields: a conservative field has a symmetric
+    /// Jacobian, `∂e_i/∂q_j = ∂e_j/∂q_i` (`∂f_i/∂p_j = ∂f_j/∂p_i`). Checked at the nominal
+    /// parameter values at a few states; a field that breaks it creates or destroys energy
+    /// in a closed cycle, so it is reported (a warning: it may be meant, e.g. a gyroscopic
+    /// or active coupling).
+    fn check_field_reciprocity(&mut self) {
+        let mut fields: Vec<(String, Vec<ElementId>)> = Vec::new();
+        for (id, el) in self.elements.iter().enumerate() {
+            let Some(f) = &el.field else { continue };
+            if !el.kind.is_storage() {
+                continue;
+            }
+            match fields.iter_mut().find(|(n, _)| n == f) {
+                Some((_, v)) => v.push(id),
+                None => fields.push((f.clone(), vec![id])),
+            }
+        }
+        let Some(own) = self.syms.iter().position(|s| *s == Sym::Local(PortVar::State)) else {
+            return;
+        };
+        let own = own as u32;
+        for (fname, ports) in fields {
+            let var_of = |cx: &Self, e: ElementId| {
+                cx.syms
+                    .iter()
+                    .position(|s| *s == Sym::State(e))
+                    .map(|v| v as u32)
+            };
+            let points: [f64; 3] = [0.37, -1.3e-3, 2.1];
+            'pairs: for (a, &pi) in ports.iter().enumerate() {
+                for &pj in &ports[a + 1..] {
+                    let (Some(li), Some(lj)) = (
+                        self.elements[pi].law.as_ref().map(|l| l.expr),
+                        self.elements[pj].law.as_ref().map(|l| l.expr),
+                    ) else {
+                        continue;
+                    };
+                    let (vj, vi) = (var_of(self, pj), var_of(self, pi));
+                    let dij = match vj {
+                        Some(v) => self.pool.diff(li, v),
+                        None => self.pool.num(0.0),
+                    };
+                    let dji = match vi {
+                        Some(v) => self.pool.diff(lj, v),
+                        None => self.pool.num(0.0),
+                    };
+                    for (k, &base) in points.iter().enumerate() {
+                        // State values: each port a different multiple of the base.
+                        let state = |e: ElementId| base * (1.0 + 0.5 * (e % 7) as f64 + 0.1 * k as f64);
+                        let at = |cx: &Self, root: Id, me: ElementId| {
+                            cx.pool.eval(root, &|v| {
+                                if v == own {
+                                    return state(me);
+                                }
+                                match cx.syms[v as usize] {
+                                    Sym::Param(i) => cx.params[i].value,
+                                    Sym::Let(i) => cx.let_values.get(i).copied().unwrap_or(f64::NAN),
+                                    Sym::Pi => std::f64::consts::PI,
+                                    Sym::State(e) => state(e),
+                                    _ => 0.0,
+                                }
+                            })
+                        };
+                        let x = at(self, dij, pi);
+                        let y = at(self, dji, pj);
+                        if !x.is_finite() || !y.is_finite() {
+                            continue;
+                        }
+                        if (x - y).abs() > 1e-9 * (x.abs() + y.abs()) + 1e-300 {
+                            let (ni, nj) = (self.elements[pi].name.clone(), self.elements[pj].name.clone());
+                            let (w, v) = if self.elements[pi].kind == Kind::C { ("e", "q") } else { ("f", "p") };
+                            self.problems.push(
+                                Problem::warning(
+                                    "bgfdi::field-reciprocity",
+                                    self.elements[pi].span.clone(),
+                                    format!(
+                                        "field `{fname}` is not reciprocal: ∂{w}(`{ni}`)/∂{v}(`{nj}`) = {x} but ∂{w}(`{nj}`)/∂{v}(`{ni}`) = {y} (nominal parameters)"
+                                    ),
+                                )
+                                .label("coupling term differs from its mirror")
+                                .also(self.elements[pj].span.clone(), "the other port")
+                                .help("a conservative (energy-storing) field has symmetric cross terms (Maxwell reciprocity); check the signs and coefficients of the coupling terms"),
+                            );
+                            break 'pairs;
+                        }
+                    }
+                }
+            }
+        }
     }
 
     fn check_graph(&mut self) {

@@ -301,6 +301,9 @@ pub struct Element {
     pub initial: f64,
     /// The `init` expression as written (parameters, lets, `pi` and numbers), when one was.
     pub initial_expr: Option<Id>,
+    /// The multiport field this element is a port of (qualified name), if any: a C-, I-
+    /// or R-field is one port element per port, whose laws read the other ports.
+    pub field: Option<String>,
     /// Incident bonds. For two-ports: `[in, out]` (power flows in through the first).
     pub bonds: Vec<BondId>,
     /// Instance path of the submodel it came from (`""` at top level).

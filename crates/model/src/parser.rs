@@ -233,6 +233,8 @@ impl<'s> Parser<'s> {
                 _ => {}
             }
             match self.stmt() {
+                // A field is its port elements.
+                Ok(Stmt::Field { ports, .. }) => out.extend(ports),
                 Ok(s) => out.push(s),
                 Err(()) => self.recover(),
             }
@@ -277,6 +279,9 @@ impl<'s> Parser<'s> {
                     "fault" => self.fault_stmt(),
                     "port" => self.port_stmt(),
                     "use" => self.use_stmt(),
+                    "field" if self.peek_at(1) == Tok::Ident && self.peek_at(2) == Tok::Ident => {
+                        self.field_stmt()
+                    }
                     _ => {
                         let next = self.peek_at(1);
                         if next == Tok::Arrow || next == Tok::Dot {
@@ -459,6 +464,180 @@ impl<'s> Parser<'s> {
             law,
             state,
             initial,
+            field: None,
+        })
+    }
+
+    /// `field C NAME (a, b, ...) : e_a = EXPR, e_b = EXPR [init q_a = EXPR, ...]`: a
+    /// multiport C-, I- or R-field. It is read as one port element per port, named
+    /// `NAME.a`, whose law may use every port's variables: its own `e_a`, `f_a`, `q_a`
+    /// (`p_a` of an I-field) as the element's locals, another port's as reads of that
+    /// port's state (`NAME.q_b`), effort and flow (see `Stmt::Element::field`).
+    fn field_stmt(&mut self) -> PResult<Stmt> {
+        let start = self.bump().start;
+        let kind = self.ident("a field kind: C, I or R")?;
+        let name = self.ident("a field name")?;
+        self.expect(Tok::LParen, "`(` and the field's port names")?;
+        let mut ports: Vec<Name> = vec![self.ident("a port name")?];
+        while self.peek() == Tok::Comma {
+            self.bump();
+            ports.push(self.ident("a port name")?);
+        }
+        self.expect(Tok::RParen, "`)` after the port names")?;
+        self.expect(Tok::Colon, "`:` and one law per port (`e_a = ...`)")?;
+        let mut laws: Vec<(Name, Expr, Range<usize>)> = Vec::new();
+        loop {
+            let out = self.ident("a port variable such as `e_a` (the variable the law gives)")?;
+            self.expect(Tok::Eq, "`=`")?;
+            let expr = self.expr()?;
+            let span = out.span.start..expr.span().end;
+            laws.push((out, expr, span));
+            if self.peek() == Tok::Comma {
+                self.bump();
+                continue;
+            }
+            break;
+        }
+        let mut inits: Vec<(Name, Expr)> = Vec::new();
+        if self.at_keyword("init") {
+            self.bump();
+            loop {
+                let v = self.ident("a port state such as `q_a`")?;
+                self.expect(Tok::Eq, "`=` and the initial value")?;
+                inits.push((v, self.expr()?));
+                if self.peek() == Tok::Comma {
+                    self.bump();
+                    continue;
+                }
+                break;
+            }
+        }
+        let end = inits
+            .last()
+            .map(|(_, e)| e.span().end)
+            .unwrap_or_else(|| laws.last().map_or(start, |l| l.2.end));
+        self.end_of_stmt()?;
+        let whole = start..end;
+        let storage_var = match kind.text.as_str() {
+            "C" => Some("q"),
+            "I" => Some("p"),
+            "R" => None,
+            _ => {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::unknown-element",
+                        kind.span.clone(),
+                        format!("unknown field kind `{}`", kind.text),
+                    )
+                    .label("not C, I or R")
+                    .help("fields are `field C NAME (a, b) : e_a = ..., e_b = ...`, `field I ...` (laws `f_a = ...`) or `field R ...`"),
+                );
+                return Err(());
+            }
+        };
+        // Each port: exactly one law, giving one of its own variables.
+        let mut stmts = Vec::new();
+        for port in &ports {
+            if ports.iter().filter(|p| p.text == port.text).count() > 1 {
+                self.problems.push(
+                    Problem::error("bgfdi::duplicate", port.span.clone(), format!("port `{}` of field `{}` is listed twice", port.text, name.text))
+                        .label("duplicate port"),
+                );
+                return Err(());
+            }
+            let mine: Vec<&(Name, Expr, Range<usize>)> = laws
+                .iter()
+                .filter(|(o, _, _)| o.text.split_once('_').map(|x| x.1) == Some(port.text.as_str()))
+                .collect();
+            let Some(&(out, expr, span)) = mine.first() else {
+                self.problems.push(
+                    Problem::error("bgfdi::missing-law", port.span.clone(), format!("port `{}` of field `{}` has no law", port.text, name.text))
+                        .label("no law for this port")
+                        .help(match storage_var {
+                            Some("q") => format!("add `e_{} = ...` (a function of the ports' displacements q_...)", port.text),
+                            Some(_) => format!("add `f_{} = ...` (a function of the ports' momenta p_...)", port.text),
+                            None => format!("add `e_{0} = ...` or `f_{0} = ...`", port.text),
+                        }),
+                );
+                return Err(());
+            };
+            if mine.len() > 1 {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-law", mine[1].2.clone(), format!("port `{}` of field `{}` has two laws", port.text, name.text))
+                        .label("second law"),
+                );
+                return Err(());
+            }
+            let var = out.text.split_once('_').map(|x| x.0).unwrap_or("");
+            let allowed: &[&str] = match storage_var {
+                Some("q") => &["e"],
+                Some(_) => &["f"],
+                None => &["e", "f"],
+            };
+            if !allowed.contains(&var) {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-law", out.span.clone(), format!("a {}-field port law cannot give `{}`", kind.text, out.text))
+                        .label("wrong output variable")
+                        .help(format!("write `{}_{} = ...`", allowed[0], port.text)),
+                );
+                return Err(());
+            }
+            let expr = rewrite_field_names(expr, &name.text, port, &ports, storage_var);
+            let initial = inits
+                .iter()
+                .find(|(v, _)| Some(v.text.as_str()) == storage_var.map(|sv| format!("{sv}_{}", port.text)).as_deref())
+                .map(|(_, e)| e.clone());
+            stmts.push(Stmt::Element {
+                kind: kind.clone(),
+                name: Name {
+                    text: format!("{}.{}", name.text, port.text),
+                    span: port.span.clone(),
+                },
+                law: Some(LawAst {
+                    output: Some(Name {
+                        text: var.to_string(),
+                        span: out.span.clone(),
+                    }),
+                    expr,
+                    span: span.clone(),
+                }),
+                state: storage_var.map(|sv| Name {
+                    text: format!("{}.{sv}_{}", name.text, port.text),
+                    span: port.span.clone(),
+                }),
+                initial,
+                field: Some(name.clone()),
+            });
+        }
+        for (o, _, _) in &laws {
+            let p = o.text.split_once('_').map(|x| x.1).unwrap_or("");
+            if !ports.iter().any(|q| q.text == p) {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-law", o.span.clone(), format!("`{}` is not a variable of a port of field `{}`", o.text, name.text))
+                        .label("unknown port")
+                        .help(format!("the ports are {}", ports.iter().map(|q| format!("`{}`", q.text)).collect::<Vec<_>>().join(", "))),
+                );
+                return Err(());
+            }
+        }
+        for (v, _) in &inits {
+            let ok = storage_var.is_some_and(|sv| ports.iter().any(|q| v.text == format!("{sv}_{}", q.text)));
+            if !ok {
+                self.problems.push(
+                    Problem::error("bgfdi::bad-init", v.span.clone(), format!("`{}` is not a port state of field `{}`", v.text, name.text))
+                        .label("not a port state")
+                        .help(match storage_var {
+                            Some(sv) => format!("initial values name port states: {}", ports.iter().map(|q| format!("`{sv}_{}`", q.text)).collect::<Vec<_>>().join(", ")),
+                            None => "an R-field has no state".into(),
+                        }),
+                );
+                return Err(());
+            }
+        }
+        Ok(Stmt::Field {
+            name,
+            ports: stmts,
+            span: whole,
         })
     }
 
@@ -913,3 +1092,63 @@ mod tests {
             .any(|p| p.message.contains("nested too deeply")));
     }
 }
+
+/// A field port's law with the field's port variables renamed: the port's own `e_a`,
+/// `f_a`, `q_a`/`p_a` become the element locals `e`, `f`, `q`/`p`; another port's state
+/// becomes a read of that port element's state `FIELD.q_b`, its effort and flow reads of
+/// its bond (`effort(FIELD.b)`, and the flow in the port's own power-in convention).
+fn rewrite_field_names(
+    expr: &Expr,
+    field: &str,
+    port: &Name,
+    ports: &[Name],
+    storage_var: Option<&str>,
+) -> Expr {
+    let rename = |n: &Name| -> Option<Expr> {
+        let (var, p) = n.text.split_once('_')?;
+        if !ports.iter().any(|q| q.text == p) {
+            return None;
+        }
+        let own = p == port.text;
+        let is_state = storage_var == Some(var);
+        if !(is_state || var == "e" || var == "f") {
+            return None;
+        }
+        let named = |text: String| Name {
+            text,
+            span: n.span.clone(),
+        };
+        Some(if own {
+            Expr::Name(named(var.to_string()))
+        } else if is_state {
+            Expr::Name(named(format!("{field}.{var}_{p}")))
+        } else {
+            let f = if var == "e" { "effort" } else { FIELD_FLOW };
+            Expr::Call(
+                named(f.to_string()),
+                vec![Expr::Name(named(format!("{field}.{p}")))],
+                n.span.clone(),
+            )
+        })
+    };
+    // The parser bounds expression depth, so this recursion is bounded too.
+    fn walk(e: &Expr, rename: &dyn Fn(&Name) -> Option<Expr>) -> Expr {
+        match e {
+            Expr::Num(..) => e.clone(),
+            Expr::Name(n) => rename(n).unwrap_or_else(|| e.clone()),
+            Expr::Neg(a, s) => Expr::Neg(Box::new(walk(a, rename)), s.clone()),
+            Expr::Bin(op, a, b) => Expr::Bin(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename))),
+            Expr::Cmp(op, a, b) => Expr::Cmp(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename))),
+            Expr::Call(n, args, s) => Expr::Call(
+                n.clone(),
+                args.iter().map(|a| walk(a, rename)).collect(),
+                s.clone(),
+            ),
+        }
+    }
+    walk(expr, &rename)
+}
+
+/// The internal name of a field port's flow read, in the port's own power-in convention
+/// (not a name a model file can write: `#` does not lex).
+pub const FIELD_FLOW: &str = "flow#port";
