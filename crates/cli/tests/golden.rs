@@ -189,3 +189,77 @@ fn ema_json_contents() {
         ]
     );
 }
+
+/// The models of `tests/models/` checked with the textbook suite (dependent storage,
+/// algebraic loops, nonlinear laws).
+const SUITE_MODELS: [&str; 10] = [
+    "geared_inertias",
+    "series_dampers",
+    "diode_loop",
+    "orifice_meter",
+    "sqrt_tank",
+    "voltage_divider",
+    "resistor_network",
+    "two_masses_one_junction",
+    "derivative_causality",
+    "algebraic_loop",
+];
+
+/// `bgfdi equations` on every model of the textbook suite: each `tests/models/textbook/<stem>.bg`
+/// against `tests/golden/textbook/<stem>.equations.txt`, each model of [`SUITE_MODELS`]
+/// against `tests/golden/textbook/models/<stem>.equations.txt` (a folder of its own: two
+/// stems, `series_dampers` and `voltage_divider`, are in both places). Every run must exit
+/// 0. All failures are collected and reported together.
+///
+/// How each printed state equation compares with the hand derivation at the end of the
+/// model file — symbolically (the same expression up to the order of factors and terms and
+/// the printer's parentheses) or only numerically (an equivalent form; the numbers are
+/// checked by `crates/sim/tests/textbook.rs` and, for the textbook models' compiled
+/// right-hand sides, by `textbook_numeric.rs`) — is tabulated in
+/// `tests/models/textbook/README.md`.
+#[test]
+fn textbook_suite_equations() {
+    let root = common::root();
+    let mut models: Vec<(String, String)> = std::fs::read_dir(root.join("tests/models/textbook"))
+        .expect("read tests/models/textbook")
+        .filter_map(|e| {
+            let name = e.ok()?.file_name().to_string_lossy().into_owned();
+            let stem = name.strip_suffix(".bg")?.to_string();
+            Some((
+                format!("textbook/{stem}.equations.txt"),
+                format!("tests/models/textbook/{name}"),
+            ))
+        })
+        .collect();
+    models.sort();
+    assert!(models.len() >= 22, "only {} textbook models", models.len());
+    for stem in SUITE_MODELS {
+        models.push((
+            format!("textbook/models/{stem}.equations.txt"),
+            format!("tests/models/{stem}.bg"),
+        ));
+    }
+    let mut fail = Vec::new();
+    for (golden_name, model) in &models {
+        let (code, out, err) = run("equations", model, false);
+        if code != Some(0) {
+            fail.push(format!("bgfdi equations {model} exited {code:?}:\n{err}"));
+            continue;
+        }
+        if let Err(e) = std::panic::catch_unwind(|| golden(golden_name, &out)) {
+            let msg = e
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            fail.push(format!("{model}: {msg}"));
+        }
+    }
+    assert!(
+        fail.is_empty(),
+        "{} of {} models failed:\n{}",
+        fail.len(),
+        models.len(),
+        fail.join("\n\n")
+    );
+}

@@ -2,6 +2,8 @@
 //! diagnoser, and reading residual traces.
 #![allow(dead_code)]
 
+pub mod relations;
+
 use bgfdi_diagnosis::Diagnoser;
 
 /// A file of the repository, by its path from the repository root.
