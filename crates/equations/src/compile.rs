@@ -28,6 +28,8 @@ pub struct Compiled {
     rhs: Tape,
     jac: Tape,
     out: Tape,
+    /// Co-energy variables of the states' elements (see [`Equations::coenergy`]).
+    coe: Tape,
     /// `(row, column)` of each structurally non-zero Jacobian entry, in the order
     /// [`Compiled::jacobian`] writes them.
     pub jac_pattern: Vec<(usize, usize)>,
@@ -136,6 +138,9 @@ impl Equations {
         let rate_roots = self.pool.export(&self.rates, &mut target, |t, v| {
             map_var(t, v, &let_ids, &self.syms, self.n_syms)
         });
+        let coenergy_roots = self.pool.export(&self.coenergy, &mut target, |t, v| {
+            map_var(t, v, &let_ids, &self.syms, self.n_syms)
+        });
         let out_exprs: Vec<Id> = self.outputs.iter().map(|o| o.expr).collect();
         let output_roots = self.pool.export(&out_exprs, &mut target, |t, v| {
             map_var(t, v, &let_ids, &self.syms, self.n_syms)
@@ -212,6 +217,7 @@ impl Equations {
         let rhs = Tape::compile(&target, &rate_roots);
         let jac = Tape::compile(&target, &entries);
         let out = Tape::compile(&target, &output_roots);
+        let coe = Tape::compile(&target, &coenergy_roots);
         Compiled {
             n_states: n,
             n_params: np,
@@ -221,6 +227,7 @@ impl Equations {
             jac,
             out,
             jac_pattern: pattern,
+            coe,
             pool: target,
             rate_roots,
             output_roots,
@@ -403,6 +410,21 @@ impl Compiled {
     ) {
         self.load(t, x, theta, u, ws);
         self.out.eval(&ws.inputs, &mut ws.regs_out, y);
+    }
+
+    /// The co-energy variable of each state's element (effort of a C, flow of an I).
+    pub fn coenergy(
+        &self,
+        t: f64,
+        x: &[f64],
+        theta: &[f64],
+        u: &[f64],
+        out: &mut [f64],
+        ws: &mut Workspace,
+    ) {
+        self.load(t, x, theta, u, ws);
+        let mut regs = self.coe.registers();
+        self.coe.eval(&ws.inputs, &mut regs, out);
     }
 
     /// Names of the unknowns solved at every evaluation.

@@ -66,6 +66,9 @@ pub struct Equations {
     /// without a closed-form inverse, dependent storage with nonlinear coupling); their
     /// pool variables are `n_syms + states.len() + k`.
     pub unknowns: Vec<Unknown>,
+    /// `coenergy[i]`: the co-energy variable of state `i`'s element (the effort of a C,
+    /// the flow of an I, on its bond), what a fault with `keep coenergy` holds continuous.
+    pub coenergy: Vec<Id>,
     /// For printing: `Some((m, rhs))` where state `i`'s equation reads `m * dx_i/dt = rhs`
     /// (the effective inertia or capacitance of eliminated dependent storage).
     pub mass: Vec<Option<(Id, Id)>>,
@@ -278,6 +281,7 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         }
         let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
         roots.extend((0..model.sensors.len()).map(Var::Measured));
+        roots.extend(states.iter().map(|s| coenergy_var(model, s.element)));
         for root in roots {
             ex.expand(root, &leaf, &mut rule);
         }
@@ -348,14 +352,18 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
             elements: vec![*e],
         });
     }
+    let ns = out_exprs.len();
     let mut roots: Vec<Id> = rates.clone();
     roots.extend(out_exprs.iter().copied());
+    roots.extend(states.iter().map(|s| memo[&coenergy_var(model, s.element)]));
     let mut mass: Vec<Option<(Id, Id)>> = vec![None; n];
     let mut unknowns: Vec<Unknown> = Vec::new();
+    let coenergy: Vec<Id>;
     match eliminate(&mut pool, &eqs, &mut roots, layout.rate_base) {
         Elimination::Solved { solution, single } => {
             rates = roots[..n].to_vec();
-            out_exprs = roots[n..].to_vec();
+            out_exprs = roots[n..n + ns].to_vec();
+            coenergy = roots[n + ns..].to_vec();
             // A rate that is itself an unknown reads best as its solution; one alone with
             // its own coefficient prints as `m dx/dt = rhs`.
             for (i, r) in rates.iter_mut().enumerate() {
@@ -381,7 +389,8 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
             all.extend(list.iter().map(|u| u.residual));
             let subst = pool.substitute(&all, |v| ids.get(&v).copied());
             rates = subst[..n].to_vec();
-            out_exprs = subst[n..roots.len()].to_vec();
+            out_exprs = subst[n..n + ns].to_vec();
+            coenergy = subst[n + ns..roots.len()].to_vec();
             for (k, u) in list.into_iter().enumerate() {
                 unknowns.push(Unknown {
                     name: u.what,
@@ -429,10 +438,21 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         n_params: model.params.len(),
         n_signals: model.signals.len(),
         unknowns,
+        coenergy,
         mass,
         dependent,
         names,
     })
+}
+
+/// The co-energy variable of a storage element: the effort of a C, the flow of an I.
+fn coenergy_var(model: &Model, e: ElementId) -> Var {
+    let b = model.elements[e].bonds[0];
+    if model.elements[e].kind == Kind::C {
+        Var::Effort(b)
+    } else {
+        Var::Flow(b)
+    }
 }
 
 /// Most unknowns solved symbolically; larger linear systems are solved numerically

@@ -133,6 +133,8 @@ pub enum Stmt {
         name: Name,
         time: Expr,
         description: Option<String>,
+        /// `keep energy` or `keep coenergy`: what storage keeps across the fault.
+        keep: Option<Name>,
         changes: Vec<FaultStmt>,
     },
 }

@@ -2182,6 +2182,7 @@ impl<'a> Cx<'a> {
             name,
             time,
             description,
+            keep,
             changes,
         } = s
         else {
@@ -2390,11 +2391,29 @@ impl<'a> Cx<'a> {
                     .help("add a change: `PARAM *= FACTOR`, `PARAM = VALUE`, `law ELEMENT : e = ...` or `sensor NAME bias B`"),
             );
         }
+        let keep = match keep.as_ref().map(|k| k.text.as_str()) {
+            None | Some("energy") => Keep::Energy,
+            Some("coenergy") => Keep::Coenergy,
+            Some(other) => {
+                let k = keep.as_ref().expect("matched Some");
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::syntax",
+                        k.span.clone(),
+                        format!("fault `{}`: `keep {other}` is not a choice", name.text),
+                    )
+                    .label("`energy` or `coenergy`")
+                    .help("`keep energy` (the default: q of a C and p of an I are unchanged at the fault) or `keep coenergy` (the effort of a C and the flow of an I are unchanged)"),
+                );
+                return None;
+            }
+        };
         Some(Fault {
             name: name.text.clone(),
             time: t,
             description: description.clone(),
             changes: out,
+            keep,
             span: name.span.clone(),
         })
     }

@@ -356,7 +356,25 @@ pub struct Fault {
     pub time: f64,
     pub description: Option<String>,
     pub changes: Vec<FaultChange>,
+    /// What storage elements whose law the fault changes keep continuous at `time`.
+    pub keep: Keep,
     pub span: Range<usize>,
+}
+
+/// What a storage element keeps across a fault that changes its law (a C or I parameter,
+/// a replaced law).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Keep {
+    /// Its energy variable: the displacement `q` of a C, the momentum `p` of an I (the
+    /// state is unchanged, so the effort `e = Φ(q)` or flow `f = Φ(p)` jumps). The
+    /// default: a spring that stiffens keeps its deflection (its force jumps), a body
+    /// whose inertia changes keeps its momentum (its speed jumps).
+    #[default]
+    Energy,
+    /// Its co-energy variable: the effort of a C, the flow of an I (the state is
+    /// re-solved at the fault so that `Φ_after(q⁺) = Φ_before(q⁻)`): a tank whose area
+    /// changes keeps its level, a flywheel whose inertia changes keeps its speed.
+    Coenergy,
 }
 
 /// One change of a fault mode.

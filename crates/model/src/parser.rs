@@ -754,6 +754,12 @@ impl<'s> Parser<'s> {
         self.bump();
         let time = self.expr()?;
         let description = self.string();
+        let keep = if self.at_keyword("keep") {
+            self.bump();
+            Some(self.ident("`energy` (states q, p unchanged) or `coenergy` (efforts of C, flows of I unchanged)")?)
+        } else {
+            None
+        };
         let open = self.expect(Tok::LBrace, "`{` opening the list of changes")?;
         let mut changes = Vec::new();
         loop {
@@ -775,6 +781,7 @@ impl<'s> Parser<'s> {
             name,
             time,
             description,
+            keep,
             changes,
         })
     }

@@ -288,6 +288,11 @@ pub(crate) fn run(
             Some((tf, p, _)) if a >= *tf => (p, switch_faulty.as_ref()),
             _ => (&prep.nominal, switch_nominal.as_ref()),
         };
+        if let Some((tf, p, fault)) = &prep.faulty {
+            if a == *tf && fault.keep == bgfdi_model::Keep::Coenergy && n > 0 {
+                x = keep_coenergy(prep, p, *tf, &x, &names)?;
+            }
+        }
         stats.segments += 1;
         let mut ws = phase.sys.workspace();
         // The sample at the segment start (only the very first one is not yet emitted).
@@ -351,6 +356,79 @@ pub(crate) fn run(
         states: sink.states,
         stats,
     })
+}
+
+/// The state after a fault that keeps co-energy: each state whose element's effort (C)
+/// or flow (I) the fault changes is solved again so that the co-energy variables after
+/// the fault equal those before, `c_after(x⁺) = c_before(x⁻)` (Newton's method on the
+/// changed states, with a difference Jacobian; exact in one step for linear laws).
+fn keep_coenergy(
+    prep: &Prepared,
+    after: &Phase,
+    tf: f64,
+    x: &[f64],
+    names: &[String],
+) -> Result<Vec<f64>, SimError> {
+    let n = x.len();
+    let mut u = vec![0.0; prep.signals.len()];
+    eval_signals(&prep.signals, tf, &mut u);
+    let before = &prep.nominal;
+    let mut wb = before.sys.workspace();
+    let mut wa = after.sys.workspace();
+    let mut target = vec![0.0; n];
+    before.sys.coenergy(tf, x, &before.theta, &u, &mut target, &mut wb);
+    let mut c = vec![0.0; n];
+    let eval = |xx: &[f64], c: &mut [f64], wa: &mut bgfdi_equations::Workspace| {
+        after.sys.coenergy(tf, xx, &after.theta, &u, c, wa);
+    };
+    eval(x, &mut c, &mut wa);
+    let changed: Vec<usize> = (0..n)
+        .filter(|&i| (c[i] - target[i]).abs() > 1e-15 * (c[i].abs() + target[i].abs()))
+        .collect();
+    if changed.is_empty() {
+        return Ok(x.to_vec());
+    }
+    let m = changed.len();
+    let mut xn = x.to_vec();
+    let fail = |why: &str| SimError::Solver {
+        time: tf,
+        message: format!("the fault keeps co-energy, and the states {} could not be solved for it: {why}", changed.iter().map(|&i| format!("`{}`", names[i])).collect::<Vec<_>>().join(", ")),
+        state: state_text(names, x),
+        hint: "the faulty law must reach the effort (C) or flow (I) the element had before the fault; use `keep energy` if the state itself should be kept".into(),
+    };
+    for _ in 0..50 {
+        eval(&xn, &mut c, &mut wa);
+        let r: Vec<f64> = changed.iter().map(|&i| c[i] - target[i]).collect();
+        let scale = changed
+            .iter()
+            .map(|&i| target[i].abs())
+            .fold(0.0f64, f64::max);
+        if r.iter().all(|v| v.abs() <= 1e-13 * scale.max(1e-300)) {
+            return Ok(xn);
+        }
+        // Difference Jacobian of the changed co-energies in the changed states.
+        let mut jac = nalgebra::DMatrix::zeros(m, m);
+        let mut cp = vec![0.0; n];
+        for (col, &j) in changed.iter().enumerate() {
+            let h = 1e-7 * xn[j].abs().max(1e-7 * scale.max(1e-300)).max(1e-300);
+            let mut xp = xn.clone();
+            xp[j] += h;
+            eval(&xp, &mut cp, &mut wa);
+            for (row, &i) in changed.iter().enumerate() {
+                jac[(row, col)] = (cp[i] - c[i]) / h;
+            }
+        }
+        let Some(d) = jac.lu().solve(&nalgebra::DVector::from_vec(r)) else {
+            return Err(fail("the co-energy does not depend on the state after the fault"));
+        };
+        for (k, &j) in changed.iter().enumerate() {
+            xn[j] -= d[k];
+        }
+        if xn.iter().any(|v| !v.is_finite()) {
+            return Err(fail("Newton's method diverged"));
+        }
+    }
+    Err(fail("Newton's method did not converge in 50 iterations"))
 }
 
 /// Integrate from `a` towards `b`; returns early (time past a located switching point, and
