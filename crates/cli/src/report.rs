@@ -276,6 +276,8 @@ pub fn equations(path: &Path, json_out: bool) -> Result<ExitCode> {
             "lets": eqs.lets.iter().map(|(n, e)| json!({"name": n, "expr": eqs.display(*e)})).collect::<Vec<_>>(),
             "equations": (0..eqs.states.len()).map(|i| json!({"state": eqs.states[i].name, "rate": eqs.display(eqs.rates[i]), "text": eqs.state_equation_text(i)})).collect::<Vec<_>>(),
             "outputs": eqs.outputs.iter().map(|o| json!({"sensor": o.name, "expr": eqs.display(o.expr)})).collect::<Vec<_>>(),
+            "dependent_storage": eqs.dependent.iter().map(|&e| m.elements[e].name.clone()).collect::<Vec<_>>(),
+            "unknowns": eqs.unknowns.iter().map(|u| json!({"name": u.name, "residual": eqs.display(u.residual), "elements": u.elements.iter().map(|&e| m.elements[e].name.clone()).collect::<Vec<_>>()})).collect::<Vec<_>>(),
             "parameters": m.params.iter().map(|p| json!({"name": p.name, "value": p.value, "unit": p.unit})).collect::<Vec<_>>(),
             "causality": causality_json(m, &c),
         });
