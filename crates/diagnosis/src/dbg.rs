@@ -300,6 +300,16 @@ impl DiagnosticBondGraph {
                     }
                 }
                 r
+            } else if rel.rule == Rule::StateOfLaw {
+                let r = derivative_state(model, pool, rel, memo);
+                if r.is_err() {
+                    if let Some(e) = rel.element {
+                        if !already.contains(&e) {
+                            no_law.push(e);
+                        }
+                    }
+                }
+                r
             } else {
                 relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
             }

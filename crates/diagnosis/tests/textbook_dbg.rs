@@ -226,6 +226,7 @@ fn sample_indices(m: &bgfdi_model::Model, t: &[f64], rate: f64) -> Vec<usize> {
 
 /// Every model of `tests/models/textbook/` has an entry here.
 const TEXTBOOK: &[&str] = &[
+    "crank_slider",
     "dc_motor_flexible_gearbox",
     "dc_motor_rigid_gearbox",
     "diode_rc",
@@ -286,6 +287,7 @@ macro_rules! cases {
 
 // End times and sample rates of the textbook models as in crates/sim/tests/textbook.rs.
 cases! {
+    crank_slider: "tests/models/textbook/crank_slider.bg", 3.0, 500.0, &[];
     dc_motor_flexible_gearbox: "tests/models/textbook/dc_motor_flexible_gearbox.bg", 0.1, 10_000.0, &[];
     dc_motor_rigid_gearbox: "tests/models/textbook/dc_motor_rigid_gearbox.bg", 0.1, 10_000.0, &[];
     diode_rc: "tests/models/textbook/diode_rc.bg", 0.01, 100_000.0, &[];
@@ -322,4 +324,14 @@ cases! {
     two_masses_one_junction: "tests/models/two_masses_one_junction.bg", 5.0, 100.0, &[];
     derivative_causality: "tests/models/derivative_causality.bg", 5.0, 100.0, &[];
     algebraic_loop: "tests/models/algebraic_loop.bg", 0.02, 10_000.0, &[];
+}
+
+// The multiport fields of tests/models/fields/ and the fault-semantics model.
+cases! {
+    field_coupled_springs: "tests/models/fields/coupled_springs.bg", 3.0, 200.0, &[];
+    field_coupled_springs_oneports: "tests/models/fields/coupled_springs_oneports.bg", 3.0, 200.0, &[];
+    field_radiation: "tests/models/fields/radiation.bg", 200.0, 5.0, &[];
+    field_cylinder_chamber: "tests/models/fields/cylinder_chamber.bg", 0.2, 2000.0, &[];
+    field_inertia_field: "tests/models/fields/inertia_field.bg", 2.0, 500.0, &[];
+    fault_keep: "tests/models/fault_keep.bg", 2.0, 200.0, &[];
 }

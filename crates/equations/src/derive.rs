@@ -1131,6 +1131,8 @@ pub fn relation_expr_with(
             "explicit state equations need integral causality",
         ))),
         Rule::Let => Ok(pool.num(f64::NAN)),
+        // The state of derivative-causality storage: the law solved for it.
+        Rule::StateOfLaw => dependent_state(model, pool, rel, memo),
         // States are leaves of every expansion; reaching this is a bug, reported not hidden.
         Rule::StateIntegral => Err(Box::new(el_problem(
             model,

@@ -463,6 +463,50 @@ fn pendulum_mtf_modulated_by_a_state() {
     });
 }
 
+/// tests/models/textbook/crank_slider.bg: a crank and a slider tied by an MTF whose ratio
+/// `r(theta)` is the crank-slider kinematics; the slider mass is dependent storage.
+/// Reference, written from the kinematics by hand (not from the printed equations):
+/// `(J + m r^2) domega/dt = T_0 - b omega - c r^2 omega - m r r' omega^2` in `(h, theta)`,
+/// with `r'` differentiated by hand. About 6 revolutions in 3 s, smooth: the default
+/// bounds.
+#[test]
+fn crank_slider_configuration_dependent_inertia_and_m_r_r_prime_term() {
+    let (j, m, rc, lr, t0, b, c) = (0.02, 1.5, 0.05, 0.2, 0.5, 0.01, 2.0);
+    let lam: f64 = rc / lr;
+    let r = move |th: f64| {
+        let (s, co) = th.sin_cos();
+        let d = (1.0 - lam * lam * s * s).sqrt();
+        -rc * s - rc * lam * s * co / d
+    };
+    let dr = move |th: f64| {
+        let (s, co) = th.sin_cos();
+        let d2 = 1.0 - lam * lam * s * s;
+        let d = d2.sqrt();
+        -rc * co - rc * lam * ((co * co - s * s) * d2 + lam * lam * s * s * co * co) / (d2 * d)
+    };
+    check(Case {
+        path: "tests/models/textbook/crank_slider.bg",
+        x0: vec![0.0, 0.0],
+        rhs: Box::new(move |t, x, dx| {
+            let (w, th) = (x[0] / j, x[1]);
+            let (rr, rp) = (r(th), dr(th));
+            let dw = (t0 * step(0.0, t) - b * w - c * rr * rr * w - m * rr * rp * w * w)
+                / (j + m * rr * rr);
+            dx[0] = j * dw;
+            dx[1] = w;
+        }),
+        t_end: 3.0,
+        rate: 500.0,
+        substeps: 20,
+        cols: vec![
+            x("h", 0),
+            x("theta", 1),
+            col("omega", move |_, x| x[0] / j),
+            col("v", move |_, x| r(x[1]) * x[0] / j),
+        ],
+    });
+}
+
 const SIGMA: f64 = 5.670374419e-8;
 
 /// tests/models/textbook/radiation_cooling.bg: a nonlinear R `f = s (e^4 - T_a^4)` on the

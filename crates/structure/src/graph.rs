@@ -38,6 +38,10 @@ pub enum Rule {
     /// Derivative causality of a storage element: the time derivative of the state
     /// obtained by inverting the law (`f = d/dt Φ⁻¹(e)` for a C).
     DerivativeLaw,
+    /// The state of a storage element in derivative causality: its law solved for the
+    /// state given the port variable the junction imposes (`q = Φ⁻¹(e)` of a C). What
+    /// other laws read when they read that state; algebraic.
+    StateOfLaw,
     /// `d(state)/dt = ± input` (the sign from the power direction).
     Integrate,
     /// Diagnostic Bond Graph only: the state of a storage element in integral causality is
@@ -229,6 +233,9 @@ impl CausalGraph {
                                     .into_iter()
                                     .filter(|v| *v != Var::State(id) && *v != gives && *v != takes),
                             );
+                            // Its state, the law solved for it: other laws (a field's
+                            // other ports, a modulus) may read it.
+                            push(Var::State(id), inputs.clone(), Rule::StateOfLaw, Some(id), true);
                             push(takes, inputs, Rule::DerivativeLaw, Some(id), false);
                         }
                     }

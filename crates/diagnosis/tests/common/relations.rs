@@ -7,7 +7,7 @@
 //! * the measured values are the compiled outputs `y = g(t, x)`;
 //! * their time derivatives along the trajectory, `dy/dt = ∂g/∂t + ∂g/∂x f`, are a 4-point
 //!   difference along the tangent `(1, f(t, x))`, with the step
-//!   `h = 1e-4 / (1 + max |f|)`; the signal derivatives are the same difference of the
+//!   `h = min(1e-4 max(1, max |x|) / max(1, max |f|), 1e-3)`; the signal derivatives are the same difference of the
 //!   signals;
 //! * each integrated DBG state is the behavioural state of the same element;
 //! * the DBG's numeric unknowns are solved by its compiled Newton block (zero start);
@@ -282,8 +282,13 @@ impl<'a> Evaluator<'a> {
         if !f.iter().chain(&y).all(|v| v.is_finite()) {
             return None;
         }
-        // 4-point difference along the trajectory's tangent (1, f) at (t, x).
-        let h = 1e-4 / (1.0 + f.iter().fold(0.0_f64, |a, v| a.max(v.abs())));
+        // 4-point difference along the trajectory's tangent (1, f) at (t, x). The step
+        // scales with the states' magnitude over their rates' (a state of 1e5 moving at
+        // 1e2 needs a longer step than one of 1 for the difference to keep its digits),
+        // capped at 1 ms so that fast input signals stay resolved.
+        let xmax = x.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
+        let fmax = f.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
+        let h = (1e-4 * xmax / fmax).min(1e-3);
         let m = self.m;
         let signals = |t: f64| -> Vec<f64> { m.signals.iter().map(|s| s.kind.value(t)).collect() };
         let mut at = |s: f64| -> (Vec<f64>, Vec<f64>) {
