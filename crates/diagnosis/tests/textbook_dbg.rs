@@ -226,6 +226,7 @@ fn sample_indices(m: &bgfdi_model::Model, t: &[f64], rate: f64) -> Vec<usize> {
 
 /// Every model of `tests/models/textbook/` has an entry here.
 const TEXTBOOK: &[&str] = &[
+    "check_valve_tanks",
     "crank_slider",
     "dc_motor_flexible_gearbox",
     "dc_motor_rigid_gearbox",
@@ -287,6 +288,7 @@ macro_rules! cases {
 
 // End times and sample rates of the textbook models as in crates/sim/tests/textbook.rs.
 cases! {
+    check_valve_tanks: "tests/models/textbook/check_valve_tanks.bg", 40.0, 10.0, &[];
     crank_slider: "tests/models/textbook/crank_slider.bg", 3.0, 500.0, &[];
     dc_motor_flexible_gearbox: "tests/models/textbook/dc_motor_flexible_gearbox.bg", 0.1, 10_000.0, &[];
     dc_motor_rigid_gearbox: "tests/models/textbook/dc_motor_rigid_gearbox.bg", 0.1, 10_000.0, &[];

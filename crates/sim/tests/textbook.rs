@@ -507,6 +507,40 @@ fn crank_slider_configuration_dependent_inertia_and_m_r_r_prime_term() {
     });
 }
 
+/// tests/models/textbook/check_valve_tanks.bg: a check valve `if(e > 0, G e, 0)` between
+/// two tanks, from rest with both empty (the law starts at its switching point). Reference
+/// with the same conditional law. Time constants 5-10 s, 40 s: the default bounds.
+#[test]
+fn check_valve_between_tanks_from_rest() {
+    let (q, c1, c2, g, ro) = (1e-3, 0.1, 0.2, 0.02, 50.0);
+    let valve = move |x: &[f64]| {
+        let e = x[0] / c1 - x[1] / c2;
+        if e > 0.0 {
+            g * e
+        } else {
+            0.0
+        }
+    };
+    check(Case {
+        path: "tests/models/textbook/check_valve_tanks.bg",
+        x0: vec![0.0, 0.0],
+        rhs: Box::new(move |t, x, dx| {
+            let f = valve(x);
+            dx[0] = q * step(0.0, t) - f;
+            dx[1] = f - x[1] / c2 / ro;
+        }),
+        t_end: 40.0,
+        rate: 10.0,
+        substeps: 20,
+        cols: vec![
+            x("V_1", 0),
+            x("V_2", 1),
+            col("pressure1", move |_, x| x[0] / c1),
+            col("pressure2", move |_, x| x[1] / c2),
+        ],
+    });
+}
+
 const SIGMA: f64 = 5.670374419e-8;
 
 /// tests/models/textbook/radiation_cooling.bg: a nonlinear R `f = s (e^4 - T_a^4)` on the
