@@ -11,8 +11,8 @@
 //! derivation says so with a warning ([`DiagnosticBondGraph::warnings`]).
 
 use bgfdi_equations::{
-    eliminate, relation_expr_with, substitute_graph_reads, var_name, Elimination, Expander, ImplicitBlock, ImplicitLaws,
-    Unknown, UnknownEq,
+    eliminate, relation_expr_with, substitute_graph_reads, var_name, Elimination, Expander,
+    ImplicitBlock, ImplicitLaws, Unknown, UnknownEq,
 };
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
@@ -348,11 +348,12 @@ impl DiagnosticBondGraph {
             let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
             residuals.push((k, s, expr));
         }
-        drop(rule);
-        // A law reading the state of storage in derivative causality (a field port, a
-        // modulus): nothing defines that state here, so that storage is kept integral.
-        // One per attempt: keeping one port of a field integral may let the others take
-        // derivative causality.
+        #[allow(clippy::drop_non_drop)]
+        drop(rule); // ends the closure's borrows of `implicit` and `no_law`
+                    // A law reading the state of storage in derivative causality (a field port, a
+                    // modulus): nothing defines that state here, so that storage is kept integral.
+                    // One per attempt: keeping one port of a field integral may let the others take
+                    // derivative causality.
         if no_law.is_empty() {
             let first = ex.undefined.iter().find_map(|v| match *v {
                 Var::State(e) if !already.contains(&e) => Some(e),
@@ -451,10 +452,14 @@ impl DiagnosticBondGraph {
             eqs.push(UnknownEq {
                 var: *w,
                 residual: *g,
-                what: format!("{}.{}", model.elements[*e].name, match model.elements[*e].law.as_ref().map(|l| l.output) {
-                    Some(PortVar::Effort) => "f",
-                    _ => "e",
-                }),
+                what: format!(
+                    "{}.{}",
+                    model.elements[*e].name,
+                    match model.elements[*e].law.as_ref().map(|l| l.output) {
+                        Some(PortVar::Effort) => "f",
+                        _ => "e",
+                    }
+                ),
                 elements: vec![*e],
             });
         }
@@ -712,7 +717,9 @@ impl DiagnosticBondGraph {
         let m = self.unknowns.len();
         let block = (m > 0).then(|| {
             let g: Vec<Id> = self.unknowns.iter().map(|u| u.residual).collect();
-            let g_t = self.pool.export(&g, &mut target, |t, v| map(t, v, &let_ids));
+            let g_t = self
+                .pool
+                .export(&g, &mut target, |t, v| map(t, v, &let_ids));
             let w0 = (base_du + nsig) as u32;
             ImplicitBlock::new(
                 &mut target,
@@ -775,7 +782,11 @@ fn derivative_law(
     let e = rel.element.expect("derivative law belongs to an element");
     let el = &model.elements[e];
     let law = el.law.as_ref().expect("validated storage has a law");
-    let s = if model.bonds[el.bonds[0]].to == e { 1.0 } else { -1.0 };
+    let s = if model.bonds[el.bonds[0]].to == e {
+        1.0
+    } else {
+        -1.0
+    };
     let fail = |msg: String, help: &str| {
         Box::new(
             Problem::error("bgfdi::dbg-derivative", el.span.clone(), msg)
@@ -787,7 +798,9 @@ fn derivative_law(
         Some(&st) => st,
         None => derivative_state(model, pool, rel, memo)?,
     };
-    chain_rule(model, pool, state, law.output, s, lay, dq_base, &el.name, &fail)
+    chain_rule(
+        model, pool, state, law.output, s, lay, dq_base, &el.name, &fail,
+    )
 }
 
 /// The state of a storage element in derivative causality in the DBG: its law (with the

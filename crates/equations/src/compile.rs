@@ -80,6 +80,8 @@ pub struct BlockScratch {
     gw: Vec<f64>,
     /// Set when a solve failed: the time input, and what failed.
     failure: Option<(f64, String)>,
+    /// Sign of `det ∂G/∂w` at the last solution (0 before the first).
+    det_sign: f64,
 }
 
 /// Largest number of Newton iterations per solve.
@@ -279,6 +281,11 @@ impl Compiled {
     /// [`Compiled::clear_failure`]), as a message naming them.
     pub fn implicit_failure(&self, ws: &Workspace) -> Option<String> {
         ws.block.as_ref().and_then(|b| b.failure())
+    }
+
+    /// The time of that failure (the time input of the failed solve).
+    pub fn implicit_failure_time(&self, ws: &Workspace) -> Option<f64> {
+        ws.block.as_ref().and_then(|b| b.failure_time())
     }
 
     /// Forget a recorded failure.
@@ -538,6 +545,7 @@ impl ImplicitBlock {
             g: vec![0.0; self.m],
             gw: vec![0.0; self.m * self.m],
             failure: None,
+            det_sign: 0.0,
         }
     }
 
@@ -555,6 +563,28 @@ impl ImplicitBlock {
             || (start.iter().any(|&v| v != 0.0) && self.newton(inputs, s, &vec![0.0; m]))
             || (m == 1 && self.bracket(inputs, s, start[0]));
         if ok {
+            // A monotone law (a well-posed loop) keeps the sign of det ∂G/∂w; a change of
+            // sign means the solution passed a turning point, where another solution
+            // exists: the answer is no longer unique, so it is an error, not a value.
+            let sign = self.det_sign(inputs, s);
+            if sign != 0.0 && s.det_sign != 0.0 && sign != s.det_sign {
+                for v in &mut inputs[w0..] {
+                    *v = f64::NAN;
+                }
+                if s.failure.is_none() {
+                    s.failure = Some((
+                        inputs[0],
+                        format!(
+                            "{} is not monotone on the range it is used: the derivative of its equation changed sign, so it has more than one solution here",
+                            self.names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ")
+                        ),
+                    ));
+                }
+                return false;
+            }
+            if sign != 0.0 {
+                s.det_sign = sign;
+            }
             s.w.copy_from_slice(&inputs[w0..]);
             return true;
         }
@@ -572,6 +602,38 @@ impl ImplicitBlock {
             ));
         }
         false
+    }
+
+    /// Sign of `det ∂G/∂w` at the inputs (0 when singular or not finite).
+    fn det_sign(&self, inputs: &[f64], s: &mut BlockScratch) -> f64 {
+        let m = self.m;
+        self.gw.eval(inputs, &mut s.regs_gw, &mut s.gw);
+        let mut a = s.gw.clone();
+        let Some(piv) = lu_factor(&mut a, m) else {
+            return 0.0;
+        };
+        let mut sign = 1.0;
+        for k in 0..m {
+            sign *= a[k * m + k].signum();
+        }
+        // Parity of the row permutation.
+        let mut seen = vec![false; m];
+        for start in 0..m {
+            if seen[start] {
+                continue;
+            }
+            let mut len = 0;
+            let mut j = start;
+            while !seen[j] {
+                seen[j] = true;
+                j = piv[j];
+                len += 1;
+            }
+            if len % 2 == 0 {
+                sign = -sign;
+            }
+        }
+        sign
     }
 
     fn residual(&self, inputs: &[f64], s: &mut BlockScratch) -> f64 {
@@ -693,13 +755,20 @@ impl ImplicitBlock {
         // its values at the bracket's ends.
         let g_mid = eval(0.5 * (lo + hi), inputs, s);
         let scale = g0.abs().min(glo.abs()).max(f64::MIN_POSITIVE);
-        g_mid.is_finite() && (g_mid.abs() <= 1e-6 * scale || hi - lo <= 4.0 * f64::EPSILON * hi.abs().max(lo.abs()))
+        g_mid.is_finite()
+            && (g_mid.abs() <= 1e-6 * scale
+                || hi - lo <= 4.0 * f64::EPSILON * hi.abs().max(lo.abs()))
     }
 }
 
 impl BlockScratch {
-    /// Why the last failed solve failed, with the time input.
+    /// Why the last failed solve failed (its time: [`BlockScratch::failure_time`]).
     pub fn failure(&self) -> Option<String> {
-        self.failure.clone().map(|(t, m)| format!("at t = {t}: {m}"))
+        self.failure.clone().map(|(_, m)| m)
+    }
+
+    /// The time input of the last failed solve.
+    pub fn failure_time(&self) -> Option<f64> {
+        self.failure.as_ref().map(|f| f.0)
     }
 }

@@ -244,20 +244,19 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
         laws: Vec::new(),
     };
     let leaf = |v: Var, pool: &mut Pool| match v {
-        Var::State(el) => state_of
-            .get(&el)
-            .map(|&i| pool.var((n_syms + i) as u32)),
+        Var::State(el) => state_of.get(&el).map(|&i| pool.var((n_syms + i) as u32)),
         Var::Sym(k) => Some(pool.var(k)),
         _ => None,
     };
     {
-        let mut rule = |pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: &HashMap<Var, Id>| {
-            if rel.rule == Rule::DerivativeLaw {
-                dependent_rate(model, pool, rel, memo, &layout)
-            } else {
-                relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
-            }
-        };
+        let mut rule =
+            |pool: &mut Pool, rel: &bgfdi_structure::Relation, memo: &HashMap<Var, Id>| {
+                if rel.rule == Rule::DerivativeLaw {
+                    dependent_rate(model, pool, rel, memo, &layout)
+                } else {
+                    relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
+                }
+            };
         // The states of dependent storage first (other laws may read them), each after
         // the dependent states its input reads.
         let order = dependent_order(model, &graph, &dependent)?;
@@ -512,7 +511,11 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
         }
         let Some(&k) = by_var.get(&v) else { continue };
         needed.push(k);
-        stack.extend(pool.vars(eqs[k].residual).into_iter().filter(|&u| u >= first));
+        stack.extend(
+            pool.vars(eqs[k].residual)
+                .into_iter()
+                .filter(|&u| u >= first),
+        );
     }
     needed.sort_unstable();
     if needed.is_empty() {
@@ -542,8 +545,10 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
         rhs.push(pool.neg(g0));
     }
     let Some(sol) = pool.solve_linear(&a, &rhs) else {
-        let mut elements: Vec<ElementId> =
-            needed.iter().flat_map(|&k| eqs[k].elements.clone()).collect();
+        let mut elements: Vec<ElementId> = needed
+            .iter()
+            .flat_map(|&k| eqs[k].elements.clone())
+            .collect();
         elements.sort_unstable();
         elements.dedup();
         return Elimination::Singular { elements };
@@ -641,7 +646,9 @@ pub fn dependent_order(
     let reads: Vec<Vec<ElementId>> = dependent
         .iter()
         .map(|&e| {
-            let Some(rel) = rel_of(e) else { return Vec::new() };
+            let Some(rel) = rel_of(e) else {
+                return Vec::new();
+            };
             let anc = graph.ancestors(&rel.inputs);
             dependent
                 .iter()
@@ -1165,7 +1172,12 @@ fn subst_locals(
 /// the graph's own variables (states by name, `effort(X)`, `flow(X)`), by their expressions.
 /// Replace a law's reads of sensors and of the graph's own variables (states, efforts,
 /// flows) by their expressions in `memo`.
-pub fn substitute_graph_reads(model: &Model, pool: &mut Pool, expr: Id, memo: &HashMap<Var, Id>) -> Id {
+pub fn substitute_graph_reads(
+    model: &Model,
+    pool: &mut Pool,
+    expr: Id,
+    memo: &HashMap<Var, Id>,
+) -> Id {
     pool.substitute(&[expr], |v| match model.syms.get(v as usize) {
         Some(Sym::Sensor(k)) => memo.get(&Var::Measured(*k)).copied(),
         Some(Sym::State(el)) => memo.get(&Var::State(*el)).copied(),
@@ -1229,7 +1241,11 @@ impl Equations {
                 self.unknowns.len()
             ));
             for u in &self.unknowns {
-                s.push_str(&format!("  0 = {}    ({})\n", self.display(u.residual), u.name));
+                s.push_str(&format!(
+                    "  0 = {}    ({})\n",
+                    self.display(u.residual),
+                    u.name
+                ));
             }
         }
         if !self.outputs.is_empty() {

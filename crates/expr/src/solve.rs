@@ -193,9 +193,10 @@ impl Pool {
                     continue;
                 }
                 let f = self.div(a[r][col], a[col][col]);
-                for k in col..n {
-                    let t = self.mul(f, a[col][k]);
-                    a[r][k] = self.sub(a[r][k], t);
+                let pivot_row = a[col].clone();
+                for (k, v) in a[r].iter_mut().enumerate().skip(col) {
+                    let t = self.mul(f, pivot_row[k]);
+                    *v = self.sub(*v, t);
                 }
                 let t = self.mul(f, b[col]);
                 b[r] = self.sub(b[r], t);
@@ -427,7 +428,10 @@ mod tests {
             },
             &POS,
         );
-        check(|p, x| p.call(Func::Tanh, &[x]), &[-2.0, -0.3, 0.0, 0.5, 1.5]);
+        check(
+            |p, x| p.call(Func::Tanh, &[x]),
+            &[-2.0, -0.3, 0.0, 0.5, 1.5],
+        );
     }
 
     #[test]

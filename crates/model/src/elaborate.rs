@@ -561,8 +561,10 @@ impl<'a> Cx<'a> {
                 Some(self.pool.cmp(*op, a, b))
             }
             ast::Expr::Call(name, args, span)
-                if matches!(name.text.as_str(), "effort" | "flow" | crate::parser::FIELD_FLOW)
-                    && Func::from_name(&name.text).is_none() =>
+                if matches!(
+                    name.text.as_str(),
+                    "effort" | "flow" | crate::parser::FIELD_FLOW
+                ) && Func::from_name(&name.text).is_none() =>
             {
                 self.graph_read(name, args, span, ctx)
             }
@@ -2022,7 +2024,11 @@ impl<'a> Cx<'a> {
                 None => fields.push((f.clone(), vec![id])),
             }
         }
-        let Some(own) = self.syms.iter().position(|s| *s == Sym::Local(PortVar::State)) else {
+        let Some(own) = self
+            .syms
+            .iter()
+            .position(|s| *s == Sym::Local(PortVar::State))
+        else {
             return;
         };
         let own = own as u32;
@@ -2053,7 +2059,8 @@ impl<'a> Cx<'a> {
                     };
                     for (k, &base) in points.iter().enumerate() {
                         // State values: each port a different multiple of the base.
-                        let state = |e: ElementId| base * (1.0 + 0.5 * (e % 7) as f64 + 0.1 * k as f64);
+                        let state =
+                            |e: ElementId| base * (1.0 + 0.5 * (e % 7) as f64 + 0.1 * k as f64);
                         let at = |cx: &Self, root: Id, me: ElementId| {
                             cx.pool.eval(root, &|v| {
                                 if v == own {
@@ -2061,7 +2068,9 @@ impl<'a> Cx<'a> {
                                 }
                                 match cx.syms[v as usize] {
                                     Sym::Param(i) => cx.params[i].value,
-                                    Sym::Let(i) => cx.let_values.get(i).copied().unwrap_or(f64::NAN),
+                                    Sym::Let(i) => {
+                                        cx.let_values.get(i).copied().unwrap_or(f64::NAN)
+                                    }
                                     Sym::Pi => std::f64::consts::PI,
                                     Sym::State(e) => state(e),
                                     _ => 0.0,
@@ -2074,8 +2083,15 @@ impl<'a> Cx<'a> {
                             continue;
                         }
                         if (x - y).abs() > 1e-9 * (x.abs() + y.abs()) + 1e-300 {
-                            let (ni, nj) = (self.elements[pi].name.clone(), self.elements[pj].name.clone());
-                            let (w, v) = if self.elements[pi].kind == Kind::C { ("e", "q") } else { ("f", "p") };
+                            let (ni, nj) = (
+                                self.elements[pi].name.clone(),
+                                self.elements[pj].name.clone(),
+                            );
+                            let (w, v) = if self.elements[pi].kind == Kind::C {
+                                ("e", "q")
+                            } else {
+                                ("f", "p")
+                            };
                             self.problems.push(
                                 Problem::warning(
                                     "bgfdi::field-reciprocity",

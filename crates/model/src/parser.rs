@@ -540,8 +540,15 @@ impl<'s> Parser<'s> {
         for port in &ports {
             if ports.iter().filter(|p| p.text == port.text).count() > 1 {
                 self.problems.push(
-                    Problem::error("bgfdi::duplicate", port.span.clone(), format!("port `{}` of field `{}` is listed twice", port.text, name.text))
-                        .label("duplicate port"),
+                    Problem::error(
+                        "bgfdi::duplicate",
+                        port.span.clone(),
+                        format!(
+                            "port `{}` of field `{}` is listed twice",
+                            port.text, name.text
+                        ),
+                    )
+                    .label("duplicate port"),
                 );
                 return Err(());
             }
@@ -551,20 +558,34 @@ impl<'s> Parser<'s> {
                 .collect();
             let Some(&(out, expr, span)) = mine.first() else {
                 self.problems.push(
-                    Problem::error("bgfdi::missing-law", port.span.clone(), format!("port `{}` of field `{}` has no law", port.text, name.text))
-                        .label("no law for this port")
-                        .help(match storage_var {
-                            Some("q") => format!("add `e_{} = ...` (a function of the ports' displacements q_...)", port.text),
-                            Some(_) => format!("add `f_{} = ...` (a function of the ports' momenta p_...)", port.text),
-                            None => format!("add `e_{0} = ...` or `f_{0} = ...`", port.text),
-                        }),
+                    Problem::error(
+                        "bgfdi::missing-law",
+                        port.span.clone(),
+                        format!("port `{}` of field `{}` has no law", port.text, name.text),
+                    )
+                    .label("no law for this port")
+                    .help(match storage_var {
+                        Some("q") => format!(
+                            "add `e_{} = ...` (a function of the ports' displacements q_...)",
+                            port.text
+                        ),
+                        Some(_) => format!(
+                            "add `f_{} = ...` (a function of the ports' momenta p_...)",
+                            port.text
+                        ),
+                        None => format!("add `e_{0} = ...` or `f_{0} = ...`", port.text),
+                    }),
                 );
                 return Err(());
             };
             if mine.len() > 1 {
                 self.problems.push(
-                    Problem::error("bgfdi::bad-law", mine[1].2.clone(), format!("port `{}` of field `{}` has two laws", port.text, name.text))
-                        .label("second law"),
+                    Problem::error(
+                        "bgfdi::bad-law",
+                        mine[1].2.clone(),
+                        format!("port `{}` of field `{}` has two laws", port.text, name.text),
+                    )
+                    .label("second law"),
                 );
                 return Err(());
             }
@@ -576,16 +597,25 @@ impl<'s> Parser<'s> {
             };
             if !allowed.contains(&var) {
                 self.problems.push(
-                    Problem::error("bgfdi::bad-law", out.span.clone(), format!("a {}-field port law cannot give `{}`", kind.text, out.text))
-                        .label("wrong output variable")
-                        .help(format!("write `{}_{} = ...`", allowed[0], port.text)),
+                    Problem::error(
+                        "bgfdi::bad-law",
+                        out.span.clone(),
+                        format!("a {}-field port law cannot give `{}`", kind.text, out.text),
+                    )
+                    .label("wrong output variable")
+                    .help(format!("write `{}_{} = ...`", allowed[0], port.text)),
                 );
                 return Err(());
             }
             let expr = rewrite_field_names(expr, &name.text, port, &ports, storage_var);
             let initial = inits
                 .iter()
-                .find(|(v, _)| Some(v.text.as_str()) == storage_var.map(|sv| format!("{sv}_{}", port.text)).as_deref())
+                .find(|(v, _)| {
+                    Some(v.text.as_str())
+                        == storage_var
+                            .map(|sv| format!("{sv}_{}", port.text))
+                            .as_deref()
+                })
                 .map(|(_, e)| e.clone());
             stmts.push(Stmt::Element {
                 kind: kind.clone(),
@@ -613,23 +643,49 @@ impl<'s> Parser<'s> {
             let p = o.text.split_once('_').map(|x| x.1).unwrap_or("");
             if !ports.iter().any(|q| q.text == p) {
                 self.problems.push(
-                    Problem::error("bgfdi::bad-law", o.span.clone(), format!("`{}` is not a variable of a port of field `{}`", o.text, name.text))
-                        .label("unknown port")
-                        .help(format!("the ports are {}", ports.iter().map(|q| format!("`{}`", q.text)).collect::<Vec<_>>().join(", "))),
+                    Problem::error(
+                        "bgfdi::bad-law",
+                        o.span.clone(),
+                        format!(
+                            "`{}` is not a variable of a port of field `{}`",
+                            o.text, name.text
+                        ),
+                    )
+                    .label("unknown port")
+                    .help(format!(
+                        "the ports are {}",
+                        ports
+                            .iter()
+                            .map(|q| format!("`{}`", q.text))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )),
                 );
                 return Err(());
             }
         }
         for (v, _) in &inits {
-            let ok = storage_var.is_some_and(|sv| ports.iter().any(|q| v.text == format!("{sv}_{}", q.text)));
+            let ok = storage_var
+                .is_some_and(|sv| ports.iter().any(|q| v.text == format!("{sv}_{}", q.text)));
             if !ok {
                 self.problems.push(
-                    Problem::error("bgfdi::bad-init", v.span.clone(), format!("`{}` is not a port state of field `{}`", v.text, name.text))
-                        .label("not a port state")
-                        .help(match storage_var {
-                            Some(sv) => format!("initial values name port states: {}", ports.iter().map(|q| format!("`{sv}_{}`", q.text)).collect::<Vec<_>>().join(", ")),
-                            None => "an R-field has no state".into(),
-                        }),
+                    Problem::error(
+                        "bgfdi::bad-init",
+                        v.span.clone(),
+                        format!("`{}` is not a port state of field `{}`", v.text, name.text),
+                    )
+                    .label("not a port state")
+                    .help(match storage_var {
+                        Some(sv) => format!(
+                            "initial values name port states: {}",
+                            ports
+                                .iter()
+                                .map(|q| format!("`{sv}_{}`", q.text))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                        None => "an R-field has no state".into(),
+                    }),
                 );
                 return Err(());
             }
@@ -1065,41 +1121,6 @@ pub fn span_of(a: &Range<usize>, b: &Range<usize>) -> Range<usize> {
     a.start.min(b.start)..a.end.max(b.end)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn parses_elements_bonds_and_faults() {
-        let src = "model m\nparam R1 = 2 [Ohm] \"r\"\nR r = R1\n1 j\nj -> r, c\nfault f at 1 { R1 *= 10\n sensor s bias 0.1 }\n";
-        let (f, probs) = parse(src);
-        assert!(probs.is_empty(), "{probs:?}");
-        assert_eq!(f.stmts.len(), 6);
-        match &f.stmts[4] {
-            Stmt::Bonds { from, to } => {
-                assert_eq!(from.text, "j");
-                assert_eq!(to.len(), 2);
-            }
-            s => panic!("{s:?}"),
-        }
-    }
-
-    #[test]
-    fn recovers_and_reports_several_errors() {
-        let (_, probs) = parse("param = 3\nR r = (1 +\n0 j\nj -> \n");
-        assert!(probs.len() >= 2, "{probs:?}");
-    }
-
-    #[test]
-    fn deep_nesting_is_an_error_not_a_crash() {
-        let src = format!("let x = {}1{}", "(".repeat(5000), ")".repeat(5000));
-        let (_, probs) = parse(&src);
-        assert!(probs
-            .iter()
-            .any(|p| p.message.contains("nested too deeply")));
-    }
-}
-
 /// A field port's law with the field's port variables renamed: the port's own `e_a`,
 /// `f_a`, `q_a`/`p_a` become the element locals `e`, `f`, `q`/`p`; another port's state
 /// becomes a read of that port element's state `FIELD.q_b`, its effort and flow reads of
@@ -1144,8 +1165,12 @@ fn rewrite_field_names(
             Expr::Num(..) => e.clone(),
             Expr::Name(n) => rename(n).unwrap_or_else(|| e.clone()),
             Expr::Neg(a, s) => Expr::Neg(Box::new(walk(a, rename)), s.clone()),
-            Expr::Bin(op, a, b) => Expr::Bin(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename))),
-            Expr::Cmp(op, a, b) => Expr::Cmp(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename))),
+            Expr::Bin(op, a, b) => {
+                Expr::Bin(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename)))
+            }
+            Expr::Cmp(op, a, b) => {
+                Expr::Cmp(*op, Box::new(walk(a, rename)), Box::new(walk(b, rename)))
+            }
             Expr::Call(n, args, s) => Expr::Call(
                 n.clone(),
                 args.iter().map(|a| walk(a, rename)).collect(),
@@ -1159,3 +1184,38 @@ fn rewrite_field_names(
 /// The internal name of a field port's flow read, in the port's own power-in convention
 /// (not a name a model file can write: `#` does not lex).
 pub const FIELD_FLOW: &str = "flow#port";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_elements_bonds_and_faults() {
+        let src = "model m\nparam R1 = 2 [Ohm] \"r\"\nR r = R1\n1 j\nj -> r, c\nfault f at 1 { R1 *= 10\n sensor s bias 0.1 }\n";
+        let (f, probs) = parse(src);
+        assert!(probs.is_empty(), "{probs:?}");
+        assert_eq!(f.stmts.len(), 6);
+        match &f.stmts[4] {
+            Stmt::Bonds { from, to } => {
+                assert_eq!(from.text, "j");
+                assert_eq!(to.len(), 2);
+            }
+            s => panic!("{s:?}"),
+        }
+    }
+
+    #[test]
+    fn recovers_and_reports_several_errors() {
+        let (_, probs) = parse("param = 3\nR r = (1 +\n0 j\nj -> \n");
+        assert!(probs.len() >= 2, "{probs:?}");
+    }
+
+    #[test]
+    fn deep_nesting_is_an_error_not_a_crash() {
+        let src = format!("let x = {}1{}", "(".repeat(5000), ")".repeat(5000));
+        let (_, probs) = parse(&src);
+        assert!(probs
+            .iter()
+            .any(|p| p.message.contains("nested too deeply")));
+    }
+}

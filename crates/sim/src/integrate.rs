@@ -119,7 +119,11 @@ pub(crate) fn switching(sys: &bgfdi_equations::Compiled) -> Option<Switching> {
 /// product) whose every use is as a factor of a product that vanishes at `w = 0`: a
 /// product of factors `sign(w)`, `abs(w)`, `sqrt(abs(w))`, `abs(w)^c`, `w` (and factors
 /// free of `w`) with a positive total power of `|w|`.
-fn continuous_power_factors(pool: &Pool, order: &[Id], roots: &[Id]) -> std::collections::HashSet<Id> {
+fn continuous_power_factors(
+    pool: &Pool,
+    order: &[Id],
+    roots: &[Id],
+) -> std::collections::HashSet<Id> {
     use std::collections::{HashMap, HashSet};
     // The inner `w` of a power-law factor, and whether it adds to the power of |w|.
     let factor = |id: Id| -> Option<(Id, f64)> {
@@ -147,7 +151,11 @@ fn continuous_power_factors(pool: &Pool, order: &[Id], roots: &[Id]) -> std::col
     let is_prod = |id: Id| matches!(pool.node(id), Node::Mul(..) | Node::Div(..));
     let mut covered: HashSet<Id> = HashSet::new();
     for &id in order {
-        if !is_prod(id) || parents.get(&id).is_some_and(|ps| ps.iter().all(|&p| is_prod(p))) {
+        if !is_prod(id)
+            || parents
+                .get(&id)
+                .is_some_and(|ps| ps.iter().all(|&p| is_prod(p)))
+        {
             continue;
         }
         // Flatten (numerator factors only count towards the power).
@@ -193,7 +201,12 @@ fn continuous_power_factors(pool: &Pool, order: &[Id], roots: &[Id]) -> std::col
         }
         let ok = parents.get(&id).is_some_and(|ps| {
             ps.iter().all(|&p| {
-                is_prod(p) || (covered.contains(&p) && matches!(pool.node(p), Node::Call1(Func::Sqrt, _) | Node::Call2(Func::Pow, ..)))
+                is_prod(p)
+                    || (covered.contains(&p)
+                        && matches!(
+                            pool.node(p),
+                            Node::Call1(Func::Sqrt, _) | Node::Call2(Func::Pow, ..)
+                        ))
             })
         });
         if ok {
@@ -376,7 +389,9 @@ fn keep_coenergy(
     let mut wb = before.sys.workspace();
     let mut wa = after.sys.workspace();
     let mut target = vec![0.0; n];
-    before.sys.coenergy(tf, x, &before.theta, &u, &mut target, &mut wb);
+    before
+        .sys
+        .coenergy(tf, x, &before.theta, &u, &mut target, &mut wb);
     let mut c = vec![0.0; n];
     let eval = |xx: &[f64], c: &mut [f64], wa: &mut bgfdi_equations::Workspace| {
         after.sys.coenergy(tf, xx, &after.theta, &u, c, wa);
@@ -390,11 +405,13 @@ fn keep_coenergy(
     }
     let m = changed.len();
     let mut xn = x.to_vec();
-    let fail = |why: &str| SimError::Solver {
+    let fail = |why: &str| {
+        SimError::Solver {
         time: tf,
         message: format!("the fault keeps co-energy, and the states {} could not be solved for it: {why}", changed.iter().map(|&i| format!("`{}`", names[i])).collect::<Vec<_>>().join(", ")),
         state: state_text(names, x),
         hint: "the faulty law must reach the effort (C) or flow (I) the element had before the fault; use `keep energy` if the state itself should be kept".into(),
+    }
     };
     for _ in 0..50 {
         eval(&xn, &mut c, &mut wa);
@@ -419,7 +436,9 @@ fn keep_coenergy(
             }
         }
         let Some(d) = jac.lu().solve(&nalgebra::DVector::from_vec(r)) else {
-            return Err(fail("the co-energy does not depend on the state after the fault"));
+            return Err(fail(
+                "the co-energy does not depend on the state after the fault",
+            ));
         };
         for (k, &j) in changed.iter().enumerate() {
             xn[j] -= d[k];
@@ -461,13 +480,21 @@ fn segment(
         let mut u = vec![0.0; signals.len()];
         while sink.next < sink.times.len() && sink.times[sink.next] < b {
             let ts = sink.times[sink.next];
-            sink.emit(phase, signals, ts.clamp(a, b_left), x0, &mut y, &mut u, &mut w);
+            sink.emit(
+                phase,
+                signals,
+                ts.clamp(a, b_left),
+                x0,
+                &mut y,
+                &mut u,
+                &mut w,
+            );
         }
         if let Some(msg) = sys.implicit_failure(&w) {
             return Err(SimError::Solver {
-                time: a,
+                time: sys.implicit_failure_time(&w).unwrap_or(a),
                 message: msg,
-                state: String::new(),
+                state: "(none: the model has no storage)".into(),
                 hint: "the unknowns named are solved at every sample (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the inputs reach".into(),
             });
         }
@@ -563,7 +590,7 @@ fn segment(
             let w = ws.borrow();
             match sys.implicit_failure(&w) {
                 Some(msg) => Err(SimError::Solver {
-                    time: a,
+                    time: sys.implicit_failure_time(&w).unwrap_or(a),
                     message: msg,
                     state: state_text(names, x0),
                     hint: "the unknowns named are solved at every step (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the simulation reaches, or write it in the causality the graph needs".into(),

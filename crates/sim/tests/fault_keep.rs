@@ -36,8 +36,14 @@ fn change(c: &[f64], i: usize) -> f64 {
 #[test]
 fn by_default_a_fault_keeps_volume_and_momentum_so_level_and_speed_jump() {
     let (r, i) = around_fault("resized");
-    assert!((change(sensor(&r, "h"), i) + 0.5).abs() < 1e-3, "level halves");
-    assert!((change(sensor(&r, "w"), i) + 0.5).abs() < 1e-3, "speed halves");
+    assert!(
+        (change(sensor(&r, "h"), i) + 0.5).abs() < 1e-3,
+        "level halves"
+    );
+    assert!(
+        (change(sensor(&r, "w"), i) + 0.5).abs() < 1e-3,
+        "speed halves"
+    );
     assert!(change(state(&r, "V"), i).abs() < 1e-3, "volume kept");
     assert!(change(state(&r, "L"), i).abs() < 1e-3, "momentum kept");
 }
@@ -47,15 +53,26 @@ fn keep_coenergy_keeps_level_and_speed_and_moves_the_states() {
     let (r, i) = around_fault("resized_levels");
     assert!(change(sensor(&r, "h"), i).abs() < 1e-3, "level kept");
     assert!(change(sensor(&r, "w"), i).abs() < 1e-3, "speed kept");
-    assert!((change(state(&r, "V"), i) - 1.0).abs() < 1e-3, "volume doubles");
-    assert!((change(state(&r, "L"), i) - 1.0).abs() < 1e-3, "momentum doubles");
+    assert!(
+        (change(state(&r, "V"), i) - 1.0).abs() < 1e-3,
+        "volume doubles"
+    );
+    assert!(
+        (change(state(&r, "L"), i) - 1.0).abs() < 1e-3,
+        "momentum doubles"
+    );
 }
 
 #[test]
 fn keep_coenergy_solves_a_replaced_nonlinear_law_for_the_state() {
     let (r, i) = around_fault("new_law");
     let h = sensor(&r, "h");
-    assert!(change(h, i).abs() < 1e-3, "level kept: {} -> {}", h[i], h[i + 1]);
+    assert!(
+        change(h, i).abs() < 1e-3,
+        "level kept: {} -> {}",
+        h[i],
+        h[i + 1]
+    );
     // Volume after: q/A + (q/A)^3 = h_before, q = A z with z + z^3 = h.
     let a = 2.0;
     let hb = h[i];
@@ -64,5 +81,10 @@ fn keep_coenergy_solves_a_replaced_nonlinear_law_for_the_state() {
         z -= (z + z * z * z - hb) / (1.0 + 3.0 * z * z);
     }
     let v = state(&r, "V");
-    assert!((v[i + 1] - a * z).abs() < 1e-3 * a * z, "{} vs {}", v[i + 1], a * z);
+    assert!(
+        (v[i + 1] - a * z).abs() < 1e-3 * a * z,
+        "{} vs {}",
+        v[i + 1],
+        a * z
+    );
 }

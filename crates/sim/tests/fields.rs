@@ -54,8 +54,17 @@ fn c_field_equals_the_one_port_springs() {
         ..Default::default()
     };
     let a = simulate(&load("tests/models/fields/coupled_springs.bg"), &opts).unwrap();
-    let b = simulate(&load("tests/models/fields/coupled_springs_oneports.bg"), &opts).unwrap();
-    for (sa, sb) in [("x1", "x1"), ("x2", "x2"), ("springs.q_a", "q_1"), ("springs.q_b", "q_2")] {
+    let b = simulate(
+        &load("tests/models/fields/coupled_springs_oneports.bg"),
+        &opts,
+    )
+    .unwrap();
+    for (sa, sb) in [
+        ("x1", "x1"),
+        ("x2", "x2"),
+        ("springs.q_a", "q_1"),
+        ("springs.q_b", "q_2"),
+    ] {
         let (ca, cb) = (a.column(sa).unwrap(), b.column(sb).unwrap());
         let scale = ca.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let err = ca

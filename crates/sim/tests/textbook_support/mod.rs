@@ -63,10 +63,13 @@ pub enum Need {
     OneOf(&'static str),
 }
 
+/// A column's value at `(t, x)`.
+pub type ColFn<'a> = Box<dyn Fn(f64, &[f64]) -> f64 + 'a>;
+
 /// A reference column: a function of the sample time and the reference state.
 pub struct Col<'a> {
     pub name: &'static str,
-    pub value: Box<dyn Fn(f64, &[f64]) -> f64 + 'a>,
+    pub value: ColFn<'a>,
     pub floor: f64,
     pub need: Need,
     pub tight: f64,
@@ -109,6 +112,9 @@ impl Col<'_> {
     }
 }
 
+/// A right-hand side `dx = f(t, x)`, borrowed.
+pub type RhsFn = dyn Fn(f64, &[f64], &mut [f64]);
+
 /// Right-hand side `dx = f(t, x)`.
 pub type Rhs<'a> = Box<dyn Fn(f64, &[f64], &mut [f64]) + 'a>;
 
@@ -145,12 +151,7 @@ pub const FIRST_REFINE: usize = 1000;
 
 /// Classical RK4 with `m` substeps per sample interval (`m FIRST_REFINE` in the first);
 /// the states at the samples.
-pub fn rk4(
-    rhs: &dyn Fn(f64, &[f64], &mut [f64]),
-    x0: &[f64],
-    times: &[f64],
-    m: usize,
-) -> Vec<Vec<f64>> {
+pub fn rk4(rhs: &RhsFn, x0: &[f64], times: &[f64], m: usize) -> Vec<Vec<f64>> {
     let n = x0.len();
     let mut x = x0.to_vec();
     let (mut k1, mut k2, mut k3, mut k4, mut tmp) = (
@@ -302,7 +303,8 @@ fn compare_run(
                 String::new()
             }
         ));
-        if !(err <= b) {
+        // NaN fails too.
+        if err.is_nan() || err > b {
             fail.push(format!(
                 "{what}: `{}` off by {err:.3e} of its scale {scale:.3e} at t = {} (sim {:e}, reference {:e}; bound {b:e})",
                 c.name, r.t[at], sim[at], reference[at]
