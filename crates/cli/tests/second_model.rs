@@ -271,3 +271,27 @@ fn a_pump_flow_meter_isolates_pump_wear() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The square-law orifice with a flow meter in series (`tests/models/orifice_meter_fdi.bg`):
+/// the behavioural model uses the law as written, the DBG inverts it in closed form, and
+/// calibrate + diagnose detect and isolate a clogged orifice (its coefficient `K` is in
+/// the signature of the meter's residual alone) and an outlet blockage (signature shared
+/// with the downstream tank's area, which one residual cannot tell apart).
+#[test]
+fn an_orifice_with_a_series_flow_meter_simulates_and_diagnoses() {
+    const ORIFICE: &str = "tests/models/orifice_meter_fdi.bg";
+    let (dir, th) = calibrated(ORIFICE, "orifice-meter");
+    let diagnose = |fault: Option<&str>| diagnosed(ORIFICE, &th, fault);
+    let n = diagnose(None);
+    assert_eq!(u8s(&n["coherence"]), [0, 0, 0], "{n:#}");
+    let clog = diagnose(Some("clogged_orifice"));
+    assert_eq!(u8s(&clog["coherence"]), [0, 1, 0], "{clog:#}");
+    assert_eq!(strings(&clog["candidates"]), ["K"], "{clog:#}");
+    let td = clog["detection_time"].as_f64().expect("detected");
+    assert!((1.0..1.05).contains(&td), "clog detected at {td}");
+    let outlet = diagnose(Some("blocked_outlet"));
+    assert_eq!(u8s(&outlet["coherence"]), [0, 0, 1], "{outlet:#}");
+    let cand = strings(&outlet["candidates"]);
+    assert!(cand.contains(&"R_o".to_string()), "{cand:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -612,7 +612,7 @@ fn segment(
 /// step of `sqrt(ε)` relative is large but finite, which is what Newton needs near the
 /// singular point; away from it the compiled Jacobian is used unchanged.
 #[allow(clippy::too_many_arguments)]
-fn regularize(
+pub(crate) fn regularize(
     sys: &bgfdi_equations::Compiled,
     pattern: &[(usize, usize)],
     t: f64,

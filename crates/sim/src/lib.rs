@@ -165,6 +165,8 @@ pub enum SimError {
     UnknownFault { name: String, known: String },
     #[error("bad options: {0}")]
     Options(String),
+    #[error("cannot set the sensor noise: it is a fraction of each sensor's steady-state value (inputs held at their values at the end of the run), and the steady state could not be computed: {0}. Run without --noise, or give the model an equilibrium for its final inputs")]
+    Noise(String),
     #[error("signal `{0}` reads a CSV file: load its data first (not supported by this version)")]
     CsvSignal(String),
     #[error("the solver failed at t = {time:.9} s: {message}\n  state: {state}\n  hint: {hint}")]
@@ -302,6 +304,8 @@ pub fn simulate_with_progress(
     progress: &mut dyn FnMut(f64),
 ) -> Result<SimResult, SimError> {
     let prep = prepare(model, opts)?;
+    // The noise level first: a run whose noise cannot be set must not be computed at all.
+    let sigma = measure::noise_sigmas(&prep, opts.noise, opts.t_end).map_err(SimError::Noise)?;
     let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
@@ -333,11 +337,6 @@ pub fn simulate_with_progress(
         }
     }
     let mut sensors_true = run.outputs;
-    let sigma = if opts.noise > 0.0 {
-        measure::noise_sigmas(&prep, opts.noise, opts.t_end)
-    } else {
-        vec![0.0; sensors_true.len()]
-    };
     let fault = prep.faulty.as_ref().map(|(_, _, f)| f);
     let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed);
     sensors_true.shrink_to_fit();

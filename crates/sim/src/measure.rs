@@ -7,16 +7,20 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 /// Steady state of the nominal system with the inputs at their values at `t`, by Newton's
-/// method on `f(x) = 0` with the compiled Jacobian (exact in one step for linear models).
-pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Option<Vec<f64>> {
+/// method on `f(x) = 0` with the compiled Jacobian (exact in one step for linear models;
+/// non-finite entries, from a law with an infinite slope, replaced by difference
+/// quotients), with step halving on `max |f|`. `Err` says why it failed.
+pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Result<Vec<f64>, String> {
     let sys = &prep.nominal.sys;
     let n = sys.n_states;
     if n == 0 {
         // Purely algebraic: the outputs at the inputs' values are the steady state.
-        return Some(Vec::new());
+        return Ok(Vec::new());
     }
     if n > 2000 {
-        return None;
+        return Err(format!(
+            "{n} states: the dense steady-state solve is limited to 2,000"
+        ));
     }
     let mut u = vec![0.0; prep.signals.len()];
     for (v, s) in u.iter_mut().zip(&prep.signals) {
@@ -26,43 +30,189 @@ pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Option<Vec<f64>> {
     let mut ws = sys.workspace();
     let mut x = vec![0.0; n];
     let mut f = vec![0.0; n];
-    let mut jac = vec![0.0; n * n];
-    for _ in 0..50 {
-        sys.rhs(t, &x, theta, &u, &mut f, &mut ws);
-        let fnorm = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let mut vals = vec![0.0; sys.jac_pattern.len()];
+    let norm = |f: &[f64]| {
+        f.iter().fold(0.0f64, |m, v| {
+            if v.is_nan() {
+                f64::INFINITY
+            } else {
+                m.max(v.abs())
+            }
+        })
+    };
+    sys.rhs(t, &x, theta, &u, &mut f, &mut ws);
+    let mut fnorm = norm(&f);
+    for _ in 0..100 {
         if !fnorm.is_finite() {
-            return None;
+            return Err("the right-hand side is not finite at the start or along the way".into());
         }
-        sys.jacobian_dense(t, &x, theta, &u, &mut jac, &mut ws);
-        let a = nalgebra::DMatrix::from_row_slice(n, n, &jac);
+        sys.jacobian(t, &x, theta, &u, &mut vals, &mut ws);
+        if vals.iter().any(|v| !v.is_finite()) {
+            crate::integrate::regularize(
+                sys,
+                &sys.jac_pattern,
+                t,
+                &x,
+                theta,
+                &u,
+                &mut vals,
+                &mut ws,
+            );
+        }
+        let mut jac = nalgebra::DMatrix::<f64>::zeros(n, n);
+        for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
+            jac[(i, j)] = vals[k];
+        }
         let b = nalgebra::DVector::from_column_slice(&f);
-        let dx = a.lu().solve(&b)?;
-        let mut step = 0.0f64;
-        for i in 0..n {
-            x[i] -= dx[i];
-            step = step.max(dx[i].abs() / (1e-300 + x[i].abs()));
+        let Some(dx) = jac.lu().solve(&b) else {
+            return Err("the Jacobian is singular: the model has no isolated equilibrium (a free integrator such as a tank with no outlet or a mass with no spring, or a zero input)".into());
+        };
+        if dx.iter().any(|v| !v.is_finite()) {
+            return Err("Newton's step is not finite".into());
         }
-        if step < 1e-12 {
-            return Some(x);
+        // Step halving until |f| decreases (or the step is negligible).
+        let mut lambda = 1.0;
+        let mut xn = x.clone();
+        let mut accepted = false;
+        for _ in 0..30 {
+            for i in 0..n {
+                xn[i] = x[i] - lambda * dx[i];
+            }
+            sys.rhs(t, &xn, theta, &u, &mut f, &mut ws);
+            let nn = norm(&f);
+            if nn < fnorm || nn == 0.0 {
+                fnorm = nn;
+                accepted = true;
+                break;
+            }
+            lambda *= 0.5;
+        }
+        let step = (0..n)
+            .map(|i| (lambda * dx[i]).abs() / (1e-300 + xn[i].abs()))
+            .fold(0.0f64, f64::max);
+        if !accepted {
+            if step < 1e-10 {
+                x = xn;
+                break;
+            }
+            // Newton cannot leave the start (a law with an infinite slope at rest, such as
+            // an orifice between equal levels): pseudo-transient continuation, which follows
+            // the dynamics towards a stable equilibrium with growing pseudo-time steps.
+            return transient_continuation(prep, t, &u).map_err(|e| {
+                format!("Newton's method stalled, and pseudo-transient continuation failed: {e}")
+            });
+        }
+        x = xn;
+        if step < 1e-12 || fnorm == 0.0 {
+            return Ok(x);
         }
     }
-    None
+    sys.rhs(t, &x, theta, &u, &mut f, &mut ws);
+    if norm(&f) <= 1e-12 * (1.0 + x.iter().fold(0.0f64, |m, v| m.max(v.abs()))) {
+        return Ok(x);
+    }
+    Err("Newton's method did not converge in 100 iterations".into())
+}
+
+/// Pseudo-transient continuation from rest: `(I/Δτ - J) Δx = f` (backward Euler in a
+/// pseudo-time), with `Δτ` grown by the ratio of successive `|f|` (switched evolution
+/// relaxation) and at least by 1.3 per step, until `f` vanishes. It follows
+/// the model's own dynamics, so it finds a stable equilibrium where Newton's method from
+/// rest cannot (limited to 200 states: dense solves).
+fn transient_continuation(prep: &Prepared, t: f64, u: &[f64]) -> Result<Vec<f64>, String> {
+    let sys = &prep.nominal.sys;
+    let n = sys.n_states;
+    if n > 200 {
+        return Err(format!("{n} states (limited to 200)"));
+    }
+    let theta = &prep.nominal.theta;
+    let mut ws = sys.workspace();
+    let mut x = vec![0.0; n];
+    let mut f = vec![0.0; n];
+    let mut vals = vec![0.0; sys.jac_pattern.len()];
+    let norm = |f: &[f64]| {
+        f.iter().fold(0.0f64, |m, v| {
+            if v.is_nan() {
+                f64::INFINITY
+            } else {
+                m.max(v.abs())
+            }
+        })
+    };
+    sys.rhs(t, &x, theta, u, &mut f, &mut ws);
+    let mut fnorm = norm(&f);
+    let mut dtau = 1e-6;
+    for _ in 0..2000 {
+        if !fnorm.is_finite() {
+            return Err("the right-hand side is not finite along the way".into());
+        }
+        sys.jacobian(t, &x, theta, u, &mut vals, &mut ws);
+        if vals.iter().any(|v| !v.is_finite()) {
+            crate::integrate::regularize(
+                sys,
+                &sys.jac_pattern,
+                t,
+                &x,
+                theta,
+                u,
+                &mut vals,
+                &mut ws,
+            );
+        }
+        let mut a = nalgebra::DMatrix::<f64>::zeros(n, n);
+        for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
+            a[(i, j)] -= vals[k];
+        }
+        for i in 0..n {
+            a[(i, i)] += 1.0 / dtau;
+        }
+        let b = nalgebra::DVector::from_column_slice(&f);
+        let Some(dx) = a.lu().solve(&b) else {
+            return Err("singular pseudo-transient system".into());
+        };
+        let xn: Vec<f64> = (0..n).map(|i| x[i] + dx[i]).collect();
+        sys.rhs(t, &xn, theta, u, &mut f, &mut ws);
+        let nn = norm(&f);
+        if !nn.is_finite() {
+            dtau *= 0.1;
+            sys.rhs(t, &x, theta, u, &mut f, &mut ws);
+            continue;
+        }
+        let step = (0..n)
+            .map(|i| dx[i].abs() / (1e-300 + xn[i].abs()))
+            .fold(0.0f64, f64::max);
+        // Backward-Euler steps are stable for any Δτ on a stable equilibrium: grow it at
+        // least geometrically (the residual may stay flat while the states fill up).
+        dtau = (dtau * (fnorm / nn.max(1e-300)).max(1.3)).min(1e12);
+        x = xn;
+        fnorm = nn;
+        if fnorm == 0.0 || (step < 1e-13 && dtau > 1e6) {
+            return Ok(x);
+        }
+    }
+    Err("no equilibrium reached in 2,000 pseudo-time steps (the model may have none for these inputs)".into())
 }
 
 /// Noise standard deviations: `noise × |y_ss|` per sensor, with `y_ss` the sensor's value at
-/// the nominal steady state (inputs at their values at the end of the run).
-pub(crate) fn noise_sigmas(prep: &Prepared, noise: f64, t_end: f64) -> Vec<f64> {
+/// the nominal steady state (inputs at their values at the end of the run). A noise level
+/// that cannot be computed is an error, never a silent 0.
+pub(crate) fn noise_sigmas(prep: &Prepared, noise: f64, t_end: f64) -> Result<Vec<f64>, String> {
     let sys = &prep.nominal.sys;
     let mut y = vec![0.0; sys.n_outputs];
-    if let Some(x) = steady_state(prep, t_end) {
-        let mut u = vec![0.0; prep.signals.len()];
-        for (v, s) in u.iter_mut().zip(&prep.signals) {
-            *v = s.value(t_end);
-        }
-        let mut ws = sys.workspace();
-        sys.outputs(t_end, &x, &prep.nominal.theta, &u, &mut y, &mut ws);
+    if noise == 0.0 {
+        return Ok(y);
     }
-    y.iter().map(|v| noise * v.abs()).collect()
+    let x = steady_state(prep, t_end)?;
+    let mut u = vec![0.0; prep.signals.len()];
+    for (v, s) in u.iter_mut().zip(&prep.signals) {
+        *v = s.value(t_end);
+    }
+    let mut ws = sys.workspace();
+    sys.outputs(t_end, &x, &prep.nominal.theta, &u, &mut y, &mut ws);
+    if let Some(k) = y.iter().position(|v| !v.is_finite()) {
+        return Err(format!("sensor {k}'s steady-state value is not finite"));
+    }
+    Ok(y.iter().map(|v| noise * v.abs()).collect())
 }
 
 /// Apply sensor faults (from the fault time on) and noise to the true signals. The noise
