@@ -209,7 +209,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         let run = d
             .simulate(sc.as_deref(), cal.noise, seed, cal.t_end, cal.rate)
             .map_err(|e| anyhow::anyhow!("simulation of {name} failed: {e}"))?;
-        let (r, dec) = d.evaluate(&run.t, &run.sensors, &th);
+        let (r, dec) = d.evaluate(&run.t, &run.sensors, &th)?;
         let fig = sensor_figure(&m.name, &run, sc.as_deref());
         write(&format!("response_{name}.png"), &render(&fig, Format::Png)?)?;
         let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();

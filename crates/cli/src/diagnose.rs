@@ -424,7 +424,7 @@ pub fn residuals_cmd(
     };
     let rec = load_record(measurements, &d)?;
     let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
-    let r = d.residuals(&rec.t, &rec.y);
+    let r = d.residuals(&rec.t, &rec.y)?;
     let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
     files::write_atomic(out, residuals_csv(&rec.t, &names, &r).as_bytes(), force)?;
     eprintln!(
@@ -517,7 +517,7 @@ pub fn diagnose_cmd(
             (run.t, run.sensors, run.fault_time)
         }
     };
-    let (r, dec) = d.evaluate(&t, &y, &th);
+    let (r, dec) = d.evaluate(&t, &y, &th)?;
     print_decision(
         &d,
         fault.unwrap_or(if measurements.is_some() {

@@ -215,7 +215,10 @@ pub fn check(path: &Path, json_out: bool, derivative: bool) -> Result<ExitCode> 
     let mut problems = bgfdi_equations::causality_problems(m, &c);
     if derivative {
         problems.retain(|p| p.code != "bgfdi::derivative-causality");
-    } else if problems.iter().all(|p| p.severity == bgfdi_model::Severity::Warning) {
+    } else if problems
+        .iter()
+        .all(|p| p.severity == bgfdi_model::Severity::Warning)
+    {
         // What the causality does not show: a singular loop, a law that cannot be solved
         // for a dependent state, coupled dependent storage.
         if let Err(e) = bgfdi_equations::derive_with_causality(m, &c) {

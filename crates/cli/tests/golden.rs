@@ -52,10 +52,17 @@ fn golden_ok(stem: &str, model: &str) {
 /// (text and JSON) exits 0 with the eliminated form (golden).
 fn golden_solved(stem: &str, model: &str, names: &[&str]) {
     let (code, out, check_err) = run("check", model, false);
-    assert_eq!(code, Some(0), "bgfdi check {model} should exit 0:\n{check_err}");
+    assert_eq!(
+        code,
+        Some(0),
+        "bgfdi check {model} should exit 0:\n{check_err}"
+    );
     golden(&format!("{stem}.check.txt"), &out);
     golden(&format!("{stem}.check.stderr.txt"), &check_err);
-    assert!(check_err.contains(model), "warnings are located:\n{check_err}");
+    assert!(
+        check_err.contains(model),
+        "warnings are located:\n{check_err}"
+    );
     for name in names {
         assert!(
             check_err.contains(&format!("`{name}`")),

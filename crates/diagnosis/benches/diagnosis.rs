@@ -166,7 +166,7 @@ fn residuals(c: &mut Criterion) {
     // median `rec.h`, which differs from it in the last bits here).
     let mut gen = d.generator(rec.t[1] - rec.t[0]);
     // The streamed residuals are those of the whole-record call.
-    let reference = d.residuals(&rec.t, &rec.y);
+    let reference = d.residuals(&rec.t, &rec.y).unwrap();
     let mut out = [0.0; 4];
     for i in 0..n {
         gen.push(rec.t[i], &y[i * ns..(i + 1) * ns], &u[i..i + 1], &mut out);
@@ -212,7 +212,7 @@ fn residuals(c: &mut Criterion) {
         })
     });
     g.bench_function("diagnoser_residuals_600k", |b| {
-        b.iter_custom(|iters| timed(iters, || d.residuals(&rec.t, &rec.y)))
+        b.iter_custom(|iters| timed(iters, || d.residuals(&rec.t, &rec.y).unwrap()))
     });
     g.finish();
     eprintln!(
@@ -241,7 +241,7 @@ fn residuals(c: &mut Criterion) {
         black_box(out);
     });
     cpu_report("Diagnoser::residuals", samples, 5, thread_cpu, || {
-        black_box(d.residuals(&rec.t, &rec.y));
+        black_box(d.residuals(&rec.t, &rec.y).unwrap());
     });
 }
 

@@ -34,7 +34,7 @@ fn main() {
         Some("disconnection"),
     ] {
         let run = d.simulate(sc, noise, 5, 2.0, 10000.0).unwrap();
-        let r = d.residuals(&run.t, &run.sensors);
+        let r = d.residuals(&run.t, &run.sensors).unwrap();
         let b = d.blanking(0.0);
         let pre: Vec<f64> = (0..4)
             .map(|k| {

@@ -40,12 +40,12 @@ pub fn calibrate(
     d: &Diagnoser,
     o: &CalibrationOptions,
     progress: &(dyn Fn() + Sync),
-) -> Result<Thresholds, SimError> {
-    let exc: Result<Vec<Vec<f64>>, SimError> = (0..o.runs)
+) -> Result<Thresholds, RunError> {
+    let exc: Result<Vec<Vec<f64>>, RunError> = (0..o.runs)
         .into_par_iter()
         .map(|i| {
             let run = d.simulate(None, o.noise, o.seed0 + i as u64, o.t_end, o.rate)?;
-            let r = d.residuals(&run.t, &run.sensors);
+            let r = d.residuals(&run.t, &run.sensors)?;
             progress();
             Ok(excursions(&run.t, &r, &d.blanking(0.0)))
         })
@@ -141,17 +141,17 @@ pub fn campaign(
     scenarios: &[Option<String>],
     o: &CampaignOptions,
     progress: &(dyn Fn() + Sync),
-) -> Result<(Vec<ScenarioMetrics>, Vec<RunOutcome>), SimError> {
+) -> Result<(Vec<ScenarioMetrics>, Vec<RunOutcome>), RunError> {
     let jobs: Vec<(usize, u64)> = (0..scenarios.len())
         .flat_map(|s| (0..o.runs).map(move |i| (s, o.seed0 + i as u64)))
         .collect();
     let thr: Vec<f64> = th.residuals.iter().map(|r| r.threshold).collect();
-    let outcomes: Result<Vec<RunOutcome>, SimError> = jobs
+    let outcomes: Result<Vec<RunOutcome>, RunError> = jobs
         .par_iter()
         .map(|&(s, seed)| {
             let sc = scenarios[s].as_deref();
             let run = d.simulate(sc, o.noise, seed, o.t_end, o.rate)?;
-            let r = d.residuals(&run.t, &run.sensors);
+            let r = d.residuals(&run.t, &run.sensors)?;
             let dec = decide(&run.t, &r, &thr, &th.decision, &d.blanking(0.0), &d.fsm);
             progress();
             Ok(RunOutcome {
@@ -237,4 +237,13 @@ pub fn campaign(
         });
     }
     Ok((metrics, outcomes))
+}
+
+/// Why a calibration or campaign run failed: its simulation, or its residuals.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Residual(#[from] crate::ResidualError),
 }

@@ -94,8 +94,10 @@ impl Diagnoser {
         )
     }
 
-    /// Residuals of a record: times `t` (uniform), measured signals `y[k][i]`.
-    pub fn residuals(&self, t: &[f64], y: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    /// Residuals of a record: times `t` (uniform), measured signals `y[k][i]`. A residual
+    /// that is not finite (a relation leaving its domain on these measurements, an implicit
+    /// solve of the DBG that failed) is an error naming it and the first such sample.
+    pub fn residuals(&self, t: &[f64], y: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ResidualError> {
         // The mean interval: robust to the jitter the record reader tolerates.
         let h = if t.len() > 1 {
             (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64
@@ -113,7 +115,30 @@ impl Diagnoser {
                 *v = s.kind.value(at);
             }
         };
-        residuals_of_record(&mut g, t, y, &u_of_t, signals.len())
+        let r = residuals_of_record(&mut g, t, y, &u_of_t, signals.len());
+        // The earliest non-finite sample over all residuals.
+        let bad = r
+            .iter()
+            .enumerate()
+            .filter_map(|(k, col)| col.iter().position(|v| !v.is_finite()).map(|i| (i, k)))
+            .min();
+        if let Some((i, k)) = bad {
+            let cause = match g.failure() {
+                Some((tf, why)) if *tf <= t[i] => format!("the implicit solve of the Diagnostic Bond Graph failed at t = {tf}: {why}"),
+                _ => format!(
+                    "its relation `{}` leaves its domain on these measurements (sqrt or log of a negative number, a division by zero)",
+                    self.dbg.arr_text(k)
+                ),
+            };
+            return Err(ResidualError {
+                residual: self.dbg.residuals[k].name.clone(),
+                time: t[i],
+                sample: i,
+                what: if r[k][i].is_nan() { "NaN" } else { "infinite" },
+                cause,
+            });
+        }
+        Ok(r)
     }
 
     /// Blanking for a record starting at `t0`.
@@ -180,12 +205,12 @@ impl Diagnoser {
         t: &[f64],
         y: &[Vec<f64>],
         th: &Thresholds,
-    ) -> (Vec<Vec<f64>>, Decision) {
-        let r = self.residuals(t, y);
+    ) -> Result<(Vec<Vec<f64>>, Decision), ResidualError> {
+        let r = self.residuals(t, y)?;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
         let d = decide(t, &r, &thr, &th.decision, &b, &self.fsm);
-        (r, d)
+        Ok((r, d))
     }
 }
 

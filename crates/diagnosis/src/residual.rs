@@ -139,6 +139,8 @@ pub struct ResidualGenerator {
     regs_res: Vec<f64>,
     regs_rate: Vec<f64>,
     block: Option<bgfdi_equations::BlockScratch>,
+    /// The first failed solve of the DBG's unknowns: (time, why).
+    failure: Option<(f64, String)>,
     raw: Vec<f64>,
     rate: Vec<f64>,
     /// Ring buffers of the raw residuals for the moving-window form, one per windowed
@@ -181,6 +183,7 @@ impl ResidualGenerator {
             regs_res: c.residuals.registers(),
             regs_rate: c.rates.registers(),
             block: c.block.as_ref().map(|b| b.scratch()),
+            failure: None,
             raw: vec![0.0; ns],
             rate: vec![0.0; c.n_integral],
             ring: vec![0.0; window * c.windowed.iter().filter(|w| **w).count()],
@@ -212,6 +215,12 @@ impl ResidualGenerator {
         self.c.n_sensors == 0
     }
 
+    /// The first failed solve of the DBG's numeric unknowns since the generator was made
+    /// or reset: its time and why (their residuals are NaN from there).
+    pub fn failure(&self) -> Option<&(f64, String)> {
+        self.failure.as_ref()
+    }
+
     /// Start again from an empty history (a new record).
     pub fn reset(&mut self) {
         self.started = false;
@@ -219,6 +228,7 @@ impl ResidualGenerator {
         self.rate_prev.iter_mut().for_each(|v| *v = 0.0);
         self.pos = 0;
         self.filled = 0;
+        self.failure = None;
     }
 
     /// Feed one sample: time `t`, measured values `y` (sensor order), input signal values
@@ -255,7 +265,9 @@ impl ResidualGenerator {
         if nq > 0 {
             inp[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(&self.q);
             if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
-                b.solve(inp, s);
+                if !b.solve(inp, s) && self.failure.is_none() {
+                    self.failure = Some((t, s.failure().unwrap_or_default()));
+                }
             }
             self.c.rates.eval(inp, &mut self.regs_rate, &mut self.rate);
             if self.started {
@@ -268,7 +280,9 @@ impl ResidualGenerator {
         }
         // 4. Residuals, moving-window form where a relation integrates.
         if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
-            b.solve(inp, s);
+            if !b.solve(inp, s) && self.failure.is_none() {
+                self.failure = Some((t, s.failure().unwrap_or_default()));
+            }
         }
         self.c
             .residuals
@@ -323,4 +337,15 @@ pub fn residuals_of_record(
         }
     }
     out
+}
+
+/// A residual that is not a finite number: never passed on as a value.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("residual `{residual}` is {what} at t = {time} s (sample {sample}): {cause}")]
+pub struct ResidualError {
+    pub residual: String,
+    pub time: f64,
+    pub sample: usize,
+    pub what: &'static str,
+    pub cause: String,
 }

@@ -255,8 +255,8 @@ fn the_same_seed_gives_bit_identical_residuals() {
             .collect()
     };
     assert_eq!(bits(&a.sensors), bits(&b.sensors));
-    let ra = d.residuals(&a.t, &a.sensors);
-    let rb = d.residuals(&b.t, &b.sensors);
+    let ra = d.residuals(&a.t, &a.sensors).unwrap();
+    let rb = d.residuals(&b.t, &b.sensors).unwrap();
     assert_eq!(bits(&ra), bits(&rb));
     assert!(ra.iter().flatten().all(|v| v.is_finite()));
     // Another seed gives other noise.

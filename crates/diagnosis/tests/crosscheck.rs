@@ -127,7 +127,7 @@ fn experiment(at_param: f64, factor: f64, rate: f64) -> Experiment {
     }
     let d = Diagnoser::new(&parse(&src), &src, Default::default()).expect("DBG");
     assert_eq!(d.fsm, d0.fsm, "fault modes do not change the FSM");
-    let r0 = d.residuals(&nominal.t, &nominal.sensors);
+    let r0 = d.residuals(&nominal.t, &nominal.sensors).unwrap();
     let floor = max_abs(&d, &nominal.t, &r0, 0.0);
     assert!(floor.iter().all(|f| *f > 0.0 && f.is_finite()), "{floor:?}");
     Experiment { d, floor }
@@ -140,7 +140,7 @@ fn response(e: &Experiment, c: &str, rate: f64) -> Vec<f64> {
         e.d.simulate(Some(&f), 0.0, 0, T_END, rate)
             .unwrap_or_else(|err| panic!("{f}: {err}"));
     let tf = run.fault_time.expect("fault time");
-    let r = e.d.residuals(&run.t, &run.sensors);
+    let r = e.d.residuals(&run.t, &run.sensors).unwrap();
     max_abs(&e.d, &run.t, &r, tf)
 }
 

@@ -120,7 +120,7 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
     let w = d.settings.window_s;
     let run = |fault: Option<&str>, rate: f64| {
         let run = d.simulate(fault, 0.0, 0, t_end, rate).unwrap();
-        let r = d.residuals(&run.t, &run.sensors);
+        let r = d.residuals(&run.t, &run.sensors).unwrap();
         [0, 1].map(|k| peak(&run.t, &r[k], 0.5, 0.5 + w))
     };
     let nominal = run(None, 10_000.0);
@@ -187,7 +187,7 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     let w = d.settings.window_s;
     let peak_after = |fault: Option<&str>, rate: f64| {
         let run = d.simulate(fault, 0.0, 0, 1.0, rate).unwrap();
-        let r = d.residuals(&run.t, &run.sensors);
+        let r = d.residuals(&run.t, &run.sensors).unwrap();
         peak(&run.t, &r[0], 0.5, 0.5 + 4.0 * w).abs()
     };
     let floor = peak_after(None, 10_000.0);
@@ -270,7 +270,7 @@ fn a_nonlinear_storage_law_is_kept_integral_and_its_sensor_compared_directly() {
     let w = d.settings.window_s;
     let peaks = |fault: Option<&str>, from: f64| {
         let run = d.simulate(fault, 0.0, 0, 1.0, 10_000.0).unwrap();
-        let r = d.residuals(&run.t, &run.sensors);
+        let r = d.residuals(&run.t, &run.sensors).unwrap();
         [0, 1].map(|k| peak(&run.t, &r[k], from, from + w).abs())
     };
     let floor = peaks(None, 0.5);

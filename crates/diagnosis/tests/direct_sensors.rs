@@ -104,7 +104,7 @@ fn the_direct_residual_is_zero_without_a_fault_and_the_flow_deficit_with_pump_we
     let q_p = 1e-4; // Q_p in the model [m^3/s]
 
     let nominal = d.simulate(None, 0.0, 0, t_end, rate).expect("nominal run");
-    let r = d.residuals(&nominal.t, &nominal.sensors);
+    let r = d.residuals(&nominal.t, &nominal.sensors).unwrap();
     let floor = max_abs(&nominal.t, &r[k], warm, t_end);
     assert!(
         floor < 1e-9 * q_p,
@@ -114,7 +114,7 @@ fn the_direct_residual_is_zero_without_a_fault_and_the_flow_deficit_with_pump_we
     // Pump wear at t = 1 s: Q_p *= 0.6. The meter reads 0.6 Q_p, the DBG computes Q_p:
     // r = (0.6 - 1) Q_p = -4e-5 m^3/s once the filter has settled.
     let run = d.simulate(Some("pump_wear"), 0.0, 0, t_end, rate).unwrap();
-    let r = d.residuals(&run.t, &run.sensors);
+    let r = d.residuals(&run.t, &run.sensors).unwrap();
     let settled = at(&run.t, &r[k], 1.0 + warm);
     assert!(
         (settled - (-0.4 * q_p)).abs() < 1e-6 * q_p,
@@ -128,11 +128,11 @@ fn the_direct_residual_is_zero_without_a_fault_and_the_flow_deficit_with_pump_we
 
     // A leak at tank 1 leaves the pump flow, and so r_q_pump, untouched, while r_p_1 sees it.
     let run = d.simulate(Some("leak_tank1"), 0.0, 0, t_end, rate).unwrap();
-    let r = d.residuals(&run.t, &run.sensors);
+    let r = d.residuals(&run.t, &run.sensors).unwrap();
     assert!(max_abs(&run.t, &r[k], warm, t_end) < 1e-9 * q_p);
     let r_p1_floor = max_abs(
         &nominal.t,
-        &d.residuals(&nominal.t, &nominal.sensors)[p1],
+        &d.residuals(&nominal.t, &nominal.sensors).unwrap()[p1],
         warm,
         t_end,
     );
@@ -178,14 +178,14 @@ fn a_sensor_fixed_through_a_transformer_by_another_sensor_is_compared_directly()
     let (t_end, rate) = (1.0, 10_000.0);
     let warm = d.settings.warmup_s();
     let nominal = d.simulate(None, 0.0, 0, t_end, rate).unwrap();
-    let r = d.residuals(&nominal.t, &nominal.sensors);
+    let r = d.residuals(&nominal.t, &nominal.sensors).unwrap();
     let y_b_end = *nominal.sensors[1].last().unwrap();
     assert!(y_b_end > 0.1, "the test excites b: y_b(1 s) = {y_b_end}");
     assert!(max_abs(&nominal.t, &r[kb], warm, t_end) < 1e-9 * y_b_end);
     // The ratio fault m *= 1.5 at 0.5 s: y_b = y_a / (1.5 m), so
     // r = y_b - y_a / m = -y_b (1.5 - 1) = -0.5 y_b, against the plant's own y_b.
     let run = d.simulate(Some("ratio"), 0.0, 0, t_end, rate).unwrap();
-    let r = d.residuals(&run.t, &run.sensors);
+    let r = d.residuals(&run.t, &run.sensors).unwrap();
     let i = run.t.len() - 1;
     let expected = -0.5 * run.sensors[1][i];
     assert!(

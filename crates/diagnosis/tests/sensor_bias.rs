@@ -68,7 +68,7 @@ fn shipped_bias_faults_give_their_signature() {
             let run = d
                 .simulate(Some(&fault), NOISE, seed, T_END, RATE)
                 .expect("simulation");
-            let (_, dec) = d.evaluate(&run.t, &run.sensors, &th);
+            let (_, dec) = d.evaluate(&run.t, &run.sensors, &th).unwrap();
             let sig = signature(&d, sensor);
             let mut why = Vec::new();
             if dec.coherence != sig {
@@ -146,7 +146,7 @@ impl Sweep<'_> {
                 let run = d
                     .simulate(Some("study_bias"), NOISE, seed, T_END, RATE)
                     .expect("simulation");
-                d.evaluate(&run.t, &run.sensors, th).1.coherence
+                d.evaluate(&run.t, &run.sensors, th).unwrap().1.coherence
             })
             .collect();
         let mut alarms = vec![0; sig.len()];
@@ -210,7 +210,7 @@ fn response(src: &str, r0: &[Vec<f64>], sensor: &str, bias: f64) -> (Vec<f64>, V
     let run = d
         .simulate(Some("study_bias"), 0.0, 0, T_END, RATE)
         .expect("simulation");
-    let r = d.residuals(&run.t, &run.sensors);
+    let r = d.residuals(&run.t, &run.sensors).unwrap();
     let peak = |lo: f64| -> Vec<f64> {
         r.iter()
             .zip(r0)
@@ -240,7 +240,7 @@ fn bias_detectability_study() {
     let y0 = nominal(&d);
     let names: Vec<&str> = d.dbg.residuals.iter().map(|r| r.name.as_str()).collect();
     let nominal_run = d.simulate(None, 0.0, 0, T_END, RATE).expect("nominal run");
-    let r0 = d.residuals(&nominal_run.t, &nominal_run.sensors);
+    let r0 = d.residuals(&nominal_run.t, &nominal_run.sensors).unwrap();
     println!("thresholds: {}", th.rule);
     for r in &th.residuals {
         println!("  {:<10} {:.4e}", r.name, r.threshold);
@@ -258,7 +258,7 @@ fn bias_detectability_study() {
             if src_k < SENSORS.len() {
                 y[src_k] = run.sensors[src_k].clone();
             }
-            let r = d.residuals(&run.t, &y);
+            let r = d.residuals(&run.t, &y).unwrap();
             for (a, b) in e.iter_mut().zip(excursions(&run.t, &r, &d.blanking(0.0))) {
                 *a = a.max(b);
             }
@@ -438,7 +438,7 @@ fn bias_detectability_study() {
                 let run = d
                     .simulate(Some(&fault), NOISE, seed, T_END, RATE)
                     .expect("simulation");
-                d.evaluate(&run.t, &run.sensors, &th).1.coherence == sig
+                d.evaluate(&run.t, &run.sensors, &th).unwrap().1.coherence == sig
             })
             .count();
         println!(

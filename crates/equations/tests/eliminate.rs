@@ -8,7 +8,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn load(rel: &str) -> Model {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel);
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel);
     let src = std::fs::read_to_string(&path).unwrap();
     bgfdi_model::parse_model(rel, &src).unwrap_or_else(|e| panic!("{rel}: {e:?}"))
 }
@@ -30,7 +32,9 @@ fn check(rel: &str, hand: impl Fn(&Model, &[f64], &[f64], &[f64]) -> Vec<f64>) -
             .map(|v| v * rng.gen_range(0.33..3.0))
             .collect();
         let x: Vec<f64> = (0..n).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let u: Vec<f64> = (0..sys.n_signals).map(|_| rng.gen_range(0.0..1.0)).collect();
+        let u: Vec<f64> = (0..sys.n_signals)
+            .map(|_| rng.gen_range(0.0..1.0))
+            .collect();
         let mut dx = vec![0.0; n];
         sys.rhs(0.3, &x, &theta, &u, &mut dx, &mut ws);
         let want = hand(&m, &theta, &x, &u);
@@ -68,13 +72,20 @@ fn check(rel: &str, hand: impl Fn(&Model, &[f64], &[f64], &[f64]) -> Vec<f64>) -
 }
 
 fn p(m: &Model, theta: &[f64], name: &str) -> f64 {
-    theta[m.param(name).unwrap_or_else(|| panic!("no parameter {name}"))]
+    theta[m
+        .param(name)
+        .unwrap_or_else(|| panic!("no parameter {name}"))]
 }
 
 #[test]
 fn two_inertias_on_one_shaft_reduce_to_their_sum() {
     let sys = check("tests/models/derivative_causality.bg", |m, th, x, u| {
-        let (t0, j1, j2, b) = (p(m, th, "T_0"), p(m, th, "J_1"), p(m, th, "J_2"), p(m, th, "b"));
+        let (t0, j1, j2, b) = (
+            p(m, th, "T_0"),
+            p(m, th, "J_1"),
+            p(m, th, "J_2"),
+            p(m, th, "b"),
+        );
         vec![j1 / (j1 + j2) * (t0 * u[0] - b * x[0] / j1)]
     });
     assert_eq!(sys.n_unknowns(), 0, "a linear elimination is symbolic");

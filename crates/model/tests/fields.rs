@@ -24,8 +24,16 @@ fn reciprocity_warnings(m: &Model) -> Vec<String> {
 #[test]
 fn a_field_is_one_port_element_per_port_reading_the_other_ports() {
     let m = springs("k_c * (q_b - q_a)");
-    let a = m.elements.iter().position(|e| e.name == "springs.a").unwrap();
-    let b = m.elements.iter().position(|e| e.name == "springs.b").unwrap();
+    let a = m
+        .elements
+        .iter()
+        .position(|e| e.name == "springs.a")
+        .unwrap();
+    let b = m
+        .elements
+        .iter()
+        .position(|e| e.name == "springs.b")
+        .unwrap();
     for &p in &[a, b] {
         assert_eq!(m.elements[p].kind, Kind::C);
         assert_eq!(m.elements[p].field.as_deref(), Some("springs"));
@@ -35,9 +43,17 @@ fn a_field_is_one_port_element_per_port_reading_the_other_ports() {
     assert_eq!(m.elements[b].initial, 0.0);
     // Port a's law reads port b's state (and its own as the local `q`).
     let law_a = m.elements[a].law.as_ref().unwrap().expr;
-    let reads: Vec<Sym> = m.pool.vars(law_a).into_iter().map(|v| m.syms[v as usize]).collect();
+    let reads: Vec<Sym> = m
+        .pool
+        .vars(law_a)
+        .into_iter()
+        .map(|v| m.syms[v as usize])
+        .collect();
     assert!(reads.contains(&Sym::State(b)), "{reads:?}");
-    assert!(!reads.contains(&Sym::State(a)), "its own state is a local: {reads:?}");
+    assert!(
+        !reads.contains(&Sym::State(a)),
+        "its own state is a local: {reads:?}"
+    );
     assert!(reciprocity_warnings(&m).is_empty());
 }
 

@@ -235,7 +235,13 @@ impl CausalGraph {
                             );
                             // Its state, the law solved for it: other laws (a field's
                             // other ports, a modulus) may read it.
-                            push(Var::State(id), inputs.clone(), Rule::StateOfLaw, Some(id), true);
+                            push(
+                                Var::State(id),
+                                inputs.clone(),
+                                Rule::StateOfLaw,
+                                Some(id),
+                                true,
+                            );
                             push(takes, inputs, Rule::DerivativeLaw, Some(id), false);
                         }
                     }

@@ -113,7 +113,7 @@ impl Col<'_> {
 }
 
 /// A right-hand side `dx = f(t, x)`, borrowed.
-pub type RhsFn = dyn Fn(f64, &[f64], &mut [f64]);
+pub type RhsFn<'a> = dyn Fn(f64, &[f64], &mut [f64]) + 'a;
 
 /// Right-hand side `dx = f(t, x)`.
 pub type Rhs<'a> = Box<dyn Fn(f64, &[f64], &mut [f64]) + 'a>;
