@@ -286,6 +286,7 @@ impl DiagnosticBondGraph {
         // every new attempt keeps one more element: the retries end).
         let already: BTreeSet<ElementId> = kept.keys().copied().collect();
         let mut no_law: Vec<ElementId> = Vec::new();
+        let mut kept_coupled = false;
         let mut rule = |pool: &mut Pool,
                         rel: &Relation,
                         memo: &HashMap<Var, Id>|
@@ -294,8 +295,16 @@ impl DiagnosticBondGraph {
                 let r = derivative_law(model, pool, rel, memo, &layout, dq_base);
                 if r.is_err() {
                     if let Some(e) = rel.element {
-                        if !already.contains(&e) {
+                        // Storage whose state is coupled to other derivative-causality
+                        // storage through a torn loop (the ports of a field): keep one of
+                        // the coupled set integral per attempt, so that the others may
+                        // still take derivative causality once it is.
+                        let coupled = memo
+                            .get(&Var::State(e))
+                            .is_some_and(|&st| pool.vars(st).iter().any(|&v| v >= tear_base));
+                        if !already.contains(&e) && !(coupled && kept_coupled) {
                             no_law.push(e);
+                            kept_coupled |= coupled;
                         }
                     }
                 }
@@ -314,31 +323,6 @@ impl DiagnosticBondGraph {
                 relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
             }
         };
-        // The states of storage in derivative causality first, each after those its input
-        // reads (other laws, e.g. a field's other ports, may read them).
-        let derivative: Vec<ElementId> = causality
-            .storage
-            .iter()
-            .filter(|(_, c)| **c == StorageCausality::Derivative)
-            .map(|(e, _)| *e)
-            .collect();
-        if let Ok(order) = bgfdi_equations::dependent_order(model, &graph, &derivative) {
-            for e in order {
-                let Some(rel) = graph
-                    .relations
-                    .iter()
-                    .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
-                else {
-                    continue;
-                };
-                for &v in &rel.inputs {
-                    ex.expand(v, &leaf, &mut rule);
-                }
-                if let Ok(st) = derivative_state(model, &mut ex.pool, rel, &ex.memo) {
-                    ex.memo.insert(Var::State(e), st);
-                }
-            }
-        }
         let mut rates: Vec<Id> = integral_elements
             .iter()
             .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))

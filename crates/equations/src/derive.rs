@@ -257,27 +257,10 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
                     relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
                 }
             };
-        // The states of dependent storage first (other laws may read them), each after
-        // the dependent states its input reads.
-        let order = dependent_order(model, &graph, &dependent)?;
-        for &e in &order {
-            let Some(rel) = graph
-                .relations
-                .iter()
-                .find(|r| r.element == Some(e) && r.rule == Rule::DerivativeLaw)
-            else {
-                continue;
-            };
-            for &v in &rel.inputs {
-                ex.expand(v, &leaf, &mut rule);
-            }
-            match dependent_state(model, &mut ex.pool, rel, &ex.memo) {
-                Ok(s) => {
-                    ex.memo.insert(Var::State(e), s);
-                }
-                Err(p) => ex.errors.push(*p),
-            }
-        }
+        // Dependent storage whose states read each other would need a joint solve:
+        // refused up front, naming them. (Otherwise each state is the `StateOfLaw`
+        // relation of the causal graph, expanded where a law reads it.)
+        dependent_order(model, &graph, &dependent)?;
         let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
         roots.extend((0..model.sensors.len()).map(Var::Measured));
         roots.extend(states.iter().map(|s| coenergy_var(model, s.element)));

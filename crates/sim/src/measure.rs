@@ -31,38 +31,13 @@ pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Result<Vec<f64>, String> 
     let mut x = vec![0.0; n];
     let mut f = vec![0.0; n];
     let mut vals = vec![0.0; sys.jac_pattern.len()];
-    let norm = |f: &[f64]| {
-        f.iter().fold(0.0f64, |m, v| {
-            if v.is_nan() {
-                f64::INFINITY
-            } else {
-                m.max(v.abs())
-            }
-        })
-    };
     sys.rhs(t, &x, theta, &u, &mut f, &mut ws);
-    let mut fnorm = norm(&f);
+    let mut fnorm = max_abs(&f);
     for _ in 0..100 {
         if !fnorm.is_finite() {
             return Err("the right-hand side is not finite at the start or along the way".into());
         }
-        sys.jacobian(t, &x, theta, &u, &mut vals, &mut ws);
-        if vals.iter().any(|v| !v.is_finite()) {
-            crate::integrate::regularize(
-                sys,
-                &sys.jac_pattern,
-                t,
-                &x,
-                theta,
-                &u,
-                &mut vals,
-                &mut ws,
-            );
-        }
-        let mut jac = nalgebra::DMatrix::<f64>::zeros(n, n);
-        for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
-            jac[(i, j)] = vals[k];
-        }
+        let jac = dense_jacobian(sys, t, &x, theta, &u, &mut vals, &mut ws);
         let b = nalgebra::DVector::from_column_slice(&f);
         let Some(dx) = jac.lu().solve(&b) else {
             return Err("the Jacobian is singular: the model has no isolated equilibrium (a free integrator such as a tank with no outlet or a mass with no spring, or a zero input)".into());
@@ -79,7 +54,7 @@ pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Result<Vec<f64>, String> 
                 xn[i] = x[i] - lambda * dx[i];
             }
             sys.rhs(t, &xn, theta, &u, &mut f, &mut ws);
-            let nn = norm(&f);
+            let nn = max_abs(&f);
             if nn < fnorm || nn == 0.0 {
                 fnorm = nn;
                 accepted = true;
@@ -108,7 +83,7 @@ pub(crate) fn steady_state(prep: &Prepared, t: f64) -> Result<Vec<f64>, String> 
         }
     }
     sys.rhs(t, &x, theta, &u, &mut f, &mut ws);
-    if norm(&f) <= 1e-12 * (1.0 + x.iter().fold(0.0f64, |m, v| m.max(v.abs()))) {
+    if max_abs(&f) <= 1e-12 * (1.0 + x.iter().fold(0.0f64, |m, v| m.max(v.abs()))) {
         return Ok(x);
     }
     Err("Newton's method did not converge in 100 iterations".into())
@@ -130,39 +105,14 @@ fn transient_continuation(prep: &Prepared, t: f64, u: &[f64]) -> Result<Vec<f64>
     let mut x = vec![0.0; n];
     let mut f = vec![0.0; n];
     let mut vals = vec![0.0; sys.jac_pattern.len()];
-    let norm = |f: &[f64]| {
-        f.iter().fold(0.0f64, |m, v| {
-            if v.is_nan() {
-                f64::INFINITY
-            } else {
-                m.max(v.abs())
-            }
-        })
-    };
     sys.rhs(t, &x, theta, u, &mut f, &mut ws);
-    let mut fnorm = norm(&f);
+    let mut fnorm = max_abs(&f);
     let mut dtau = 1e-6;
     for _ in 0..2000 {
         if !fnorm.is_finite() {
             return Err("the right-hand side is not finite along the way".into());
         }
-        sys.jacobian(t, &x, theta, u, &mut vals, &mut ws);
-        if vals.iter().any(|v| !v.is_finite()) {
-            crate::integrate::regularize(
-                sys,
-                &sys.jac_pattern,
-                t,
-                &x,
-                theta,
-                u,
-                &mut vals,
-                &mut ws,
-            );
-        }
-        let mut a = nalgebra::DMatrix::<f64>::zeros(n, n);
-        for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
-            a[(i, j)] -= vals[k];
-        }
+        let mut a = -dense_jacobian(sys, t, &x, theta, u, &mut vals, &mut ws);
         for i in 0..n {
             a[(i, i)] += 1.0 / dtau;
         }
@@ -172,7 +122,7 @@ fn transient_continuation(prep: &Prepared, t: f64, u: &[f64]) -> Result<Vec<f64>
         };
         let xn: Vec<f64> = (0..n).map(|i| x[i] + dx[i]).collect();
         sys.rhs(t, &xn, theta, u, &mut f, &mut ws);
-        let nn = norm(&f);
+        let nn = max_abs(&f);
         if !nn.is_finite() {
             dtau *= 0.1;
             sys.rhs(t, &x, theta, u, &mut f, &mut ws);
@@ -191,6 +141,40 @@ fn transient_continuation(prep: &Prepared, t: f64, u: &[f64]) -> Result<Vec<f64>
         }
     }
     Err("no equilibrium reached in 2,000 pseudo-time steps (the model may have none for these inputs)".into())
+}
+
+/// `max |f|`, infinite where an entry is NaN.
+fn max_abs(f: &[f64]) -> f64 {
+    f.iter().fold(0.0f64, |m, v| {
+        if v.is_nan() {
+            f64::INFINITY
+        } else {
+            m.max(v.abs())
+        }
+    })
+}
+
+/// The dense Jacobian at `x`, its non-finite entries replaced by difference quotients.
+#[allow(clippy::too_many_arguments)]
+fn dense_jacobian(
+    sys: &bgfdi_equations::Compiled,
+    t: f64,
+    x: &[f64],
+    theta: &[f64],
+    u: &[f64],
+    vals: &mut [f64],
+    ws: &mut bgfdi_equations::Workspace,
+) -> nalgebra::DMatrix<f64> {
+    let n = x.len();
+    sys.jacobian(t, x, theta, u, vals, ws);
+    if vals.iter().any(|v| !v.is_finite()) {
+        crate::integrate::regularize(sys, &sys.jac_pattern, t, x, theta, u, vals, ws);
+    }
+    let mut jac = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
+        jac[(i, j)] = vals[k];
+    }
+    jac
 }
 
 /// Noise standard deviations: `noise × |y_ss|` per sensor, with `y_ss` the sensor's value at
