@@ -507,15 +507,53 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
             single: None,
         };
     }
-    let vars: Vec<u32> = needed.iter().map(|&k| eqs[k].var).collect();
+    // Definitions first: an unknown whose equation is `w = expression of no other
+    // unknown` (the rate of a state that a dependent storage's chain rule reads, such as
+    // a crank angle) is substituted before the system is solved, which keeps the system
+    // small and its printed form readable.
+    let mut eqs: Vec<UnknownEq> = needed.iter().map(|&k| eqs[k].clone()).collect();
+    let mut defined: HashMap<u32, Id> = HashMap::new();
+    let zero = pool.num(0.0);
+    loop {
+        let vars: HashSet<u32> = eqs.iter().map(|e| e.var).collect();
+        let found = eqs.iter().position(|e| {
+            let d = pool.diff(e.residual, e.var);
+            pool.as_num(d) == Some(1.0)
+                && pool
+                    .vars(e.residual)
+                    .into_iter()
+                    .all(|v| v == e.var || !vars.contains(&v))
+        });
+        let Some(k) = found else { break };
+        let e = eqs.remove(k);
+        let g0 = pool.substitute(&[e.residual], |v| (v == e.var).then_some(zero))[0];
+        let sol = pool.neg(g0);
+        defined.insert(e.var, sol);
+        for q in eqs.iter_mut() {
+            q.residual = pool.substitute(&[q.residual], |v| (v == e.var).then_some(sol))[0];
+        }
+        for d in defined.values_mut() {
+            *d = pool.substitute(&[*d], |v| (v == e.var).then_some(sol))[0];
+        }
+    }
+    if !defined.is_empty() {
+        let new = pool.substitute(roots, |v| defined.get(&v).copied());
+        roots.copy_from_slice(&new);
+    }
+    if eqs.is_empty() {
+        return Elimination::Solved {
+            solution: defined,
+            single: None,
+        };
+    }
+    let needed: Vec<usize> = (0..eqs.len()).collect();
+    let vars: Vec<u32> = eqs.iter().map(|e| e.var).collect();
     let linear = needed.len() <= MAX_SYMBOLIC
         && needed
             .iter()
             .all(|&k| vars.iter().all(|&w| pool.is_affine_in(eqs[k].residual, w)));
     if !linear {
-        return Elimination::Numeric {
-            unknowns: needed.iter().map(|&k| eqs[k].clone()).collect(),
-        };
+        return Elimination::Numeric { unknowns: eqs };
     }
     // G(w) = A w - b with A = ∂G/∂w, b = -G(0).
     let zero = pool.num(0.0);
@@ -537,9 +575,14 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
         return Elimination::Singular { elements };
     };
     let single = (vars.len() == 1).then(|| (vars[0], a[0][0], rhs[0]));
-    let solution: HashMap<u32, Id> = vars.iter().copied().zip(sol).collect();
+    let mut solution: HashMap<u32, Id> = vars.iter().copied().zip(sol).collect();
     let new = pool.substitute(roots, |v| solution.get(&v).copied());
     roots.copy_from_slice(&new);
+    // The definitions may read the unknowns solved after them.
+    for (w, d) in defined {
+        let d = pool.substitute(&[d], |v| solution.get(&v).copied())[0];
+        solution.insert(w, d);
+    }
     Elimination::Solved { solution, single }
 }
 
