@@ -280,6 +280,7 @@ impl DiagnosticBondGraph {
         let mut implicit = ImplicitLaws {
             next: tear_base + graph.relations.len() as u32 + 1,
             laws: Vec::new(),
+            unknown_min: tear_base,
         };
         // Storage whose derivative law cannot be formed, and that could be kept integral
         // (one already kept whose causality its neighbours fix is refused instead, so that

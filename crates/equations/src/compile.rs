@@ -561,7 +561,8 @@ impl ImplicitBlock {
         };
         let ok = self.newton(inputs, s, &start)
             || (start.iter().any(|&v| v != 0.0) && self.newton(inputs, s, &vec![0.0; m]))
-            || (m == 1 && self.bracket(inputs, s, start[0]));
+            || (m == 1 && self.bracket(inputs, s, start[0]))
+            || self.levenberg_marquardt(inputs, s, &start);
         if ok {
             // A monotone law (a well-posed loop) keeps the sign of det ∂G/∂w; a change of
             // sign means the solution passed a turning point, where another solution
@@ -647,6 +648,47 @@ impl ImplicitBlock {
         })
     }
 
+    /// `∂G/∂w` into `s.gw`, with entries that are not finite (a law with an infinite
+    /// slope at the point, `sqrt(abs(x))` at 0) replaced by one-sided difference quotients.
+    fn jacobian(&self, inputs: &mut [f64], s: &mut BlockScratch) {
+        let m = self.m;
+        let w0 = inputs.len() - m;
+        self.gw.eval(inputs, &mut s.regs_gw, &mut s.gw);
+        if s.gw.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        self.g.eval(inputs, &mut s.regs_g, &mut s.g);
+        let g0 = s.g.clone();
+        for j in 0..m {
+            if (0..m).all(|i| s.gw[i * m + j].is_finite()) {
+                continue;
+            }
+            let wj = inputs[w0 + j];
+            let h0 = f64::EPSILON.sqrt() * wj.abs().max(1e-8);
+            let mut col = None;
+            for h in [h0, -h0] {
+                inputs[w0 + j] = wj + h;
+                self.g.eval(inputs, &mut s.regs_g, &mut s.g);
+                if s.g.iter().all(|v| v.is_finite()) {
+                    col = Some((h, s.g.clone()));
+                    break;
+                }
+            }
+            inputs[w0 + j] = wj;
+            for i in 0..m {
+                if !s.gw[i * m + j].is_finite() {
+                    s.gw[i * m + j] = match &col {
+                        Some((h, g)) => (g[i] - g0[i]) / h,
+                        None => 0.0,
+                    };
+                }
+            }
+        }
+    }
+
+    /// Newton's method with backtracking from `start`. Converged when a full step is a
+    /// few ulps of `w`, or when `|G|` can no longer be reduced and the step is already
+    /// below `1e-10 (1 + |w|)` (the rounding floor of `G`).
     fn newton(&self, inputs: &mut [f64], s: &mut BlockScratch, start: &[f64]) -> bool {
         let m = self.m;
         let w0 = inputs.len() - m;
@@ -660,15 +702,16 @@ impl ImplicitBlock {
             if !norm.is_finite() {
                 return false;
             }
-            self.gw.eval(inputs, &mut s.regs_gw, &mut s.gw);
+            self.jacobian(inputs, s);
+            self.g.eval(inputs, &mut s.regs_g, &mut s.g);
             delta.copy_from_slice(&s.g);
             if !lu_solve(&mut s.gw, &mut delta, m) {
                 return false;
             }
             let w: Vec<f64> = inputs[w0..].to_vec();
-            // A full step below rounding: converged (a local minimum of |G| that is not a
-            // root gives a large step, G / G' with G' -> 0).
-            if (0..m).all(|k| delta[k].abs() <= 1e-12 * (1.0 + w[k].abs())) {
+            if (0..m)
+                .all(|k| delta[k].abs() <= 4.0 * f64::EPSILON * (f64::MIN_POSITIVE + w[k].abs()))
+            {
                 for k in 0..m {
                     inputs[w0 + k] = w[k] - delta[k];
                 }
@@ -691,9 +734,97 @@ impl ImplicitBlock {
             }
             if !accepted {
                 inputs[w0..].copy_from_slice(&w);
-                return false;
+                // At the rounding floor of G: the root is within the (tiny) step. One
+                // unknown is walked ulp by ulp towards it while |G| decreases (an
+                // ill-conditioned G, such as atanh near ±1, changes much per ulp).
+                let near = (0..m).all(|k| delta[k].abs() <= 1e-10 * (1.0 + w[k].abs()));
+                if near && m == 1 {
+                    let down = delta[0] > 0.0;
+                    for _ in 0..4096 {
+                        let cur = inputs[w0];
+                        inputs[w0] = if down { cur.next_down() } else { cur.next_up() };
+                        let nn = self.residual(inputs, s);
+                        if nn.is_finite() && nn < norm {
+                            norm = nn;
+                        } else {
+                            inputs[w0] = cur;
+                            break;
+                        }
+                    }
+                }
+                return near;
             }
         }
+        false
+    }
+
+    /// Levenberg–Marquardt on `|G|^2` from `start`, for a start where Newton's iteration
+    /// matrix is singular (a cubic law at 0) or its steps do not reduce `|G|`: the damping
+    /// regularizes the step, and a Newton polish from its end point decides convergence.
+    fn levenberg_marquardt(&self, inputs: &mut [f64], s: &mut BlockScratch, start: &[f64]) -> bool {
+        let m = self.m;
+        let w0 = inputs.len() - m;
+        inputs[w0..].copy_from_slice(start);
+        let mut f = self.residual(inputs, s);
+        if !f.is_finite() {
+            return false;
+        }
+        let sq = |g: &[f64]| g.iter().map(|v| v * v).sum::<f64>();
+        let mut cost = sq(&s.g);
+        let mut mu = 1e-3;
+        for _ in 0..200 {
+            if cost == 0.0 {
+                return true;
+            }
+            self.jacobian(inputs, s);
+            self.g.eval(inputs, &mut s.regs_g, &mut s.g);
+            let (j, g) = (s.gw.clone(), s.g.clone());
+            // (JᵀJ + μ diag(JᵀJ) + μ I) δ = Jᵀ g
+            let mut a = vec![0.0; m * m];
+            let mut b = vec![0.0; m];
+            for r in 0..m {
+                for c in 0..m {
+                    a[r * m + c] = (0..m).map(|k| j[k * m + r] * j[k * m + c]).sum();
+                }
+                b[r] = (0..m).map(|k| j[k * m + r] * g[k]).sum();
+            }
+            let w: Vec<f64> = inputs[w0..].to_vec();
+            let mut improved = false;
+            for _ in 0..20 {
+                let mut aa = a.clone();
+                for r in 0..m {
+                    aa[r * m + r] += mu * (a[r * m + r] + 1.0);
+                }
+                let mut d = b.clone();
+                if !lu_solve(&mut aa, &mut d, m) {
+                    mu *= 10.0;
+                    continue;
+                }
+                for k in 0..m {
+                    inputs[w0 + k] = w[k] - d[k];
+                }
+                f = self.residual(inputs, s);
+                let c = sq(&s.g);
+                if f.is_finite() && c < cost {
+                    cost = c;
+                    mu = (mu * 0.1).max(1e-12);
+                    improved = true;
+                    break;
+                }
+                mu *= 10.0;
+            }
+            if !improved {
+                inputs[w0..].copy_from_slice(&w);
+                break;
+            }
+            let end: Vec<f64> = inputs[w0..].to_vec();
+            if self.newton(inputs, s, &end) {
+                return true;
+            }
+            inputs[w0..].copy_from_slice(&end);
+            f = self.residual(inputs, s);
+        }
+        let _ = f;
         false
     }
 

@@ -242,6 +242,7 @@ pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, 
     let mut implicit = ImplicitLaws {
         next: law_base,
         laws: Vec::new(),
+        unknown_min: layout.rate_base,
     };
     let leaf = |v: Var, pool: &mut Pool| match v {
         Var::State(el) => state_of.get(&el).map(|&i| pool.var((n_syms + i) as u32)),
@@ -437,6 +438,64 @@ fn coenergy_var(model: &Model, e: ElementId) -> Var {
     }
 }
 
+/// Whether every row (equation) can be matched to a distinct column (unknown) it depends
+/// on: augmenting paths found breadth-first (no recursion).
+fn perfect_matching(deps: &[Vec<usize>], n: usize) -> bool {
+    if deps.len() != n {
+        return false;
+    }
+    let mut owner: Vec<Option<usize>> = vec![None; n];
+    let mut match_row: Vec<Option<usize>> = vec![None; n];
+    for start in 0..n {
+        let mut visited = vec![false; n];
+        let mut prev = vec![usize::MAX; n];
+        let mut queue = std::collections::VecDeque::from([start]);
+        let mut free: Option<usize> = None;
+        'search: while let Some(r) = queue.pop_front() {
+            for &c in &deps[r] {
+                if visited[c] {
+                    continue;
+                }
+                visited[c] = true;
+                prev[c] = r;
+                match owner[c] {
+                    None => {
+                        free = Some(c);
+                        break 'search;
+                    }
+                    Some(r2) => queue.push_back(r2),
+                }
+            }
+        }
+        let Some(mut c) = free else { return false };
+        // Augment along the alternating path back to `start`.
+        loop {
+            let r = prev[c];
+            let next = match_row[r];
+            owner[c] = Some(r);
+            match_row[r] = Some(c);
+            match next {
+                None => break,
+                Some(c2) => c = c2,
+            }
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod matching_tests {
+    use super::perfect_matching;
+
+    #[test]
+    fn matchings_are_found_and_missing_ones_reported() {
+        assert!(perfect_matching(&[vec![0, 1], vec![0]], 2));
+        assert!(perfect_matching(&[vec![0], vec![0, 1], vec![1, 2]], 3));
+        assert!(!perfect_matching(&[vec![0], vec![0]], 2));
+        assert!(!perfect_matching(&[vec![0, 1], vec![]], 2));
+    }
+}
+
 /// Most unknowns solved symbolically; larger linear systems are solved numerically
 /// (symbolic elimination grows quickly and prints unreadably).
 const MAX_SYMBOLIC: usize = 6;
@@ -553,6 +612,27 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
             .iter()
             .all(|&k| vars.iter().all(|&w| pool.is_affine_in(eqs[k].residual, w)));
     if !linear {
+        // Each unknown must be determined by its own equation: a structural matching of
+        // equations to the unknowns they depend on. Without one (a loop through junctions
+        // alone, whose equation reads `0 = 0`), every solve would fail: refused here.
+        let deps: Vec<Vec<usize>> = eqs
+            .iter()
+            .map(|e| {
+                (0..vars.len())
+                    .filter(|&j| {
+                        let d = pool.diff(e.residual, vars[j]);
+                        pool.as_num(d) != Some(0.0)
+                    })
+                    .collect()
+            })
+            .collect();
+        if !perfect_matching(&deps, vars.len()) {
+            let mut elements: Vec<ElementId> =
+                eqs.iter().flat_map(|e| e.elements.clone()).collect();
+            elements.sort_unstable();
+            elements.dedup();
+            return Elimination::Singular { elements };
+        }
         return Elimination::Numeric { unknowns: eqs };
     }
     // G(w) = A w - b with A = ∂G/∂w, b = -G(0).
@@ -1007,6 +1087,9 @@ pub fn relation_expr(
 pub struct ImplicitLaws {
     pub next: u32,
     pub laws: Vec<(u32, Id, ElementId)>,
+    /// The first pool variable that is an unknown (torn loop variables and these laws'
+    /// inputs): an inverse whose input reads one is inside a loop.
+    pub unknown_min: u32,
 }
 
 impl ImplicitLaws {
@@ -1125,7 +1208,14 @@ pub fn relation_expr_with(
                 let b0 = pool.substitute(&[expr], |v| if v == uv { Some(zero) } else { None })[0];
                 let num = pool.sub(y, b0);
                 pool.div(num, a)
-            } else if let Some(s) = pool.solve_for(expr, uv, y) {
+            } else if let Some(s) = {
+                // Inside a torn loop (its input reads an unknown) a saturating law is
+                // solved numerically rather than by its ill-conditioned closed form.
+                let in_loop = implicit
+                    .as_ref()
+                    .is_some_and(|imp| pool.vars(y).into_iter().any(|v| v >= imp.unknown_min));
+                pool.solve_for_with(expr, uv, y, !in_loop)
+            } {
                 s
             } else if let Some(imp) = implicit {
                 // No closed-form inverse: the input becomes an unknown `w` with the

@@ -31,6 +31,14 @@ impl Pool {
     /// Solve `root = y` for variable `var`: an expression of `y` and the other variables of
     /// `root`, or `None` when `root` is not invertible in `var` by the rules of the module.
     pub fn solve_for(&mut self, root: Id, var: u32, y: Id) -> Option<Id> {
+        self.solve_for_with(root, var, y, true)
+    }
+
+    /// [`Pool::solve_for`], with the inverses of saturating laws (`tanh`, `atan`) left out
+    /// when `saturating` is false: near saturation their closed forms lose every digit of
+    /// the result for a rounding of `y`, which a caller that solves `y` itself (a torn
+    /// loop) cannot afford; a numeric solve of the law as written keeps `y` exact.
+    pub fn solve_for_with(&mut self, root: Id, var: u32, y: Id, saturating: bool) -> Option<Id> {
         let has = self.contains_map(root, var);
         if !has.get(&root).copied().unwrap_or(false) {
             return None;
@@ -124,8 +132,8 @@ impl Pool {
                             let nan = self.num(f64::NAN);
                             self.if_(ok, sq, nan)
                         }
-                        Func::Atan => self.call(Func::Tan, &[target]),
-                        Func::Tanh => {
+                        Func::Atan if saturating => self.call(Func::Tan, &[target]),
+                        Func::Tanh if saturating => {
                             // atanh(y) = log((1 + y) / (1 - y)) / 2 (NaN outside (-1, 1)).
                             let one = self.num(1.0);
                             let n = self.add(one, target);
@@ -454,6 +462,10 @@ mod tests {
         // x + sin(x): x twice, not an odd power law.
         let xs = p.add(x, s);
         assert_eq!(p.solve_for(xs, 0, y), None);
+        // Saturating laws only when allowed.
+        let th = p.call(Func::Tanh, &[x]);
+        assert!(p.solve_for(th, 0, y).is_some());
+        assert_eq!(p.solve_for_with(th, 0, y, false), None);
     }
 
     #[test]
