@@ -303,7 +303,8 @@ impl DiagnosticBondGraph {
                         let coupled = memo
                             .get(&Var::State(e))
                             .is_some_and(|&st| pool.vars(st).iter().any(|&v| v >= tear_base));
-                        if !already.contains(&e) && !(coupled && kept_coupled) {
+                        let skip = already.contains(&e) || (coupled && kept_coupled);
+                        if !skip {
                             no_law.push(e);
                             kept_coupled |= coupled;
                         }
