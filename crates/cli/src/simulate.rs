@@ -139,7 +139,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     );
     if run.stats.jacobian_regularized > 0 {
         eprintln!(
-            "note: the Jacobian had infinite entries at {} evaluation(s) (a law with an infinite slope, e.g. sqrt at 0); they were replaced by difference quotients (docs/numerics.md)",
+            "note: the Jacobian had infinite entries at {} evaluation(s) (a law with an infinite slope, e.g. sqrt at 0); they were left out of the solver's iteration matrix (docs/numerics.md)",
             run.stats.jacobian_regularized
         );
     }

@@ -527,7 +527,7 @@ fn segment(
                 let mut w = ws.borrow_mut();
                 sys.jacobian(t, x, theta, &u, &mut vals, &mut w);
                 if vals.iter().any(|v| !v.is_finite()) {
-                    regularize(sys, &pattern, t, x, theta, &u, &mut vals, &mut w);
+                    regularize(sys, &pattern, t, x, theta, &u, &mut vals, &mut w, false);
                     regularized.set(regularized.get() + 1);
                 }
                 at.0 = t;
@@ -603,14 +603,18 @@ fn segment(
 }
 
 /// Replace the non-finite entries of a Jacobian (a law with an infinite slope where it is
-/// evaluated: `sqrt` or `|x|^n` with n < 1 at 0) by one-sided difference quotients of the
-/// right-hand side, with the step taken towards where the law is defined.
+/// evaluated: `sqrt` or `|x|^n` with n < 1 at 0).
 ///
 /// Left infinite, they poison the Newton iteration of the implicit methods: the iteration
-/// matrix then has no usable LU, and ESDIRK34 was seen to step on with the law's term
-/// missing (a tank filling past its equilibrium, exit 0). A difference quotient over a
-/// step of `sqrt(ε)` relative is large but finite, which is what Newton needs near the
-/// singular point; away from it the compiled Jacobian is used unchanged.
+/// matrix has no usable LU, and ESDIRK34 was seen to step on with the law's term missing
+/// (a tank filling past its equilibrium, exit 0). A difference quotient over a tiny step
+/// is no better: it is huge, the iteration matrix (reused over several steps) is dominated
+/// by it, and the Newton corrections barely move, which the solver takes for convergence
+/// (`dq/dt = -300 - cbrt(q)` from 0 integrated as `dq/dt = -300`). For the integrator
+/// (`secant == false`) the entry is therefore 0: the singular term is iterated as a fixed
+/// point, which converges because its slope is infinite only at the point itself, and the
+/// solver's next Jacobian, away from it, is exact. The steady-state solve (`secant`) takes
+/// the one-sided difference quotient, towards where the law is defined.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn regularize(
     sys: &bgfdi_equations::Compiled,
@@ -621,6 +625,7 @@ pub(crate) fn regularize(
     u: &[f64],
     vals: &mut [f64],
     ws: &mut bgfdi_equations::Workspace,
+    secant: bool,
 ) {
     let n = x.len();
     let mut f0 = vec![0.0; n];
@@ -652,7 +657,7 @@ pub(crate) fn regularize(
                 continue;
             }
             vals[k] = match &col {
-                Some((h, f)) if f0[i].is_finite() => (f[i] - f0[i]) / h,
+                Some((h, f)) if secant && f0[i].is_finite() => (f[i] - f0[i]) / h,
                 _ => 0.0,
             };
         }

@@ -82,7 +82,7 @@ pub struct SimStats {
     pub switches: usize,
     pub error_test_failures: usize,
     /// Jacobian evaluations whose non-finite entries (a law with an infinite slope, such
-    /// as `sqrt` at 0) were replaced by difference quotients.
+    /// as `sqrt` at 0) were left out of the iteration matrix (set to 0).
     pub jacobian_regularized: usize,
 }
 

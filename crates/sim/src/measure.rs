@@ -168,7 +168,7 @@ fn dense_jacobian(
     let n = x.len();
     sys.jacobian(t, x, theta, u, vals, ws);
     if vals.iter().any(|v| !v.is_finite()) {
-        crate::integrate::regularize(sys, &sys.jac_pattern, t, x, theta, u, vals, ws);
+        crate::integrate::regularize(sys, &sys.jac_pattern, t, x, theta, u, vals, ws, true);
     }
     let mut jac = nalgebra::DMatrix::<f64>::zeros(n, n);
     for (k, &(i, j)) in sys.jac_pattern.iter().enumerate() {
