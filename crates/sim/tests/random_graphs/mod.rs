@@ -2,6 +2,11 @@
 //! `crates/sim/tests/properties.rs` and `crates/diagnosis/tests/properties.rs` (included
 //! there by path): a random connected bond graph written as model TEXT, and the proptest
 //! runner with its seed and tally. See the module docs of `properties.rs` for the shapes.
+//!
+//! [`graphs`] / [`check`] draw the plain graphs; [`graphs_with`] / [`check_with`] add the
+//! optional classes of [`Options`] (dependent storage, resistive sub-graphs, monotone
+//! nonlinear R laws, no storage), recorded per case in [`Graph::classes`]. The plain
+//! stream is unchanged by them: a property run with [`check`] sees the same cases as before.
 #![allow(dead_code)]
 
 use bgfdi_model::{Kind, Model};
@@ -113,6 +118,90 @@ pub struct Raw {
     pub sources: Vec<RawSource>,
     /// Seed of the random evaluation points of property (e).
     pub points: u64,
+    /// The optional classes this case was drawn with ([`Options::default`]: none, and the
+    /// fields below are empty / false).
+    pub options: Options,
+    /// Dependent-storage and resistive sub-graphs hung on the random graph.
+    pub motifs: Vec<RawMotif>,
+    /// Laws of the R elements, in the order they are written (cycled), where drawn from
+    /// the monotone set.
+    pub laws: Vec<RawLaw>,
+    /// The case has no storage at all (non-lossless `Any` only): every C and I is an R.
+    pub stateless: bool,
+}
+
+/// Optional classes of graph drawn by [`graphs_with`] / [`check_with`], each with a
+/// probability per case; all 0 by default, which is the plain generator of [`graphs`]
+/// (same random stream, same cases).
+///
+/// * `dependent`: storage sub-graphs that force storage into derivative causality in the
+///   behavioural model: two storage elements of the same kind on one junction (two C on a
+///   0-junction, two I on a 1-junction), a storage element on each side of a TF (same
+///   junction kinds) or a GY (different kinds), or one more storage element of the
+///   junction's own kind on an existing junction;
+/// * `loops`: resistive sub-graphs, zero-order causal loops where no storage element fixes
+///   the variables between the resistors: two R on one junction hung from the graph, a
+///   chain of alternating junctions with one R on each (series R on a 0-junction behind a
+///   1-junction R...), and the same chain closed back onto the graph (a resistive mesh);
+/// * `monotone`: the share of R laws drawn from a set of strictly monotone laws that are
+///   zero at zero (all odd but the last), in either written form (`e = g(f)` or
+///   `f = g(e)`, so that the causality needs some of them inverted): `k x |x|`, `k sign(x) |x|^a` (a = 0.5, 1.5, 3), `k sign(x) sqrt(|x|)`,
+///   `k x^3`, `k x + c x^3`, `k x + c x |x|`, `k (exp(x) - exp(-x))`, `k x |x| + c x`
+///   (these four have no closed-form inverse: inverted numerically) and `k (exp(x) - 1)`
+///   (inverted by a logarithm; bounded below);
+///   The other R laws keep the plain generator's forms, but for its saturating
+///   `f = k tanh(e)` (no solution beyond `k`), written `f = e / k` instead;
+/// * `stateless`: no storage at all (non-lossless `Any` graphs; every C and I becomes an R).
+///
+/// Lossless families get only the storage sub-graphs, with linear laws.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Options {
+    pub dependent: f64,
+    pub loops: f64,
+    pub monotone: f64,
+    pub stateless: f64,
+}
+
+/// Every optional class, each in a good share of the cases.
+pub const CLASSES: Options = Options {
+    dependent: 0.5,
+    loops: 0.5,
+    monotone: 0.5,
+    stateless: 0.08,
+};
+
+/// A sub-graph hung on the random graph (see [`Options`]).
+#[derive(Clone, Debug)]
+pub struct RawMotif {
+    /// Resistive (algebraic loops) or storage (dependent storage).
+    pub resistive: bool,
+    /// Which sub-graph of its class.
+    pub shape: u8,
+    /// The junction of the random graph it hangs from, and how.
+    pub at: Index,
+    pub link: RawLink,
+    /// The inner two-port of a storage pair across a TF or GY, or the link that closes a
+    /// resistive chain back onto the graph.
+    pub inner: RawLink,
+    /// Kind of its first junction.
+    pub one: bool,
+    /// Length of a resistive chain (2 to 4 junctions).
+    pub len: u8,
+    /// Storage laws may be nonlinear (most are linear: a dependent storage law must be
+    /// solved for its state in closed form).
+    pub nonlinear: bool,
+    pub specs: Vec<ElementSpec>,
+}
+
+/// A law of an R element from the monotone set (see [`Options`]).
+#[derive(Clone, Debug)]
+pub struct RawLaw {
+    pub monotone: bool,
+    pub law: u8,
+    /// Written `e = g(f)` (else `f = g(e)`).
+    pub effort_out: bool,
+    /// log10 of the second coefficient, in [-1, 0.5].
+    pub coef2: f64,
 }
 
 pub fn raw_link() -> impl Strategy<Value = RawLink> {
@@ -190,6 +279,84 @@ pub fn raw_source() -> impl Strategy<Value = RawSource> {
         )
 }
 
+/// How an element is written, drawn alone.
+pub fn element_spec() -> impl Strategy<Value = ElementSpec> {
+    raw_element().prop_map(|e| e.spec)
+}
+
+pub fn raw_motif() -> impl Strategy<Value = RawMotif> {
+    (
+        any::<bool>(),
+        0u8..6,
+        any::<Index>(),
+        raw_link(),
+        raw_link(),
+        any::<bool>(),
+        2u8..=4,
+        prop::bool::weighted(0.25),
+        prop::collection::vec(element_spec(), 4),
+    )
+        .prop_map(
+            |(resistive, shape, at, link, inner, one, len, nonlinear, specs)| RawMotif {
+                resistive,
+                shape,
+                at,
+                link,
+                inner,
+                one,
+                len,
+                nonlinear,
+                specs,
+            },
+        )
+}
+
+pub fn raw_law(p: f64) -> impl Strategy<Value = RawLaw> {
+    (
+        prop::bool::weighted(p.clamp(0.0, 1.0)),
+        0u8..11,
+        any::<bool>(),
+        -1.0f64..0.5,
+    )
+        .prop_map(|(monotone, law, effort_out, coef2)| RawLaw {
+            monotone,
+            law,
+            effort_out,
+            coef2,
+        })
+}
+
+/// Random graphs of one of `families` with the optional classes of `options`.
+pub fn graphs_with(
+    families: Vec<Family>,
+    max_junctions: usize,
+    options: Options,
+) -> impl Strategy<Value = Raw> {
+    let w = |p: f64| prop::bool::weighted(p.clamp(0.0, 1.0));
+    (
+        graphs(families, max_junctions),
+        (w(options.dependent), w(options.loops), w(options.stateless)),
+        prop::collection::vec(raw_motif(), 1..=3),
+        prop::collection::vec(raw_law(options.monotone), 1..=6),
+    )
+        .prop_map(
+            move |(mut raw, (dependent, loops, stateless), motifs, laws)| {
+                raw.options = options;
+                raw.motifs = motifs
+                    .into_iter()
+                    .filter(|m| if m.resistive { loops } else { dependent })
+                    .collect();
+                raw.laws = if options.monotone > 0.0 {
+                    laws
+                } else {
+                    Vec::new()
+                };
+                raw.stateless = stateless;
+                raw
+            },
+        )
+}
+
 /// Random graphs of one of `families`, with up to `max_junctions` junctions.
 pub fn graphs(families: Vec<Family>, max_junctions: usize) -> impl Strategy<Value = Raw> {
     (
@@ -208,6 +375,10 @@ pub fn graphs(families: Vec<Family>, max_junctions: usize) -> impl Strategy<Valu
                 elements,
                 sources,
                 points,
+                options: Options::default(),
+                motifs: Vec::new(),
+                laws: Vec::new(),
+                stateless: false,
             },
         )
 }
@@ -221,6 +392,23 @@ pub struct Graph {
     pub storage: HashMap<String, f64>,
     /// Some R law is nonlinear (it cannot be inverted if the causality needs it).
     pub nonlinear_r: bool,
+    /// What the case was built with (the optional classes of [`Options`]).
+    pub classes: Classes,
+}
+
+/// The optional classes a rendered case contains, as built (whether the causality then
+/// makes storage dependent or a loop algebraic is for the properties to measure).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Classes {
+    /// Storage sub-graphs (dependent storage).
+    pub storage_motifs: usize,
+    /// Resistive sub-graphs (algebraic loops).
+    pub resistive_motifs: usize,
+    /// R laws from the monotone set, and how many of them have no closed-form inverse.
+    pub monotone_laws: usize,
+    pub implicit_laws: usize,
+    /// No storage at all.
+    pub stateless: bool,
 }
 
 struct Writer {
@@ -237,6 +425,9 @@ struct Writer {
     count: usize,
     storage: HashMap<String, f64>,
     nonlinear_r: bool,
+    laws: Vec<RawLaw>,
+    r_count: usize,
+    classes: Classes,
 }
 
 /// `10^x`, printed in shortest round-trip form.
@@ -272,6 +463,20 @@ impl Writer {
                 kind = 0;
             }
         }
+        self.link_kind(a, b, kind, l);
+    }
+
+    /// A new junction (index returned).
+    fn junction(&mut self, one: bool) -> usize {
+        let j = self.junction_one.len();
+        self.junction_one.push(one);
+        self.degree.push(0);
+        let _ = writeln!(self.decls, "{} j{j}", if one { 1 } else { 0 });
+        j
+    }
+
+    /// A link of the given kind (0 a bond, 1 a TF, 2 a GY), whatever the shape.
+    fn link_kind(&mut self, a: usize, b: usize, kind: u8, l: &RawLink) {
         let (x, y) = if l.forward { (a, b) } else { (b, a) };
         self.degree[a] += 1;
         self.degree[b] += 1;
@@ -315,7 +520,40 @@ impl Writer {
         if kind == Kind::R && e.form % forms >= 3 {
             self.nonlinear_r = true;
         }
+        let monotone = if kind == Kind::R && !self.laws.is_empty() {
+            let l = self.laws[self.r_count % self.laws.len()].clone();
+            self.r_count += 1;
+            l.monotone.then_some(l)
+        } else {
+            None
+        };
         let law = match (kind, e.form % forms) {
+            (Kind::R, _) if monotone.is_some() => {
+                let l = monotone.unwrap();
+                self.nonlinear_r = true;
+                self.classes.monotone_laws += 1;
+                let (y, x) = if l.effort_out { ("e", "f") } else { ("f", "e") };
+                let c2 = num(l.coef2);
+                let g = match l.law {
+                    0 => format!("{coef} * {x} * abs({x})"),
+                    1 => format!("{coef} * sign({x}) * abs({x})^1.5"),
+                    2 => format!("{coef} * sign({x}) * abs({x})^0.5"),
+                    3 => format!("{coef} * sign({x}) * abs({x})^3"),
+                    4 => format!("{coef} * sign({x}) * sqrt(abs({x}))"),
+                    5 => format!("{coef} * {x}^3"),
+                    6 => format!("{coef} * {x} + {c2} * {x}^3"),
+                    7 => format!("{coef} * {x} + {c2} * {x} * abs({x})"),
+                    8 => format!("{coef} * (exp({x}) - exp(-{x}))"),
+                    9 => format!("{coef} * {x} * abs({x}) + {c2} * {x}"),
+                    // Monotone but bounded below (no solution where the graph asks for
+                    // less than -k): the closed-form inverse is a logarithm.
+                    _ => format!("{coef} * (exp({x}) - 1)"),
+                };
+                if (6..=9).contains(&l.law) {
+                    self.classes.implicit_laws += 1;
+                }
+                format!(": {y} = {g}")
+            }
             (Kind::C, 0) | (Kind::I, 0) | (Kind::R, 0) => format!("= {coef}"),
             (Kind::C, 1) => format!(": e = q / {coef}"),
             (Kind::C, _) => format!(": e = q / {coef} + 0.1 * q^3"),
@@ -324,6 +562,10 @@ impl Writer {
             (Kind::R, 1) => format!(": e = {coef} * f"),
             (Kind::R, 2) => format!(": f = e / {coef}"),
             (Kind::R, 3) => format!(": e = {coef} * f + 0.1 * f * abs(f)"),
+            // A saturating law (no solution beyond its bound) only in the plain generator:
+            // with the optional classes, where every law should have a solution, its
+            // conductance form instead.
+            (Kind::R, _) if !self.laws.is_empty() => format!(": f = e / {coef}"),
             (Kind::R, _) => format!(": f = {coef} * tanh(e)"),
             _ => unreachable!(),
         };
@@ -404,7 +646,14 @@ pub fn render(raw: &Raw) -> Graph {
         count: 0,
         storage: HashMap::new(),
         nonlinear_r: false,
+        laws: raw.laws.clone(),
+        r_count: 0,
+        classes: Classes::default(),
     };
+    // No storage at all: only for non-lossless `Any` graphs (the constructed shapes are
+    // built on storage).
+    let stateless = raw.stateless && fam.shape == Shape::Any && !fam.lossless;
+    w.classes.stateless = stateless;
     for (i, j) in raw.junctions.iter().enumerate() {
         let _ = writeln!(w.decls, "{} j{i}", if j.one { 1 } else { 0 });
         if j.sensor {
@@ -461,7 +710,14 @@ pub fn render(raw: &Raw) -> Graph {
                 }
             }
         };
+        let kind = if stateless { Kind::R } else { kind };
         w.element(kind, j, &e.spec);
+    }
+    for m in &raw.motifs {
+        if m.resistive && fam.lossless || !m.resistive && stateless {
+            continue;
+        }
+        motif(&mut w, m, n);
     }
     if !fam.lossless {
         for s in &raw.sources {
@@ -475,7 +731,7 @@ pub fn render(raw: &Raw) -> Graph {
         }
     }
     // Every junction needs two bonds.
-    for j in 0..n {
+    for j in 0..w.degree.len() {
         while w.degree[j] < 2 {
             let one = w.junction_one[j];
             let kind = match (fam.shape, fam.lossless) {
@@ -503,6 +759,86 @@ pub fn render(raw: &Raw) -> Graph {
         family: fam,
         storage: w.storage,
         nonlinear_r: w.nonlinear_r,
+        classes: w.classes,
+    }
+}
+
+/// Hang a sub-graph of [`Options`] on the first `n` junctions (those of the random tree).
+fn motif(w: &mut Writer, m: &RawMotif, n: usize) {
+    let at = m.at.index(n);
+    let own = |one: bool| if one { Kind::I } else { Kind::C };
+    let two_port = |l: &RawLink| if l.kind.is_multiple_of(2) { 1u8 } else { 2u8 };
+    // Storage laws: linear unless the motif allows nonlinear ones (lossless graphs always
+    // get linear ones from `element`).
+    let spec = |k: usize| {
+        let mut s = m.specs[k % m.specs.len()].clone();
+        if !m.nonlinear {
+            s.form %= 2;
+        }
+        s
+    };
+    if !m.resistive {
+        w.classes.storage_motifs += 1;
+        match m.shape % 3 {
+            // Two storage elements of the junction's own kind on a new junction.
+            0 => {
+                let j = w.junction(m.one);
+                w.link(at, j, &m.link);
+                w.element(own(m.one), j, &spec(0));
+                w.element(own(m.one), j, &spec(1));
+            }
+            // One on each side of a TF (same junction kinds) or GY (different kinds).
+            1 => {
+                let kind = two_port(&m.inner);
+                let a = w.junction(m.one);
+                let b = w.junction(if kind == 1 { m.one } else { !m.one });
+                w.link(at, a, &m.link);
+                w.element(own(m.one), a, &spec(0));
+                w.link_kind(a, b, kind, &m.inner);
+                let b_one = w.junction_one[b];
+                w.element(own(b_one), b, &spec(1));
+            }
+            // One more storage element of its own kind on an existing junction.
+            _ => {
+                let one = w.junction_one[at];
+                w.element(own(one), at, &spec(0));
+            }
+        }
+        return;
+    }
+    w.classes.resistive_motifs += 1;
+    match m.shape % 3 {
+        // Two R on a new junction.
+        0 => {
+            let j = w.junction(m.one);
+            w.link(at, j, &m.link);
+            w.element(Kind::R, j, &m.specs[0]);
+            w.element(Kind::R, j, &m.specs[1]);
+        }
+        // A chain of alternating junctions with one R each, open (1) or closed back onto
+        // the graph (2): a resistive mesh.
+        shape => {
+            let mut prev = at;
+            let mut one = m.one;
+            for k in 0..m.len as usize {
+                let j = w.junction(one);
+                if k == 0 {
+                    w.link(prev, j, &m.link);
+                } else {
+                    let l = RawLink {
+                        forward: (m.specs[k % 4].init_negative) ^ (k % 2 == 0),
+                        ..m.link.clone()
+                    };
+                    w.link_kind(prev, j, 0, &l);
+                }
+                w.element(Kind::R, j, &m.specs[k % 4]);
+                prev = j;
+                one = !one;
+            }
+            if shape == 2 {
+                w.link(prev, (at + 1) % n, &m.inner);
+            }
+        }
     }
 }
 
@@ -531,6 +867,10 @@ pub struct Tally {
     pub worst: Cell<f64>,
     /// Cases with a sensor the DBG compares directly (causality property).
     pub direct: Cell<usize>,
+    /// Named counters (cases exercising a class, refusals by code...), printed at the end.
+    pub counts: std::cell::RefCell<std::collections::BTreeMap<String, usize>>,
+    /// Named largest values (worst error per class), printed with the counters.
+    pub worst_of: std::cell::RefCell<std::collections::BTreeMap<String, f64>>,
 }
 
 impl Tally {
@@ -542,6 +882,24 @@ impl Tally {
     }
     pub fn note(&self, v: f64) {
         self.worst.set(self.worst.get().max(v));
+    }
+    /// Add one to the counter `what`.
+    pub fn count(&self, what: &str) {
+        *self
+            .counts
+            .borrow_mut()
+            .entry(what.to_string())
+            .or_default() += 1;
+    }
+    /// The counter `what`.
+    pub fn get(&self, what: &str) -> usize {
+        self.counts.borrow().get(what).copied().unwrap_or(0)
+    }
+    /// Record `v` as a candidate for the largest value of `what`.
+    pub fn note_of(&self, what: &str, v: f64) {
+        let mut m = self.worst_of.borrow_mut();
+        let e = m.entry(what.to_string()).or_insert(0.0);
+        *e = e.max(v);
     }
 }
 
@@ -563,6 +921,35 @@ pub fn check(
     max_junctions: usize,
     property: impl Fn(&Graph, &Raw, &Tally) -> Result<(), TestCaseError>,
 ) -> usize {
+    run(name, cases, graphs(families, max_junctions), property)
+        .checked
+        .get()
+}
+
+/// [`check`] on graphs with the optional classes of `options` ([`graphs_with`]); returns
+/// the tally (its `classes` counts what the property saw exercised).
+pub fn check_with(
+    name: &str,
+    cases: u32,
+    families: Vec<Family>,
+    max_junctions: usize,
+    options: Options,
+    property: impl Fn(&Graph, &Raw, &Tally) -> Result<(), TestCaseError>,
+) -> Tally {
+    run(
+        name,
+        cases,
+        graphs_with(families, max_junctions, options),
+        property,
+    )
+}
+
+fn run(
+    name: &str,
+    cases: u32,
+    strategy: impl Strategy<Value = Raw>,
+    property: impl Fn(&Graph, &Raw, &Tally) -> Result<(), TestCaseError>,
+) -> Tally {
     let config = Config {
         cases,
         failure_persistence: None,
@@ -573,19 +960,43 @@ pub fn check(
     let mut runner = TestRunner::new(config);
     let tally = Tally::default();
     let start = std::time::Instant::now();
-    let result = runner.run(&graphs(families, max_junctions), |raw| {
+    // `BGFDI_PROPTEST_SLOW=<seconds>`: print the cases that take longer.
+    let slow: Option<f64> = std::env::var("BGFDI_PROPTEST_SLOW")
+        .ok()
+        .and_then(|s| s.trim().parse().ok());
+    let result = runner.run(&strategy, |raw| {
         let g = render(&raw);
-        property(&g, &raw, &tally)
+        let t0 = std::time::Instant::now();
+        let r = property(&g, &raw, &tally);
+        if let Some(limit) = slow {
+            let dt = t0.elapsed().as_secs_f64();
+            if dt > limit {
+                eprintln!("{name}: slow case ({dt:.1} s):\n{}", g.text);
+            }
+        }
+        r
     });
     match result {
-        Ok(()) => eprintln!(
-            "{name}: {cases} cases, {} checked, {} skipped, {} with a directly compared DBG sensor, worst error {:.2e}, {:.2} s",
-            tally.checked.get(),
-            tally.skipped.get(),
-            tally.direct.get(),
-            tally.worst.get(),
-            start.elapsed().as_secs_f64()
-        ),
+        Ok(()) => {
+            eprintln!(
+                "{name}: {cases} cases, {} checked, {} skipped, {} with a directly compared DBG sensor, worst error {:.2e}, {:.2} s",
+                tally.checked.get(),
+                tally.skipped.get(),
+                tally.direct.get(),
+                tally.worst.get(),
+                start.elapsed().as_secs_f64()
+            );
+            let counts = tally.counts.borrow();
+            if !counts.is_empty() {
+                let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
+                eprintln!("{name}: {}", list.join(", "));
+            }
+            let worst = tally.worst_of.borrow();
+            if !worst.is_empty() {
+                let list: Vec<String> = worst.iter().map(|(k, v)| format!("{k} {v:.2e}")).collect();
+                eprintln!("{name}: worst {}", list.join(", "));
+            }
+        }
         Err(TestError::Fail(why, raw)) => {
             let g = render(&raw);
             panic!(
@@ -595,7 +1006,7 @@ pub fn check(
         }
         Err(TestError::Abort(why)) => panic!("{name}: aborted: {why}"),
     }
-    tally.checked.get()
+    tally
 }
 
 pub fn cases_10k() -> u32 {
