@@ -1209,8 +1209,9 @@ pub fn relation_expr_with(
                 let num = pool.sub(y, b0);
                 pool.div(num, a)
             } else if let Some(s) = {
-                // Inside a torn loop (its input reads an unknown) a saturating law is
-                // solved numerically rather than by its ill-conditioned closed form.
+                // Inside a torn loop (its input reads an unknown) a law whose inverse
+                // saturates or has a bounded domain (atanh, log, the square of sqrt) is
+                // solved numerically: Newton iterates stay defined and well conditioned.
                 let in_loop = implicit
                     .as_ref()
                     .is_some_and(|imp| pool.vars(y).into_iter().any(|v| v >= imp.unknown_min));

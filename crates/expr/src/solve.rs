@@ -34,8 +34,10 @@ impl Pool {
         self.solve_for_with(root, var, y, true)
     }
 
-    /// [`Pool::solve_for`], with the inverses of saturating laws (`tanh`, `atan`) left out
-    /// when `saturating` is false: near saturation their closed forms lose every digit of
+    /// [`Pool::solve_for`], with the inverses that are singular or undefined on part of the
+    /// line left out when `saturating` is false: those of saturating laws (`tanh`, `atan`)
+    /// and those with a bounded domain (`log` for `exp`, the square for `sqrt`, roots and
+    /// logarithms of powers). Near saturation the closed forms lose every digit of
     /// the result for a rounding of `y`, which a caller that solves `y` itself (a torn
     /// loop) cannot afford; a numeric solve of the law as written keeps `y` exact.
     pub fn solve_for_with(&mut self, root: Id, var: u32, y: Id, saturating: bool) -> Option<Id> {
@@ -122,9 +124,9 @@ impl Pool {
                 },
                 Node::Call1(f, a) => {
                     target = match f {
-                        Func::Exp => self.call(Func::Log, &[target]),
+                        Func::Exp if saturating => self.call(Func::Log, &[target]),
                         Func::Log => self.call(Func::Exp, &[target]),
-                        Func::Sqrt => {
+                        Func::Sqrt if saturating => {
                             // x = y^2 for y >= 0; no real solution below.
                             let zero = self.num(0.0);
                             let ok = self.cmp(crate::CmpOp::Ge, target, zero);
@@ -161,13 +163,15 @@ impl Pool {
                     target = if is_int {
                         // Odd integer power: monotone on the whole line.
                         self.odd_root_exp(target, inv)
-                    } else {
+                    } else if saturating {
                         // x^c with non-integer c is only defined for x >= 0.
                         self.call(Func::Pow, &[target, inv])
+                    } else {
+                        return None;
                     };
                     node = a;
                 }
-                Node::Call2(Func::Pow, a, b) if !h(a) && h(b) => {
+                Node::Call2(Func::Pow, a, b) if !h(a) && h(b) && saturating => {
                     // a^x = y  =>  x = log(y) / log(a)
                     let ly = self.call(Func::Log, &[target]);
                     let la = self.call(Func::Log, &[a]);
