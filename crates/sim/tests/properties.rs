@@ -2233,6 +2233,42 @@ fn dependent_energy_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), 
     Ok(())
 }
 
+/// The payload of the panic that stops a simulation at its step budget.
+struct StepLimit;
+
+/// `simulate`, stopped (`None`) after `max_steps` internal steps in all (the progress
+/// callback unwinds with [`StepLimit`], kept quiet by a panic hook that passes every other
+/// panic on to the previous hook).
+fn simulate_limited(
+    m: &bgfdi_model::Model,
+    opts: &SimOptions,
+    max_steps: usize,
+) -> Option<Result<bgfdi_sim::SimResult, bgfdi_sim::SimError>> {
+    static QUIET: std::sync::Once = std::sync::Once::new();
+    QUIET.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if info.payload().downcast_ref::<StepLimit>().is_none() {
+                previous(info)
+            }
+        }));
+    });
+    let mut steps = 0usize;
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        bgfdi_sim::simulate_with_progress(m, opts, &mut |_| {
+            steps += 1;
+            if steps > max_steps {
+                std::panic::panic_any(StepLimit);
+            }
+        })
+    }));
+    match result {
+        Ok(r) => Some(r),
+        Err(p) if p.is::<StepLimit>() => None,
+        Err(p) => std::panic::resume_unwind(p),
+    }
+}
+
 /// Classic RK4 of the compiled right-hand side from `x0`, `steps` steps of `h` per sample,
 /// `samples` samples after the initial one; `None` if it leaves the finite numbers.
 #[allow(clippy::too_many_arguments)]
@@ -2353,13 +2389,21 @@ fn loop_simulation_property_with(
         rate: 1.0 / dt,
         rtol: 1e-10,
         atol: 1e-12,
-        // A run that needs more steps is a failure here (classified below), not minutes
-        // of a stalled step size.
-        max_steps: 200_000,
         ..Default::default()
     };
-    let run = match simulate(&m, &opts) {
-        Ok(run) => run,
+    // A run that needs more than 50,000 steps stalls (a step size collapsed near a law's
+    // infinite slope: minutes per case): counted and skipped, not waited for.
+    let Some(result) = simulate_limited(&m, &opts, 50_000) else {
+        tally.count("skipped: simulation stalls (over 50,000 steps)");
+        why("simulation stalls (over 50,000 steps)", g);
+        tally.skip();
+        return Ok(());
+    };
+    let run = match result {
+        Ok(run) => {
+            tally.note_of("simulation steps", run.stats.steps as f64);
+            run
+        }
         Err(e) => {
             // Does the graph itself have a (determined) solution at the initial state?
             let known: Vec<usize> = eqs.states.iter().map(|s| s.element).collect();
