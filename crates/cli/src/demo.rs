@@ -335,11 +335,11 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     let s = &d.settings;
     let _ = writeln!(
         md,
-        "Residuals are evaluated from the measured samples through one shared state-variable filter (cut-off {} Hz, damping {:.3}; delay {:.1} ms), relations with integrated states in moving-window form (window {} s); alarms need {} ms above threshold and are blanked for {:.1} ms after the start and after input steps. Thresholds: {}.\n",
+        "Residuals are evaluated from the measured samples through one shared state-variable filter (cut-off {} Hz, damping {:.3}; delay {:.1} ms), relations with integrated states through an observer-corrected implicit trapezoid (time constant {} s); alarms need {} ms above threshold and are blanked for {:.1} ms after the start and after input steps. Thresholds: {}.\n",
         s.filter_hz,
         s.damping,
         1e3 * s.filter_delay_s(),
-        s.window_s,
+        s.observer_tau_s,
         1e3 * th.decision.persistence_s,
         1e3 * s.warmup_s(),
         th.rule

@@ -20,9 +20,11 @@ pub struct ResidualArgs {
     /// Cut-off of the residual filter [Hz] (every signal of a relation passes through it).
     #[arg(long, default_value_t = 100.0)]
     pub filter_hz: f64,
-    /// Window of the moving-window form of relations with integrated states [s].
-    #[arg(long, default_value_t = 0.05)]
-    pub window: f64,
+    /// Time constant of the observer that keeps integrated states (a compliance between two
+    /// measured velocities) from drifting [s]. Longer: faults stay visible longer and slow
+    /// faults show more, but integrated sensor noise grows as its square root.
+    #[arg(long, default_value_t = 1.0)]
+    pub observer_tau: f64,
 }
 
 impl ResidualArgs {
@@ -30,24 +32,14 @@ impl ResidualArgs {
         if !(self.filter_hz > 0.0 && self.filter_hz.is_finite()) {
             bail!("--filter-hz must be positive, got {}", self.filter_hz);
         }
-        if !(self.window > 0.0 && self.window.is_finite()) {
-            bail!("--window must be positive, got {}", self.window);
+        if !(self.observer_tau > 0.0 && self.observer_tau.is_finite()) {
+            bail!("--observer-tau must be positive, got {}", self.observer_tau);
         }
-        let settings = ResidualSettings {
+        Ok(ResidualSettings {
             filter_hz: self.filter_hz,
-            window_s: self.window,
+            observer_tau_s: self.observer_tau,
             ..Default::default()
-        };
-        if settings.min_rate_hz() > settings.max_rate_hz() {
-            bail!(
-                "--filter-hz {} and --window {} leave no usable sample rate: the filter needs at least {:.3e} Hz, the window holds at most {:.3e} Hz; lower --filter-hz or shorten --window",
-                self.filter_hz,
-                self.window,
-                settings.min_rate_hz(),
-                settings.max_rate_hz()
-            );
-        }
-        Ok(settings)
+        })
     }
 }
 
@@ -114,7 +106,7 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
         v["integral_states"] = json!(d.dbg.integral.iter().map(|q| json!({"state": q.name, "element": m.elements[q.element].name, "rate": d.dbg.display(q.rate)})).collect::<Vec<_>>());
         v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| json!({
             "name": r.name, "sink": r.sink, "direct": r.direct, "junction": m.elements[r.junction].name,
-            "arr": d.dbg.display(r.expr), "moving_window": r.uses_integral, "text": d.dbg.arr_text(k),
+            "arr": d.dbg.display(r.expr), "observer": r.uses_integral, "text": d.dbg.arr_text(k),
         })).collect::<Vec<_>>());
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(ExitCode::SUCCESS);
@@ -184,7 +176,7 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
     println!("analytical redundancy relations (evaluated numerically from measured signals):");
     for (k, r) in d.dbg.residuals.iter().enumerate() {
         let form = if r.uses_integral {
-            "   [moving-window form]"
+            "   [observer-corrected integrated states]"
         } else {
             ""
         };

@@ -161,7 +161,7 @@ enum Command {
     /// Calibrate one threshold per residual from fault-free noisy simulations.
     ///
     /// Rule: threshold = margin × the largest |r| seen over all runs, after the warm-up
-    /// (five filter time constants plus one window after the start and after input steps).
+    /// (five filter time constants plus five start-up observer time constants after the start and after input steps).
     /// The file names the model and its hash, and is refused for anything else.
     Calibrate {
         model: PathBuf,

@@ -7,13 +7,13 @@ fn main() {
     if let Ok(f) = std::env::var("FHZ") {
         settings.filter_hz = f.parse().unwrap();
     }
-    if let Ok(f) = std::env::var("WIN") {
-        settings.window_s = f.parse().unwrap();
+    if let Ok(f) = std::env::var("TAU") {
+        settings.observer_tau_s = f.parse().unwrap();
     }
     let d = Diagnoser::new(&m, &src, settings).unwrap();
     for k in 0..d.dbg.residuals.len() {
         println!(
-            "{}  (windowed {})",
+            "{}  (observer {})",
             d.dbg.arr_text(k),
             d.dbg.residuals[k].uses_integral
         );

@@ -49,7 +49,8 @@ pub struct Residual {
     /// causality already imposes its variable (see [`Causality::direct`]).
     pub direct: bool,
     pub expr: Id,
-    /// The relation uses an integrated state: it is evaluated in moving-window form.
+    /// The relation uses an integrated state: it is evaluated with its own
+    /// observer-corrected copy of the integrated states (see `ResidualGenerator`).
     pub uses_integral: bool,
 }
 
@@ -714,15 +715,38 @@ impl DiagnosticBondGraph {
                 self.unknowns.iter().map(|u| u.name.clone()).collect(),
             )
         });
+        // Exact Jacobians in the integrated states for the implicit trapezoid (∂rate/∂q,
+        // row-major, then ∂r/∂q per residual), unless numeric unknowns stand between the
+        // states and the tapes (their dependence on q is then taken by difference quotients).
+        let jac = (m == 0 && nq > 0).then(|| {
+            let mut roots: Vec<Id> = Vec::with_capacity(nq * (nq + ns));
+            let mut by_q: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(nq);
+            for j in 0..nq {
+                let v = (1 + 2 * ns + j) as u32;
+                by_q.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
+            }
+            for i in 0..nq {
+                for dq in &by_q {
+                    roots.push(dq.0[i]);
+                }
+            }
+            for k in 0..ns {
+                for dq in &by_q {
+                    roots.push(dq.1[k]);
+                }
+            }
+            Tape::compile(&target, &roots)
+        });
         CompiledDbg {
             residuals: Tape::compile(&target, &res_t),
             rates: Tape::compile(&target, &rate_t),
+            jac,
             block,
             n_sensors: ns,
             n_integral: nq,
             n_params: np,
             n_signals: nsig,
-            windowed: self.residuals.iter().map(|r| r.uses_integral).collect(),
+            integrates: self.residuals.iter().map(|r| r.uses_integral).collect(),
         }
     }
 }
@@ -732,14 +756,17 @@ impl DiagnosticBondGraph {
 pub struct CompiledDbg {
     pub residuals: Tape,
     pub rates: Tape,
+    /// `[∂rate_i/∂q_j (row-major), ∂r_k/∂q_j (row-major)]`, when no numeric unknown sits
+    /// between the integrated states and the tapes.
+    pub jac: Option<Tape>,
     /// Unknowns solved before the tapes are evaluated (the last inputs), if any.
     pub block: Option<ImplicitBlock>,
     pub n_sensors: usize,
     pub n_integral: usize,
     pub n_params: usize,
     pub n_signals: usize,
-    /// Residuals evaluated in moving-window form.
-    pub windowed: Vec<bool>,
+    /// Residuals whose relation reads an integrated state.
+    pub integrates: Vec<bool>,
 }
 
 impl CompiledDbg {

@@ -13,9 +13,17 @@
 //! discretised exactly for inputs linear between samples (first-order hold).
 //!
 //! States that stay integral in the DBG (a compliance between two measured velocities)
-//! are integrated (trapezoid) from filtered signals; a relation that uses one is evaluated
-//! in **moving-window form** `r(t) - r(t - W)`: the unknown initial state cancels and the
-//! integrated noise is bounded by the window instead of growing as a random walk.
+//! are integrated from filtered signals by the **implicit trapezoidal rule** (A-stable:
+//! lightly damped, undamped and stiff unmeasured dynamics stay bounded), each residual that
+//! reads them with its own copy corrected by an **observer term** of time constant `τ`
+//! (`--observer-tau`, default 1 s):
+//!
+//! $$ \dot{\hat q}_k = f(\hat q_k, y) - \frac{1}{\tau}\,\frac{\nabla_q r_k}{|\nabla_q r_k|^2}\, r_k(\hat q_k, y) $$
+//!
+//! For a relation affine in the states this makes the residual the fault's effect seen
+//! through a first-order high-pass of time constant `τ`: the unknown initial state and the
+//! random walk of integrated noise are forgotten at that pace (bounded), while a fault's
+//! level stays visible for seconds and a slowly growing fault shows as its slope times `τ`.
 
 use crate::dbg::CompiledDbg;
 use nalgebra::{Matrix4, Vector2};
@@ -23,13 +31,20 @@ use nalgebra::{Matrix4, Vector2};
 /// Settings of the residual generator (they are part of a thresholds file: thresholds are
 /// only valid for the settings they were calibrated with).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ResidualSettings {
     /// Filter cut-off frequency [Hz].
     pub filter_hz: f64,
     /// Filter damping ratio.
     pub damping: f64,
-    /// Window of the moving-window form [s].
-    pub window_s: f64,
+    /// Time constant of the observer correction of integrated states [s].
+    pub observer_tau_s: f64,
+    /// Estimate the integrated states at the start of a record (a fast observer, time
+    /// constant [`START_TAU_S`], during the warm-up) instead of starting them at rest. For
+    /// records that do not start at the plant's rest state (a recording taken mid-run); it
+    /// costs sensitivity to faults already present at the start, which the estimate absorbs.
+    #[serde(default)]
+    pub estimate_initial_state: bool,
 }
 
 impl Default for ResidualSettings {
@@ -37,16 +52,39 @@ impl Default for ResidualSettings {
         ResidualSettings {
             filter_hz: 100.0,
             damping: std::f64::consts::FRAC_1_SQRT_2,
-            window_s: 0.05,
+            observer_tau_s: 1.0,
+            estimate_initial_state: false,
         }
     }
 }
 
+/// Time constant of the observer during the warm-up after a record's start: the unknown
+/// initial state of integrated storage is found in a few milliseconds, then the observer
+/// slows down to [`ResidualSettings::observer_tau_s`].
+pub const START_TAU_S: f64 = 0.002;
+
+/// Settling margin of the warm-up: after an input step the sampled-data (first-order hold)
+/// error of the derivative terms takes tens of milliseconds to fall to the solver's
+/// floor (EMA, `r_i_m`: 3e-2 V at 11 ms, 4e-5 V at 61 ms after the supply step).
+pub const SETTLE_S: f64 = 0.05;
+
 impl ResidualSettings {
-    /// Warm-up after the start of a record: five filter time constants plus one window.
-    /// Alarms are not raised during it.
+    /// Warm-up after the start of a record and after input events: five filter time
+    /// constants and [`SETTLE_S`], plus five start-up observer time constants when the
+    /// initial state is estimated. Alarms are not raised during it.
     pub fn warmup_s(&self) -> f64 {
-        5.0 / (2.0 * std::f64::consts::PI * self.filter_hz * self.damping) + self.window_s
+        let filter = 5.0 / (2.0 * std::f64::consts::PI * self.filter_hz * self.damping) + SETTLE_S;
+        match self.start_tau_s() {
+            Some(t) => filter + 5.0 * t,
+            None => filter,
+        }
+    }
+
+    /// The observer's time constant during the warm-up after a record's start, when the
+    /// initial state is estimated (never slower than the observer itself).
+    pub fn start_tau_s(&self) -> Option<f64> {
+        self.estimate_initial_state
+            .then(|| START_TAU_S.min(self.observer_tau_s))
     }
 
     /// The filter's group delay at low frequency, `2ζ/ω_c` — the detection delay it costs.
@@ -60,16 +98,14 @@ impl ResidualSettings {
         20.0 * self.filter_hz
     }
 
-    /// Largest sample rate the moving window supports: it holds at most
-    /// [`MAX_WINDOW_SAMPLES`] samples per residual (21 MHz for the default 50 ms window).
+    /// Largest sample rate accepted: 10⁵ samples per filter period (10 MHz at the default
+    /// 100 Hz). Beyond it the discrete filter's coefficients differ from the identity by
+    /// less than 4e-9 and lose their precision; it also catches time columns in the wrong
+    /// unit.
     pub fn max_rate_hz(&self) -> f64 {
-        MAX_WINDOW_SAMPLES as f64 / self.window_s
+        1e5 * self.filter_hz
     }
 }
-
-/// Most samples the moving window of one residual holds (8 MiB of `f64` per windowed
-/// residual; relations without integrated states have no window).
-pub const MAX_WINDOW_SAMPLES: usize = 1 << 20;
 
 /// The discrete state-variable filter (first-order-hold exact discretisation).
 #[derive(Clone, Copy, Debug)]
@@ -111,6 +147,16 @@ impl Svf {
     }
 }
 
+/// One residual's observer-corrected copy of the integrated states.
+#[derive(Clone, Debug)]
+struct Observer {
+    /// The residual it serves.
+    k: usize,
+    q: Vec<f64>,
+    /// Rates at the previous sample.
+    f: Vec<f64>,
+}
+
 /// Streaming residual generator: feed it samples with [`ResidualGenerator::push`].
 ///
 /// ```
@@ -127,30 +173,34 @@ impl Svf {
 pub struct ResidualGenerator {
     c: CompiledDbg,
     theta: Vec<f64>,
+    settings: ResidualSettings,
     svf: Svf,
     h: f64,
     started: bool,
+    t0: f64,
     /// Filter states per measured signal, then per input signal.
     z: Vec<Vector2<f64>>,
     prev_raw: Vec<f64>,
-    q: Vec<f64>,
-    rate_prev: Vec<f64>,
     inputs: Vec<f64>,
     regs_res: Vec<f64>,
     regs_rate: Vec<f64>,
+    regs_jac: Vec<f64>,
     block: Option<bgfdi_equations::BlockScratch>,
-    /// The first failed solve of the DBG's unknowns: (time, why).
+    /// The first failed solve (DBG unknowns or the trapezoid): (time, why).
     failure: Option<(f64, String)>,
     raw: Vec<f64>,
-    rate: Vec<f64>,
-    /// Ring buffers of the raw residuals for the moving-window form, one per windowed
-    /// residual (`slot[k]`): relations without integrated states need none.
-    ring: Vec<f64>,
-    slot: Vec<Option<usize>>,
-    window: usize,
-    pos: usize,
-    filled: usize,
-    first_raw: Vec<f64>,
+    observers: Vec<Observer>,
+    // Scratch of the trapezoid's Newton iteration.
+    qn: Vec<f64>,
+    qtry: Vec<f64>,
+    fq: Vec<f64>,
+    f0: Vec<f64>,
+    r0: Vec<f64>,
+    perm: Vec<usize>,
+    jac_out: Vec<f64>,
+    mat: Vec<f64>,
+    gain: Vec<f64>,
+    d: Vec<f64>,
 }
 
 impl ResidualGenerator {
@@ -164,43 +214,46 @@ impl ResidualGenerator {
     ) -> ResidualGenerator {
         let ns = c.n_sensors;
         let nsig = c.n_signals;
-        // Capped: records faster than `settings.max_rate_hz()` are refused by the reader,
-        // and a generator built for a smaller `h` must not try to allocate an endless ring.
-        let window = ((settings.window_s / h)
-            .round()
-            .clamp(1.0, MAX_WINDOW_SAMPLES as f64) as usize)
-            .max(1);
+        let nq = c.n_integral;
+        let observers = if nq == 0 {
+            Vec::new()
+        } else {
+            (0..ns)
+                .filter(|&k| c.integrates[k])
+                .map(|k| Observer {
+                    k,
+                    q: vec![0.0; nq],
+                    f: vec![0.0; nq],
+                })
+                .collect()
+        };
         ResidualGenerator {
             theta: theta.to_vec(),
+            settings: *settings,
             svf: Svf::new(settings, h),
             h,
             started: false,
+            t0: 0.0,
             z: vec![Vector2::zeros(); ns + nsig],
             prev_raw: vec![0.0; ns + nsig],
-            q: vec![0.0; c.n_integral],
-            rate_prev: vec![0.0; c.n_integral],
             inputs: vec![0.0; c.n_inputs()],
             regs_res: c.residuals.registers(),
             regs_rate: c.rates.registers(),
+            regs_jac: c.jac.as_ref().map_or(Vec::new(), |j| j.registers()),
             block: c.block.as_ref().map(|b| b.scratch()),
             failure: None,
             raw: vec![0.0; ns],
-            rate: vec![0.0; c.n_integral],
-            ring: vec![0.0; window * c.windowed.iter().filter(|w| **w).count()],
-            slot: c
-                .windowed
-                .iter()
-                .scan(0, |next, &w| {
-                    Some(w.then(|| {
-                        *next += 1;
-                        *next - 1
-                    }))
-                })
-                .collect(),
-            window,
-            pos: 0,
-            filled: 0,
-            first_raw: vec![0.0; ns],
+            observers,
+            qn: vec![0.0; nq],
+            qtry: vec![0.0; nq],
+            fq: vec![0.0; nq],
+            f0: vec![0.0; nq],
+            r0: vec![0.0; ns],
+            perm: vec![0; nq],
+            jac_out: vec![0.0; nq * (nq + ns)],
+            mat: vec![0.0; nq * nq],
+            gain: vec![0.0; nq],
+            d: vec![0.0; nq],
             c: c.clone(),
         }
     }
@@ -215,8 +268,9 @@ impl ResidualGenerator {
         self.c.n_sensors == 0
     }
 
-    /// The first failed solve of the DBG's numeric unknowns since the generator was made
-    /// or reset: its time and why (their residuals are NaN from there).
+    /// The first failed solve since the generator was made or reset — of the DBG's numeric
+    /// unknowns or of the implicit trapezoid of the integrated states: its time and why
+    /// (the residuals are NaN from there).
     pub fn failure(&self) -> Option<&(f64, String)> {
         self.failure.as_ref()
     }
@@ -224,11 +278,128 @@ impl ResidualGenerator {
     /// Start again from an empty history (a new record).
     pub fn reset(&mut self) {
         self.started = false;
-        self.q.iter_mut().for_each(|v| *v = 0.0);
-        self.rate_prev.iter_mut().for_each(|v| *v = 0.0);
-        self.pos = 0;
-        self.filled = 0;
+        for o in &mut self.observers {
+            o.q.iter_mut().for_each(|v| *v = 0.0);
+            o.f.iter_mut().for_each(|v| *v = 0.0);
+        }
         self.failure = None;
+    }
+
+    /// Rates and residuals at the integrated states `q` (the other inputs in place).
+    fn eval_at(&mut self, q: &[f64], rates: bool) {
+        let nq = q.len();
+        let ns = self.c.n_sensors;
+        self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
+        if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
+            if !b.solve(&mut self.inputs, s) && self.failure.is_none() {
+                self.failure = Some((self.inputs[0], s.failure().unwrap_or_default()));
+            }
+        }
+        if rates {
+            self.c
+                .rates
+                .eval(&self.inputs, &mut self.regs_rate, &mut self.fq);
+        }
+        self.c
+            .residuals
+            .eval(&self.inputs, &mut self.regs_res, &mut self.raw);
+    }
+
+    /// `∂rate/∂q` (row-major) and `∂r/∂q` at `q` into `jac_out`: exact tapes, or forward
+    /// differences when numeric unknowns sit in between.
+    fn jacobian_at(&mut self, q: &mut [f64]) {
+        let nq = q.len();
+        let ns = self.c.n_sensors;
+        if let Some(j) = &self.c.jac {
+            self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
+            j.eval(&self.inputs, &mut self.regs_jac, &mut self.jac_out);
+            return;
+        }
+        self.eval_at(q, true);
+        self.f0.copy_from_slice(&self.fq);
+        self.r0.copy_from_slice(&self.raw);
+        for j in 0..nq {
+            let qj = q[j];
+            let dq = 1e-7 * qj.abs().max(1e-6);
+            q[j] = qj + dq;
+            self.eval_at(q, true);
+            q[j] = qj;
+            for i in 0..nq {
+                self.jac_out[i * nq + j] = (self.fq[i] - self.f0[i]) / dq;
+            }
+            for k in 0..ns {
+                self.jac_out[nq * nq + k * nq + j] = (self.raw[k] - self.r0[k]) / dq;
+            }
+        }
+    }
+
+    /// One implicit-trapezoid step of observer `o` to the current inputs, with the
+    /// observer time constant `tau`: solves
+    /// `G(q) = q − q_n − h/2 (f_n + f(q)) + (h/τ) g r_k(q) = 0`, `g = ∇r_k / |∇r_k|²`
+    /// (frozen over the step), by Newton's method with the Jacobian at `q_n`. Leaves `raw`
+    /// and `fq` at the solution; false when it does not converge.
+    fn step_observer(&mut self, o: usize, tau: f64) -> bool {
+        let nq = self.c.n_integral;
+        let h = self.h;
+        let k = self.observers[o].k;
+        let mut qn = std::mem::take(&mut self.qn);
+        let mut q = std::mem::take(&mut self.qtry);
+        qn.copy_from_slice(&self.observers[o].q);
+        self.jacobian_at(&mut qn);
+        let grad = &self.jac_out[nq * nq + k * nq..nq * nq + (k + 1) * nq];
+        let gg: f64 = grad.iter().map(|v| v * v).sum();
+        for j in 0..nq {
+            self.gain[j] = if gg > 0.0 && gg.is_finite() { grad[j] / gg } else { 0.0 };
+        }
+        // J = I − h/2 ∂f/∂q + (h/τ) g ∇r_kᵀ
+        for i in 0..nq {
+            for j in 0..nq {
+                self.mat[i * nq + j] = (i == j) as u8 as f64 - 0.5 * h * self.jac_out[i * nq + j]
+                    + h / tau * self.gain[i] * self.jac_out[nq * nq + k * nq + j];
+            }
+        }
+        let mut ok = lu_in_place(&mut self.mat, nq, &mut self.perm);
+        let mut converged = false;
+        if ok {
+            // Predictor: explicit Euler.
+            for i in 0..nq {
+                q[i] = qn[i] + h * self.observers[o].f[i];
+            }
+            for _ in 0..30 {
+                self.eval_at(&q, true);
+                let rk = self.raw[k];
+                for i in 0..nq {
+                    self.d[i] = q[i] - qn[i] - 0.5 * h * (self.observers[o].f[i] + self.fq[i])
+                        + h / tau * self.gain[i] * rk;
+                }
+                lu_solve(&self.mat, nq, &self.perm, &mut self.d, &mut self.f0);
+                let mut small = true;
+                for i in 0..nq {
+                    let scale = qn[i].abs()
+                        + q[i].abs()
+                        + h * (self.observers[o].f[i].abs() + self.fq[i].abs())
+                        + 1e-300;
+                    if !(self.d[i].abs() <= 1e-10 * scale) {
+                        small = false;
+                    }
+                    q[i] -= self.d[i];
+                }
+                if small {
+                    converged = true;
+                    break;
+                }
+            }
+        }
+        if converged {
+            self.eval_at(&q, true);
+            ok = q.iter().all(|v| v.is_finite());
+            let ob = &mut self.observers[o];
+            ob.q.copy_from_slice(&q);
+            ob.f.copy_from_slice(&self.fq);
+        }
+        self.qn = qn;
+        self.qtry = q;
+        ok && converged
     }
 
     /// Feed one sample: time `t`, measured values `y` (sensor order), input signal values
@@ -261,55 +432,94 @@ impl ResidualGenerator {
             inp[base_theta + np + j] = self.z[ns + j][0];
             inp[base_theta + np + nsig + j] = self.z[ns + j][1];
         }
-        // 3. Integrated states: trapezoid on their rates.
-        if nq > 0 {
-            inp[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(&self.q);
-            if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
-                if !b.solve(inp, s) && self.failure.is_none() {
-                    self.failure = Some((t, s.failure().unwrap_or_default()));
-                }
-            }
-            self.c.rates.eval(inp, &mut self.regs_rate, &mut self.rate);
-            if self.started {
-                for i in 0..nq {
-                    self.q[i] += 0.5 * self.h * (self.rate_prev[i] + self.rate[i]);
-                }
-            }
-            self.rate_prev.copy_from_slice(&self.rate);
-            inp[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(&self.q);
-        }
-        // 4. Residuals, moving-window form where a relation integrates.
-        if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
-            if !b.solve(inp, s) && self.failure.is_none() {
-                self.failure = Some((t, s.failure().unwrap_or_default()));
-            }
-        }
-        self.c
-            .residuals
-            .eval(inp, &mut self.regs_res, &mut self.raw);
+        // 3. Relations that read no integrated state.
+        let mut q = std::mem::take(&mut self.qtry);
+        q.iter_mut().for_each(|v| *v = 0.0);
+        self.eval_at(&q, false);
+        self.qtry = q;
+        out[..ns].copy_from_slice(&self.raw);
+        // 4. Each observer: an implicit-trapezoid step (the first sample only evaluates).
         if !self.started {
-            self.first_raw.copy_from_slice(&self.raw);
+            self.t0 = t;
         }
-        let w = self.window;
-        for (k, o) in out.iter_mut().enumerate().take(ns) {
-            let r = self.raw[k];
-            *o = match self.slot[k] {
-                Some(sl) => {
-                    let old = if self.filled >= w {
-                        self.ring[sl * w + self.pos]
-                    } else {
-                        self.first_raw[k]
-                    };
-                    self.ring[sl * w + self.pos] = r;
-                    r - old
+        let tau = match self.settings.start_tau_s() {
+            Some(fast) if t - self.t0 < self.settings.warmup_s() => fast,
+            _ => self.settings.observer_tau_s,
+        };
+        for o in 0..self.observers.len() {
+            let k = self.observers[o].k;
+            if self.started {
+                if !self.step_observer(o, tau) {
+                    if self.failure.is_none() {
+                        self.failure = Some((
+                            t,
+                            "the implicit trapezoid of the integrated states did not converge"
+                                .into(),
+                        ));
+                    }
+                    self.raw[k] = f64::NAN;
                 }
-                None => r,
-            };
+            } else {
+                let q = std::mem::take(&mut self.observers[o].q);
+                self.eval_at(&q, true);
+                self.observers[o].q = q;
+                self.observers[o].f.copy_from_slice(&self.fq);
+            }
+            out[k] = self.raw[k];
         }
-        self.pos = (self.pos + 1) % w;
-        self.filled = (self.filled + 1).min(w);
         self.started = true;
     }
+}
+
+/// LU factorisation with partial pivoting in place (row-major `n × n`; the row swaps in
+/// `perm`). False on a zero or non-finite pivot.
+fn lu_in_place(a: &mut [f64], n: usize, perm: &mut [usize]) -> bool {
+    for (i, p) in perm.iter_mut().enumerate() {
+        *p = i;
+    }
+    for p in 0..n {
+        let best = (p..n)
+            .max_by(|&i, &j| a[i * n + p].abs().total_cmp(&a[j * n + p].abs()))
+            .unwrap_or(p);
+        if best != p {
+            for j in 0..n {
+                a.swap(p * n + j, best * n + j);
+            }
+            perm.swap(p, best);
+        }
+        let piv = a[p * n + p];
+        if piv == 0.0 || !piv.is_finite() {
+            return false;
+        }
+        for i in p + 1..n {
+            let l = a[i * n + p] / piv;
+            a[i * n + p] = l;
+            for j in p + 1..n {
+                a[i * n + j] -= l * a[p * n + j];
+            }
+        }
+    }
+    true
+}
+
+/// Solve `A x = b` with the factors of [`lu_in_place`]; `x` overwrites `b` (`tmp`: scratch
+/// of length `n`).
+fn lu_solve(a: &[f64], n: usize, perm: &[usize], b: &mut [f64], tmp: &mut [f64]) {
+    for i in 0..n {
+        tmp[i] = b[perm[i]];
+    }
+    for i in 0..n {
+        for j in 0..i {
+            tmp[i] -= a[i * n + j] * tmp[j];
+        }
+    }
+    for i in (0..n).rev() {
+        for j in i + 1..n {
+            tmp[i] -= a[i * n + j] * tmp[j];
+        }
+        tmp[i] /= a[i * n + i];
+    }
+    b[..n].copy_from_slice(&tmp[..n]);
 }
 
 /// Residuals of a whole record, `out[k][i]` for residual `k` at sample `i`.

@@ -117,7 +117,7 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
     // settled value: the filter's overshoot has died out by then).
     let d = diagnoser();
     let t_end = 1.0;
-    let w = d.settings.window_s;
+    let w = 0.05; // the span inspected after the fault [s]
     let run = |fault: Option<&str>, rate: f64| {
         let run = d.simulate(fault, 0.0, 0, t_end, rate).unwrap();
         let r = d.residuals(&run.t, &run.sensors).unwrap();
@@ -128,22 +128,28 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
         nominal.iter().all(|p| p.abs() < 1e-9),
         "fault-free, after the start-up transient: {nominal:?}"
     );
-    let seventh = 1.0 / 7.0;
-    let close = |p: f64, want: f64| (p - want).abs() <= 1e-3 * want.abs();
+    // The residual's observer pulls its copy of the integrated state towards the
+    // measurements at the rate 1/τ, against the relation's own pace R/L = 1000 1/s at
+    // which the offset is built: the settled offset is scaled by (R/L) / (R/L + 1/τ)
+    // (0.999 with τ = 1 s).
+    let pace = 1.0 / 1e-3;
+    let seventh = 1.0 / 7.0 * pace / (pace + 1.0 / d.settings.observer_tau_s);
+    let close = |p: f64, want: f64| (p - want).abs() <= 1e-4 * want.abs();
     let r1 = run(Some("r1_drift"), 10_000.0);
     assert!(close(r1[0], seventh), "r_v_1 after R_1 *= 3: {:e}", r1[0]);
     // R_1 is not in r_v_2: what it shows is the sampled-data error of the step in dv/dt
-    // the fault causes (first-order hold), 0.44 % of the offset at 10 kHz, falling with
-    // the sampling interval (measured 6.3e-4, 2.1e-4, 6.2e-5 at 10, 30, 100 kHz).
+    // the fault causes (first-order hold), falling with the sampling interval: 2.4e-6 at
+    // 10 kHz, 7.8e-7 at 100 kHz with the implicit trapezoid (6.3e-4 and 6.2e-5 with the
+    // explicit two-step rule it replaced).
     assert!(
-        r1[1].abs() < 1e-2 * seventh,
+        r1[1].abs() < 1e-4 * seventh,
         "R_1 leaks into r_v_2: {:e}",
         r1[1]
     );
     let fine = run(Some("r1_drift"), 100_000.0);
     assert!(close(fine[0], seventh));
     assert!(
-        fine[1].abs() < 0.2 * r1[1].abs(),
+        fine[1].abs() < 0.5 * r1[1].abs(),
         "the leak is a sampling error: {:e} at 100 kHz vs {:e} at 10 kHz",
         fine[1],
         r1[1]
@@ -181,10 +187,13 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     }
     // Fault-free the relation holds to numerical error; after the spring stiffens, the
     // model inside the relation (nominal K) departs from the plant. The fault-free floor
-    // is the sampled-data error of the start-up step, carried by the internal model of the
-    // unmeasured mass (damped only by B2 / M2 = 0.5 1/s): 8.4e-4 N at 10 kHz, 9.7e-5 N at
-    // 100 kHz (first order in the interval), against a response of 0.17 N.
-    let w = d.settings.window_s;
+    // was the first-order sampled-data error of the start-up step carried by the internal
+    // model of the unmeasured mass (damped only by B2 / M2 = 0.5 1/s) while the states were
+    // integrated by an explicit two-step rule: 8.4e-4 N at 10 kHz, 9.7e-5 N at 100 kHz.
+    // The implicit trapezoid removes it: 2.3e-5 N at both rates (what is left does not
+    // depend on the sampling interval: the simulation's own tolerance), against a
+    // response of 0.17 N.
+    let w = 0.05; // the span inspected after the fault [s]
     let peak_after = |fault: Option<&str>, rate: f64| {
         let run = d.simulate(fault, 0.0, 0, 1.0, rate).unwrap();
         let r = d.residuals(&run.t, &run.sensors).unwrap();
@@ -197,10 +206,11 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
         fault > 100.0 * floor,
         "r_v1 after K *= 2: {fault:e} N (floor {floor:e})"
     );
+    assert!(floor < 1e-4, "fault-free r_v1 {floor:e} N: a first-order error again?");
     let fine = peak_after(None, 100_000.0);
     assert!(
-        fine < 0.2 * floor,
-        "the floor is a sampling error: {fine:e} at 100 kHz vs {floor:e}"
+        fine < 1e-4 && (fine - floor).abs() < 0.2 * floor,
+        "the floor does not come from the sampling: {fine:e} at 100 kHz vs {floor:e}"
     );
 }
 
@@ -267,7 +277,7 @@ fn a_nonlinear_storage_law_is_kept_integral_and_its_sensor_compared_directly() {
     // same at 100 kHz; the linear capacitor takes derivative causality and has a floor of
     // 9e-7 V). After R_L halves at 0.5 s, the plant's voltage falls while the relation's
     // model (nominal R_L) keeps the old one.
-    let w = d.settings.window_s;
+    let w = 0.05; // the span inspected after the fault [s]
     let peaks = |fault: Option<&str>, from: f64| {
         let run = d.simulate(fault, 0.0, 0, 1.0, 10_000.0).unwrap();
         let r = d.residuals(&run.t, &run.sensors).unwrap();

@@ -71,6 +71,8 @@ pub enum Stmt {
         name: Name,
         value: Expr,
         unit: Option<String>,
+        /// `+- EXPR` (absolute, in the parameter's unit) or `+- EXPR %` (relative).
+        uncertainty: Option<(Expr, bool)>,
         description: Option<String>,
     },
     Let {
@@ -108,6 +110,8 @@ pub enum Stmt {
         kind: Name,
         name: Name,
         target: Name,
+        /// `noise EXPR [UNIT]`: the standard deviation of the sensor's noise, in its unit.
+        noise: Option<Expr>,
     },
     Port {
         name: Name,

@@ -166,6 +166,7 @@ pub fn elaborate(
                 name,
                 value,
                 unit,
+                uncertainty,
                 description,
             } => {
                 if !cx.declare_global(&mut globals_seen, name, "parameter") {
@@ -185,12 +186,33 @@ pub fn elaborate(
                         );
                     }
                 }
+                let unc = uncertainty.as_ref().and_then(|(e, relative)| {
+                    let d = cx.const_value(e, "an uncertainty")?;
+                    if !(d.is_finite() && d >= 0.0) || (*relative && d >= 100.0) {
+                        cx.problems.push(
+                            Problem::error(
+                                "bgfdi::bad-value",
+                                e.span(),
+                                format!("the uncertainty of parameter `{}` is {d}", name.text),
+                            )
+                            .label("not a valid uncertainty")
+                            .help("write `+- 15%` (a percentage from 0 to below 100) or `+- 0.2` (a finite half-width >= 0, in the parameter's unit)"),
+                        );
+                        return None;
+                    }
+                    Some(if *relative {
+                        Uncertainty::Relative(d / 100.0)
+                    } else {
+                        Uncertainty::Absolute(d)
+                    })
+                });
                 let id = cx.params.len();
                 cx.param_index.insert(name.text.clone(), id);
                 cx.params.push(Parameter {
                     name: name.text.clone(),
                     value: v.unwrap_or(f64::NAN),
                     unit: unit.clone(),
+                    uncertainty: unc,
                     description: description.clone(),
                     span: name.span.clone(),
                 });
@@ -1678,7 +1700,12 @@ impl<'a> Cx<'a> {
                         }
                     }
                 }
-                Stmt::Sensor { kind, name, target } => {
+                Stmt::Sensor {
+                    kind,
+                    name,
+                    target,
+                    noise,
+                } => {
                     let qualified = format!("{prefix}{}", name.text);
                     if let Some(first) = scope.sensors.get(&name.text) {
                         self.problems.push(
@@ -1725,10 +1752,29 @@ impl<'a> Cx<'a> {
                     }
                     let sid = self.sensors.len();
                     self.sensor_index.insert(qualified.clone(), sid);
+                    let noise = match noise {
+                        None => None,
+                        Some(e) => {
+                            let v = self.const_value(e, "a sensor noise level");
+                            match v {
+                                Some(v) if v.is_finite() && v >= 0.0 => Some(v),
+                                Some(v) => {
+                                    self.problems.push(
+                                        Problem::error("bgfdi::bad-value", e.span(), format!("the noise of sensor `{}` is {v}", name.text))
+                                            .label("not a valid standard deviation")
+                                            .help("give the noise's standard deviation in the sensor's unit: a finite number >= 0"),
+                                    );
+                                    continue;
+                                }
+                                None => continue,
+                            }
+                        }
+                    };
                     self.sensors.push(Sensor {
                         name: qualified,
                         kind: sk,
                         junction: j,
+                        noise,
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
                     });

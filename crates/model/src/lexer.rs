@@ -63,6 +63,8 @@ pub enum Tok {
     Slash,
     #[token("^")]
     Caret,
+    #[token("%")]
+    Percent,
     /// End of input (added by the lexer).
     Eof,
 }
@@ -76,6 +78,7 @@ impl Tok {
             Tok::Number => "a number",
             Tok::Str => "a string",
             Tok::Unit => "a unit in brackets",
+            Tok::Percent => "`%`",
             Tok::Arrow => "`->`",
             Tok::StarEq => "`*=`",
             Tok::EqEq => "`==`",

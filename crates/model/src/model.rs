@@ -159,8 +159,32 @@ pub struct Parameter {
     pub value: f64,
     /// Unit as written (not interpreted).
     pub unit: Option<String>,
+    /// Declared uncertainty `+- δ` (absolute) or `+- δ %` (relative): the parameter's true
+    /// value lies within `value ± delta()`.
+    pub uncertainty: Option<Uncertainty>,
     pub description: Option<String>,
     pub span: Range<usize>,
+}
+
+/// A parameter's declared uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub enum Uncertainty {
+    /// In the parameter's unit.
+    Absolute(f64),
+    /// A fraction of the nominal value (`+- 15%` is 0.15).
+    Relative(f64),
+}
+
+impl Parameter {
+    /// Half-width of the declared uncertainty interval, in the parameter's unit (0 when
+    /// none is declared).
+    pub fn delta(&self) -> f64 {
+        match self.uncertainty {
+            None => 0.0,
+            Some(Uncertainty::Absolute(d)) => d,
+            Some(Uncertainty::Relative(r)) => r * self.value.abs(),
+        }
+    }
 }
 
 /// A derived quantity `let n = p / (2 * pi)`: a named expression of parameters.
@@ -345,6 +369,8 @@ pub struct Sensor {
     pub kind: SensorKind,
     /// The junction it reads.
     pub junction: ElementId,
+    /// Declared noise: standard deviation in the sensor's unit (`noise 0.04 [A]`).
+    pub noise: Option<f64>,
     pub subsystem: String,
     pub span: Range<usize>,
 }

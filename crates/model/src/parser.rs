@@ -346,12 +346,23 @@ impl<'s> Parser<'s> {
         } else {
             None
         };
+        // `+- 15%` or `+- 0.2`: the declared uncertainty (BG-LFT adaptive thresholds).
+        let uncertainty = if self.peek() == Tok::Plus && self.peek_at(1) == Tok::Minus {
+            self.bump();
+            self.bump();
+            let e = self.expr()?;
+            let relative = self.eat(Tok::Percent);
+            Some((e, relative))
+        } else {
+            None
+        };
         let description = self.string();
         self.end_of_stmt()?;
         Ok(Stmt::Param {
             name,
             value,
             unit,
+            uncertainty,
             description,
         })
     }
@@ -439,8 +450,24 @@ impl<'s> Parser<'s> {
             }
             self.bump();
             let target = self.path("a junction")?;
+            let noise = if self.at_keyword("noise") {
+                self.bump();
+                let e = self.expr()?;
+                // The unit, as for parameters, is documentation.
+                if self.peek() == Tok::Unit {
+                    self.bump();
+                }
+                Some(e)
+            } else {
+                None
+            };
             self.end_of_stmt()?;
-            return Ok(Stmt::Sensor { kind, name, target });
+            return Ok(Stmt::Sensor {
+                kind,
+                name,
+                target,
+                noise,
+            });
         }
         let name = self.ident("an element name")?;
         let law = self.law()?;
