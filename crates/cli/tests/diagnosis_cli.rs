@@ -292,7 +292,7 @@ fn dbg_matches_its_golden_file() {
         .as_array()
         .unwrap()
         .iter()
-        .map(|r| r["moving_window"].as_bool().unwrap())
+        .map(|r| r["observer"].as_bool().unwrap())
         .collect();
     assert_eq!(windowed, [false, true, true, true]);
 }
@@ -696,23 +696,23 @@ fn existing_outputs_are_not_overwritten_without_force() {
 }
 
 #[test]
-fn filter_settings_that_leave_no_sample_rate_are_refused_up_front() {
-    // 20 x 10 kHz = 200 kHz at least, 2^20 samples / 10 s = 105 kHz at most.
-    let out = std::env::temp_dir().join(format!("bgfdi-no-rate-{}.csv", std::process::id()));
-    let o = bgfdi(&[
-        "residuals",
-        EMA,
-        "--filter-hz",
-        "10000",
-        "--window",
-        "10",
-        "--measurements",
-        "tests/malformed_measurements/accepted_extra_columns.csv",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let (_, err) = texts(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("leave no usable sample rate"), "{err}");
-    assert!(!out.exists(), "no output written");
+fn an_observer_time_constant_that_is_not_positive_is_refused_up_front() {
+    let out = std::env::temp_dir().join(format!("bgfdi-no-tau-{}.csv", std::process::id()));
+    for tau in ["0", "-1", "nan"] {
+        let o = bgfdi(&[
+            "residuals",
+            EMA,
+            "--observer-tau",
+            tau,
+            "--measurements",
+            "tests/malformed_measurements/accepted_extra_columns.csv",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let (_, err) = texts(&o);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains("--observer-tau must be positive"), "{err}");
+        assert!(!out.exists(), "no output written");
+    }
 }
+
