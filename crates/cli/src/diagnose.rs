@@ -316,6 +316,12 @@ pub fn calibrate_cmd(
     };
     let th = calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?;
     files::write_atomic(out, serde_json::to_string_pretty(&th)?.as_bytes(), force)?;
+    for n in &th.sensor_noise {
+        eprintln!(
+            "  sensor {:<12} noise sigma {:.4e} ({})",
+            n.sensor, n.sigma, n.source
+        );
+    }
     for r in &th.residuals {
         eprintln!(
             "  {:<12} threshold {:.4e} (largest fault-free |r| {:.4e})",
@@ -509,6 +515,7 @@ pub fn diagnose_cmd(
             (run.t, run.sensors, run.fault_time)
         }
     };
+    warn_if_noisier(&d, &th, &y);
     let (r, dec) = d.evaluate(&t, &y, &th)?;
     print_decision(
         &d,
@@ -533,6 +540,26 @@ pub fn diagnose_cmd(
         eprintln!("wrote {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Warn about each sensor whose record is noisier than in calibration (white-noise level
+/// estimated from second differences, [`bgfdi_diagnosis::estimate_noise`]): the thresholds
+/// were not calibrated for it and may raise false alarms.
+fn warn_if_noisier(d: &Diagnoser, th: &Thresholds, y: &[Vec<f64>]) {
+    for (k, s) in d.model.sensors.iter().enumerate() {
+        let Some(cal) = th.sensor_noise.iter().find(|n| n.sensor == s.name) else {
+            continue;
+        };
+        let Some(est) = bgfdi_diagnosis::estimate_noise(&y[k]) else {
+            continue;
+        };
+        if est > 1.5 * cal.sigma && est > 0.0 {
+            eprintln!(
+                "warning: sensor `{}` is noisier in this record (sigma about {est:.3e}, from its second differences) than in calibration ({:.3e}, {}): the thresholds may give false alarms; recalibrate at this noise (declare `noise {est:.3e}` on the sensor, or raise --noise)",
+                s.name, cal.sigma, cal.source
+            );
+        }
+    }
 }
 
 fn print_decision(

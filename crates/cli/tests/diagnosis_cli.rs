@@ -698,11 +698,10 @@ fn existing_outputs_are_not_overwritten_without_force() {
 #[test]
 fn an_observer_time_constant_that_is_not_positive_is_refused_up_front() {
     let out = std::env::temp_dir().join(format!("bgfdi-no-tau-{}.csv", std::process::id()));
-    for tau in ["0", "-1", "nan"] {
+    for tau in ["--observer-tau=0", "--observer-tau=-1", "--observer-tau=nan"] {
         let o = bgfdi(&[
             "residuals",
             EMA,
-            "--observer-tau",
             tau,
             "--measurements",
             "tests/malformed_measurements/accepted_extra_columns.csv",

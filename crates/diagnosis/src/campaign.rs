@@ -41,10 +41,11 @@ pub fn calibrate(
     o: &CalibrationOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Thresholds, RunError> {
+    let sigma = d.noise_sigmas(o.noise, o.t_end, o.rate)?;
     let exc: Result<Vec<Vec<f64>>, RunError> = (0..o.runs)
         .into_par_iter()
         .map(|i| {
-            let run = d.simulate(None, o.noise, o.seed0 + i as u64, o.t_end, o.rate)?;
+            let run = d.simulate_with_sigma(None, &sigma, o.seed0 + i as u64, o.t_end, o.rate)?;
             let r = d.residuals(&run.t, &run.sensors)?;
             progress();
             Ok(excursions(&run.t, &r, &d.blanking(0.0)))
@@ -77,6 +78,17 @@ pub fn calibrate(
         margin: o.margin,
         runs: o.runs,
         noise: o.noise,
+        sensor_noise: d
+            .model
+            .sensors
+            .iter()
+            .zip(&sigma)
+            .map(|(s, &sigma)| crate::SensorNoise {
+                sensor: s.name.clone(),
+                sigma,
+                source: if s.noise.is_some() { "declared" } else { "relative" }.into(),
+            })
+            .collect(),
         t_end: o.t_end,
         rate: o.rate,
         residuals,
@@ -146,11 +158,12 @@ pub fn campaign(
         .flat_map(|s| (0..o.runs).map(move |i| (s, o.seed0 + i as u64)))
         .collect();
     let thr: Vec<f64> = th.residuals.iter().map(|r| r.threshold).collect();
+    let sigma = d.noise_sigmas(o.noise, o.t_end, o.rate)?;
     let outcomes: Result<Vec<RunOutcome>, RunError> = jobs
         .par_iter()
         .map(|&(s, seed)| {
             let sc = scenarios[s].as_deref();
-            let run = d.simulate(sc, o.noise, seed, o.t_end, o.rate)?;
+            let run = d.simulate_with_sigma(sc, &sigma, seed, o.t_end, o.rate)?;
             let r = d.residuals(&run.t, &run.sensors)?;
             let dec = decide(&run.t, &r, &thr, &th.decision, &d.blanking(0.0), &d.fsm);
             progress();

@@ -177,7 +177,21 @@ impl Diagnoser {
         out
     }
 
-    /// Simulate a scenario (fault or normal) with noise, for calibration and campaigns.
+    /// The noise standard deviation of each sensor for relative level `noise` (declared
+    /// noise where the model gives it, else `noise ×` the RMS of a fault-free run of
+    /// `t_end` at `rate`; see [`bgfdi_sim::noise_sigmas`]).
+    pub fn noise_sigmas(
+        &self,
+        noise: f64,
+        t_end: f64,
+        rate: f64,
+    ) -> Result<Vec<f64>, bgfdi_sim::SimError> {
+        bgfdi_sim::noise_sigmas(&self.model, noise, t_end, rate)
+    }
+
+    /// Simulate a scenario (fault or normal) with noise of relative level `noise` (resolved
+    /// for this run: campaigns resolve it once with [`Diagnoser::noise_sigmas`] and call
+    /// [`Diagnoser::simulate_with_sigma`]).
     pub fn simulate(
         &self,
         fault: Option<&str>,
@@ -193,6 +207,28 @@ impl Diagnoser {
                 rate,
                 fault: fault.map(|s| s.to_string()),
                 noise,
+                seed,
+                ..Default::default()
+            },
+        )
+    }
+
+    /// Simulate a scenario with the given absolute noise standard deviations per sensor.
+    pub fn simulate_with_sigma(
+        &self,
+        fault: Option<&str>,
+        sigma: &[f64],
+        seed: u64,
+        t_end: f64,
+        rate: f64,
+    ) -> Result<SimResult, bgfdi_sim::SimError> {
+        bgfdi_sim::simulate(
+            &self.model,
+            &SimOptions {
+                t_end,
+                rate,
+                fault: fault.map(|s| s.to_string()),
+                noise_sigma: Some(sigma.to_vec()),
                 seed,
                 ..Default::default()
             },
@@ -235,10 +271,47 @@ pub struct Thresholds {
     pub rule: String,
     pub margin: f64,
     pub runs: usize,
+    /// Relative noise level of the calibration runs (sensors without declared noise).
     pub noise: f64,
+    /// The noise standard deviation each sensor had in the calibration runs (absolute, in
+    /// the sensor's unit): `diagnose` warns when a record is noisier.
+    #[serde(default)]
+    pub sensor_noise: Vec<SensorNoise>,
     pub t_end: f64,
     pub rate: f64,
     pub residuals: Vec<ResidualThreshold>,
+}
+
+/// One sensor's calibration noise.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SensorNoise {
+    pub sensor: String,
+    pub sigma: f64,
+    /// `declared` (in the model) or `relative` (`noise ×` the RMS of the fault-free signal).
+    pub source: String,
+}
+
+/// White-noise standard deviation of a sampled signal, estimated from its second
+/// differences `y[i+1] − 2 y[i] + y[i−1]` (variance `6 σ²` for white noise on a signal
+/// smooth at the sample rate), robustly: the median absolute second difference / 0.6745
+/// / √6, so that steps and spikes do not count. `None` for fewer than 3 samples.
+///
+/// ```
+/// // A ramp is smooth: its second differences vanish.
+/// let y: Vec<f64> = (0..100).map(|i| 0.5 * i as f64).collect();
+/// assert!(bgfdi_diagnosis::estimate_noise(&y).unwrap() < 1e-12);
+/// ```
+pub fn estimate_noise(y: &[f64]) -> Option<f64> {
+    if y.len() < 3 {
+        return None;
+    }
+    let mut d: Vec<f64> = y
+        .windows(3)
+        .map(|w| (w[2] - 2.0 * w[1] + w[0]).abs())
+        .collect();
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m / 0.6745 / 6f64.sqrt())
 }
 
 /// Why a thresholds file cannot be used.

@@ -14,9 +14,11 @@
 //! * **Faults**: at `t_f`, parameter changes take effect, replaced laws switch the
 //!   equations (same states), sensor faults (bias, gain, drift, stuck, noise) apply to the
 //!   measured signals.
-//! * **Noise**: white Gaussian, standard deviation `noise × |y_ss|` per sensor, where `y_ss` is
-//!   the sensor's value at the nominal equilibrium (inputs held at their final values), from
-//!   a ChaCha8 stream seeded with `seed` (stable across runs and platforms).
+//! * **Noise**: white Gaussian, from a ChaCha8 stream seeded with `seed` (stable across runs
+//!   and platforms). A sensor that declares its noise (`Df i on j noise 0.04 [A]`) has that
+//!   standard deviation; the others `noise × RMS`, the RMS of the sensor's fault-free,
+//!   noise-free signal over the run ([`noise_sigmas`]). A level that cannot be formed (a
+//!   sensor reading 0 all along) is an error naming the sensor, never a silent 0.
 //!
 //! ```
 //! use bgfdi_sim::{simulate, SimOptions};
@@ -45,9 +47,14 @@ pub struct SimOptions {
     pub rate: f64,
     /// Fault mode to inject (by name), or none.
     pub fault: Option<String>,
-    /// Sensor noise: standard deviation as a fraction of each sensor's nominal
-    /// steady-state magnitude (0 for none).
+    /// Sensor noise of the sensors that declare none (`Df i on j noise 0.04`): standard
+    /// deviation as a fraction of the RMS of the sensor's fault-free, noise-free signal over
+    /// the run (0 for none). Declared noise always applies.
     pub noise: f64,
+    /// Noise standard deviations per sensor, absolute, given instead of being resolved
+    /// from `noise` and the declarations (a campaign resolves them once; see
+    /// [`noise_sigmas`]).
+    pub noise_sigma: Option<Vec<f64>>,
     /// Seed of the noise stream.
     pub seed: u64,
     pub method: Method,
@@ -64,6 +71,7 @@ impl Default for SimOptions {
             rate: 10_000.0,
             fault: None,
             noise: 0.0,
+            noise_sigma: None,
             seed: 0,
             method: Method::Esdirk34,
             rtol: 1e-6,
@@ -165,7 +173,7 @@ pub enum SimError {
     UnknownFault { name: String, known: String },
     #[error("bad options: {0}")]
     Options(String),
-    #[error("cannot set the sensor noise: it is a fraction of each sensor's steady-state value (inputs held at their values at the end of the run), and the steady state could not be computed: {0}. Run without --noise, or give the model an equilibrium for its final inputs")]
+    #[error("cannot set the sensor noise: {0}")]
     Noise(String),
     #[error("signal `{0}` reads a CSV file: load its data first (not supported by this version)")]
     CsvSignal(String),
@@ -291,6 +299,66 @@ fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
     })
 }
 
+/// RMS of each column.
+fn rms_of(cols: &[Vec<f64>]) -> Vec<f64> {
+    cols.iter()
+        .map(|c| (c.iter().map(|v| v * v).sum::<f64>() / c.len().max(1) as f64).sqrt())
+        .collect()
+}
+
+/// Per-sensor noise: the declared standard deviation, else `noise ×` the sensor's RMS
+/// (`rms`, empty when `noise` is 0). A relative level that cannot be formed — a sensor
+/// whose fault-free signal is 0 over the run, or not finite — is an error naming it.
+fn declared_sigmas(model: &Model, noise: f64, rms: &[f64]) -> Result<Vec<f64>, SimError> {
+    model
+        .sensors
+        .iter()
+        .enumerate()
+        .map(|(k, s)| match s.noise {
+            Some(v) => Ok(v),
+            None if noise == 0.0 => Ok(0.0),
+            None => {
+                let r = rms.get(k).copied().unwrap_or(f64::NAN);
+                if r > 0.0 && r.is_finite() {
+                    Ok(noise * r)
+                } else {
+                    Err(SimError::Noise(format!(
+                        "sensor `{}` reads {} over the fault-free run (RMS {r:e}), so a noise level relative to its signal is {}: declare its noise in the model (`{} {} on ... noise SIGMA`), or give --noise 0",
+                        s.name,
+                        if r == 0.0 { "exactly 0" } else { "a non-finite value" },
+                        if r == 0.0 { "0" } else { "undefined" },
+                        match s.kind { bgfdi_model::SensorKind::De => "De", bgfdi_model::SensorKind::Df => "Df" },
+                        s.name
+                    )))
+                }
+            }
+        })
+        .collect()
+}
+
+/// The noise standard deviation of each sensor for relative level `noise`: the declared
+/// value where the model gives one (`Df i on j noise 0.04`), else `noise ×` the RMS of the
+/// sensor's signal over a fault-free, noise-free run of `t_end` seconds at `rate` (the
+/// whole run, inputs as they come: not a steady state, not the inputs frozen at `t_end`).
+/// An error names the sensor whose level cannot be formed.
+pub fn noise_sigmas(model: &Model, noise: f64, t_end: f64, rate: f64) -> Result<Vec<f64>, SimError> {
+    if noise == 0.0 || model.sensors.iter().all(|s| s.noise.is_some()) {
+        return declared_sigmas(model, noise, &[]);
+    }
+    let run = simulate(
+        model,
+        &SimOptions {
+            t_end,
+            rate,
+            noise: 0.0,
+            noise_sigma: Some(vec![0.0; model.sensors.len()]),
+            ..Default::default()
+        },
+    )
+    .map_err(|e| SimError::Noise(format!("the fault-free run that sets the relative noise level failed: {e}")))?;
+    declared_sigmas(model, noise, &rms_of(&run.sensors_true))
+}
+
 /// Simulate `model` from its initial state (every state at its `init` value) to
 /// `opts.t_end`. See the crate documentation.
 pub fn simulate(model: &Model, opts: &SimOptions) -> Result<SimResult, SimError> {
@@ -305,7 +373,27 @@ pub fn simulate_with_progress(
 ) -> Result<SimResult, SimError> {
     let prep = prepare(model, opts)?;
     // The noise level first: a run whose noise cannot be set must not be computed at all.
-    let sigma = measure::noise_sigmas(&prep, opts.noise, opts.t_end).map_err(SimError::Noise)?;
+    // Relative noise needs the fault-free signal: of this run when it is fault-free (known
+    // after it), of a nominal run otherwise.
+    let needs_rms = opts.noise_sigma.is_none()
+        && opts.noise > 0.0
+        && model.sensors.iter().any(|s| s.noise.is_none());
+    let mut sigma = match &opts.noise_sigma {
+        Some(s) => {
+            if s.len() != model.sensors.len() || s.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(SimError::Options(format!(
+                    "noise_sigma must give a finite standard deviation >= 0 for each of the {} sensors, got {s:?}",
+                    model.sensors.len()
+                )));
+            }
+            Some(s.clone())
+        }
+        None if needs_rms && opts.fault.is_some() => {
+            Some(noise_sigmas(model, opts.noise, opts.t_end, opts.rate)?)
+        }
+        None if needs_rms => None,
+        None => Some(declared_sigmas(model, 0.0, &[])?),
+    };
     let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
@@ -337,6 +425,10 @@ pub fn simulate_with_progress(
         }
     }
     let mut sensors_true = run.outputs;
+    let sigma = match sigma.take() {
+        Some(s) => s,
+        None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
+    };
     let fault = prep.faulty.as_ref().map(|(_, _, f)| f);
     let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed);
     sensors_true.shrink_to_fit();
