@@ -283,7 +283,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         ..Default::default()
     };
     let metrics = if runs > 0 {
-        run_campaign(&d, &th, &[], &co)?
+        run_campaign(&d, &th, &[], &co)?.0
     } else {
         Vec::new()
     };

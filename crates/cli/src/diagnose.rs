@@ -5,7 +5,7 @@ use crate::report::{load, print_diagnostics, Loaded};
 use anyhow::{bail, Context, Result};
 use bgfdi_diagnosis::{
     calibrate, campaign, parse_record, CalibrationOptions, CampaignOptions, Decision,
-    DecisionSettings, Diagnoser, ResidualSettings, ScenarioMetrics, Thresholds,
+    DecisionSettings, Diagnoser, ResidualSettings, RunOutcome, ScenarioMetrics, Thresholds,
 };
 use bgfdi_model::Diagnostics;
 use bgfdi_plot::{render, Figure, Format, Panel, Series};
@@ -667,7 +667,7 @@ pub fn run_campaign(
     th: &Thresholds,
     faults: &[String],
     o: &CampaignOptions,
-) -> Result<Vec<ScenarioMetrics>> {
+) -> Result<(Vec<ScenarioMetrics>, Vec<RunOutcome>)> {
     let mut scenarios: Vec<Option<String>> = vec![None];
     if faults.is_empty() {
         scenarios.extend(d.model.faults.iter().map(|f| Some(f.name.clone())));
@@ -680,12 +680,54 @@ pub fn run_campaign(
             p.inc(1);
         }
     };
-    let (metrics, _) = campaign(d, th, &scenarios, o, &tick)
+    let (metrics, runs) = campaign(d, th, &scenarios, o, &tick)
         .map_err(|e| anyhow::anyhow!("campaign failed: {e}"))?;
     if let Some(p) = pb {
         p.finish_and_clear();
     }
-    Ok(metrics)
+    Ok((metrics, runs))
+}
+
+/// `runs.csv`: one row per campaign run — scenario, seed, coherence vector, candidates,
+/// detection delay after the fault, whether it alarmed before the fault, and whether the
+/// run is correct (its coherence vector is the expected one; no alarm for `normal`).
+pub fn runs_csv(metrics: &[ScenarioMetrics], runs: &[RunOutcome]) -> String {
+    let mut s = String::from(
+        "scenario,seed,coherence,candidates,detection_time_s,delay_s,false_alarm,correct\n",
+    );
+    for r in runs {
+        let Some(m) = metrics.iter().find(|m| m.scenario == r.scenario) else {
+            continue;
+        };
+        let dec = &r.decision;
+        let coherence: String = dec.coherence.iter().map(|c| c.to_string()).collect();
+        let (delay, false_alarm) = match r.fault_time {
+            Some(tf) => (
+                dec.alarm_times
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .filter(|&a| a >= tf)
+                    .reduce(f64::min)
+                    .map(|a| format!("{:.6}", a - tf))
+                    .unwrap_or_default(),
+                dec.alarm_times.iter().flatten().any(|&a| a < tf),
+            ),
+            None => (String::new(), dec.detection_time.is_some()),
+        };
+        let correct = match r.fault_time {
+            Some(_) => dec.coherence == m.expected_coherence,
+            None => dec.detection_time.is_none(),
+        };
+        s.push_str(&format!(
+            "{},{},{coherence},{},{},{delay},{false_alarm},{correct}\n",
+            r.scenario,
+            r.seed,
+            dec.candidates.join(";"),
+            dec.detection_time.map(|t| format!("{t:.6}")).unwrap_or_default(),
+        ));
+    }
+    s
 }
 
 /// `bgfdi campaign`.
@@ -707,7 +749,7 @@ pub fn campaign_cmd(
         bail!("--runs must be at least 1");
     }
     if let Some(dir) = out {
-        for name in ["campaign.md", "campaign.csv"] {
+        for name in ["campaign.md", "campaign.csv", "runs.csv"] {
             let p = dir.join(name);
             if p.exists() && !force {
                 bail!("`{}` exists; pass --force to overwrite it", p.display());
@@ -727,7 +769,7 @@ pub fn campaign_cmd(
         None => calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?,
     };
     let started = std::time::Instant::now();
-    let metrics = run_campaign(
+    let (metrics, run_rows) = run_campaign(
         &d,
         &th,
         faults,
@@ -751,7 +793,15 @@ pub fn campaign_cmd(
             .with_context(|| format!("cannot create `{}`", dir.display()))?;
         files::write_atomic(&dir.join("campaign.md"), md.as_bytes(), force)?;
         files::write_atomic(&dir.join("campaign.csv"), csv.as_bytes(), force)?;
-        eprintln!("wrote {}/campaign.md and campaign.csv", dir.display());
+        files::write_atomic(
+            &dir.join("runs.csv"),
+            runs_csv(&metrics, &run_rows).as_bytes(),
+            force,
+        )?;
+        eprintln!(
+            "wrote {0}/campaign.md, {0}/campaign.csv and {0}/runs.csv (one row per run)",
+            dir.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1,5 +1,5 @@
 //! Measured signals of the EMA: reproducible Gaussian noise (ChaCha8 by seed) scaled by the
-//! nominal steady state of each sensor, and the sensor faults (bias, gain, drift, stuck,
+//! RMS of each sensor's fault-free signal over the run (or as the model declares it), and the sensor faults (bias, gain, drift, stuck,
 //! extra noise) applied exactly from the fault time on. Run with `--nocapture` for the
 //! figures.
 
@@ -88,16 +88,20 @@ fn same_seed_is_bit_identical_other_seed_differs() {
 fn noise_sigma_and_sample_std() {
     let m = ema();
     let r = run(&m, &noisy(1));
-    for (name, y_ss) in sensor_steady_state() {
+    // The reference: the RMS of the noise-free, fault-free run, computed here.
+    let quiet = normal_quiet();
+    for (name, _) in sensor_steady_state() {
         let k = r.sensor_names.iter().position(|n| n == name).unwrap();
         let sigma = r.noise_sigma[k];
-        let expected = 0.01 * y_ss.abs();
+        let y = &quiet.sensors_true[k];
+        let rms = (y.iter().map(|v| v * v).sum::<f64>() / y.len() as f64).sqrt();
+        let expected = 0.01 * rms;
         let noise: Vec<f64> = (0..r.t.len())
             .map(|i| r.sensors[k][i] - r.sensors_true[k][i])
             .collect();
         let (mean, std) = mean_std(&noise);
         eprintln!(
-            "{name}: noise_sigma {sigma:.6e} (0.01 |y_ss| = {expected:.6e}), sample std {std:.6e} ({:+.2} %), mean {mean:+.2e} ({:+.2} sigma/sqrt(N))",
+            "{name}: noise_sigma {sigma:.6e} (0.01 RMS = {expected:.6e}), sample std {std:.6e} ({:+.2} %), mean {mean:+.2e} ({:+.2} sigma/sqrt(N))",
             100.0 * (std / sigma - 1.0),
             mean / (sigma / (noise.len() as f64).sqrt())
         );
@@ -117,6 +121,35 @@ fn noise_sigma_and_sample_std() {
     let quiet = normal_quiet();
     assert_eq!(quiet.sensors, quiet.sensors_true);
     assert!(quiet.noise_sigma.iter().all(|s| *s == 0.0));
+}
+
+#[test]
+fn declared_noise_is_used_and_a_level_that_cannot_be_formed_names_the_sensor() {
+    let src = "param R = 1\nparam C = 1\nsignal on = step(0)\nSe U = on\nR r = R\nC c = C state q\n1 j\n0 k\nR leak = R\nU -> j\nj -> r, k\nk -> c, leak\nDf i on j noise 0.004 [A]\nDe v on k\n";
+    let m = parse("rc_noise.bg", src);
+    // Declared noise applies with --noise 0, the relative level to the others.
+    let r = run(&m, &SimOptions { t_end: 1.0, rate: 1000.0, ..noisy(3) });
+    let v = &r.sensors_true[1];
+    let rms = (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
+    assert_eq!(r.noise_sigma[0], 0.004);
+    assert!((r.noise_sigma[1] - 0.01 * rms).abs() <= 1e-12 * rms);
+    let r0 = run(&m, &SimOptions { t_end: 1.0, rate: 1000.0, ..Default::default() });
+    assert_eq!(r0.noise_sigma, [0.004, 0.0]);
+    // With no input the voltmeter reads exactly 0: a relative level is 0, which is refused
+    // with the sensor named rather than silently used.
+    let still = parse("rc_still.bg", &src.replace("step(0)", "step(5)"));
+    let e = bgfdi_sim::simulate(&still, &SimOptions { t_end: 1.0, rate: 1000.0, ..noisy(3) })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("sensor `v` reads exactly 0"), "{e}");
+    assert!(e.contains("noise SIGMA"), "{e}");
+    // The same level in a faulty run comes from the fault-free run, not from the fault.
+    let faulty = parse(
+        "rc_fault.bg",
+        &format!("{src}fault short at 0.5 {{ R *= 0.1 }}\n"),
+    );
+    let f = run(&faulty, &SimOptions { t_end: 1.0, rate: 1000.0, fault: Some("short".into()), ..noisy(3) });
+    assert_eq!(f.noise_sigma, r.noise_sigma);
 }
 
 fn normal_quiet() -> SimResult {
