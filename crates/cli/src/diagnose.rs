@@ -743,6 +743,7 @@ pub fn campaign_cmd(
     faults: &[String],
     thresholds: Option<&Path>,
     out: Option<&PathBuf>,
+    mismatch: bool,
     force: bool,
 ) -> Result<ExitCode> {
     if runs == 0 {
@@ -764,6 +765,23 @@ pub fn campaign_cmd(
             bail!("unknown fault mode `{f}`");
         }
     }
+    if mismatch && !d.uncertain() {
+        bail!("--mismatch draws each plant's parameters within their declared uncertainty, and `{}` declares none: add `+- 5%` (or an absolute `+- 0.2`) after a parameter's value and unit", path.display());
+    }
+    if d.uncertain() {
+        let declared: Vec<String> = d
+            .model
+            .params
+            .iter()
+            .filter(|p| p.delta() > 0.0)
+            .map(|p| format!("{} ± {:.3e}", p.name, p.delta()))
+            .collect();
+        eprintln!(
+            "adaptive thresholds from {} declared uncertainties: {}",
+            declared.len(),
+            declared.join(", ")
+        );
+    }
     let th = match thresholds {
         Some(p) => read_thresholds(p, &d)?,
         None => calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?,
@@ -778,6 +796,7 @@ pub fn campaign_cmd(
             noise,
             t_end,
             rate,
+            mismatch,
             ..Default::default()
         },
     )?;

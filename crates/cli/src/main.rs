@@ -235,9 +235,15 @@ enum Command {
         fault: Vec<String>,
         #[arg(long)]
         thresholds: Option<PathBuf>,
-        /// Folder for campaign.md and campaign.csv.
+        /// Folder for campaign.md, campaign.csv and runs.csv.
         #[arg(long, short)]
         out: Option<PathBuf>,
+        /// Monte-Carlo plants: each run's plant draws every parameter that declares an
+        /// uncertainty (`param R_w = 1.5 [Ohm] +- 15%`) uniformly within it, while the
+        /// diagnoser keeps the nominal model and its adaptive thresholds. False alarms and
+        /// missed faults are then those of a plant that differs from the model.
+        #[arg(long)]
+        mismatch: bool,
         #[command(flatten)]
         cal: diagnose::CalArgs,
         #[command(flatten)]
@@ -377,6 +383,7 @@ fn run(cli: Cli) -> ExitCode {
             fault,
             thresholds,
             out,
+            mismatch,
             cal,
             residual,
             force,
@@ -391,6 +398,7 @@ fn run(cli: Cli) -> ExitCode {
             &fault,
             thresholds.as_deref(),
             out.as_ref(),
+            mismatch,
             force,
         ),
         Command::Demo {

@@ -2,7 +2,7 @@
 //! are collected in seed order, so they do not depend on the number of threads.
 
 use crate::{
-    decide, excursions, Decision, DecisionSettings, Diagnoser, ResidualThreshold, Thresholds,
+    decide_adaptive, excursions, Decision, DecisionSettings, Diagnoser, ResidualThreshold, Thresholds,
 };
 use bgfdi_sim::SimError;
 use rayon::prelude::*;
@@ -103,6 +103,10 @@ pub struct CampaignOptions {
     pub t_end: f64,
     pub rate: f64,
     pub seed0: u64,
+    /// Monte-Carlo plants: each run's plant draws the parameters that declare an
+    /// uncertainty within it ([`Diagnoser::mismatched_plant`]); the diagnoser keeps the
+    /// nominal model.
+    pub mismatch: bool,
 }
 
 impl Default for CampaignOptions {
@@ -113,6 +117,7 @@ impl Default for CampaignOptions {
             t_end: 2.0,
             rate: 10_000.0,
             seed0: 1,
+            mismatch: false,
         }
     }
 }
@@ -163,9 +168,22 @@ pub fn campaign(
         .par_iter()
         .map(|&(s, seed)| {
             let sc = scenarios[s].as_deref();
-            let run = d.simulate_with_sigma(sc, &sigma, seed, o.t_end, o.rate)?;
-            let r = d.residuals(&run.t, &run.sensors)?;
-            let dec = decide(&run.t, &r, &thr, &th.decision, &d.blanking(0.0), &d.fsm);
+            let run = if o.mismatch {
+                let plant = d.mismatched_plant(seed);
+                d.simulate_plant(&plant, sc, &sigma, seed, o.t_end, o.rate)?
+            } else {
+                d.simulate_with_sigma(sc, &sigma, seed, o.t_end, o.rate)?
+            };
+            let (r, bands) = d.residuals_and_bands(&run.t, &run.sensors)?;
+            let dec = decide_adaptive(
+                &run.t,
+                &r,
+                &thr,
+                &bands,
+                &th.decision,
+                &d.blanking(0.0),
+                &d.fsm,
+            );
             progress();
             Ok(RunOutcome {
                 scenario: sc.unwrap_or("normal").to_string(),

@@ -737,10 +737,33 @@ impl DiagnosticBondGraph {
             }
             Tape::compile(&target, &roots)
         });
+        // Sensitivities to the parameters: `[∂rate_i/∂θ_j (nq × np), ∂r_k/∂θ_j (ns × np)]`,
+        // row-major, for the adaptive thresholds and the numerical detectability (the
+        // path through the integrated states is propagated by the generator).
+        let sens = (m == 0).then(|| {
+            let mut by_theta: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(np);
+            for j in 0..np {
+                let v = (base_theta + j) as u32;
+                by_theta.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
+            }
+            let mut roots: Vec<Id> = Vec::with_capacity(np * (nq + ns));
+            for i in 0..nq {
+                for d in &by_theta {
+                    roots.push(d.0[i]);
+                }
+            }
+            for k in 0..ns {
+                for d in &by_theta {
+                    roots.push(d.1[k]);
+                }
+            }
+            Tape::compile(&target, &roots)
+        });
         CompiledDbg {
             residuals: Tape::compile(&target, &res_t),
             rates: Tape::compile(&target, &rate_t),
             jac,
+            sens,
             block,
             n_sensors: ns,
             n_integral: nq,
@@ -759,6 +782,9 @@ pub struct CompiledDbg {
     /// `[∂rate_i/∂q_j (row-major), ∂r_k/∂q_j (row-major)]`, when no numeric unknown sits
     /// between the integrated states and the tapes.
     pub jac: Option<Tape>,
+    /// `[∂rate_i/∂θ_j (row-major, nq × np), ∂r_k/∂θ_j (ns × np)]`, when no numeric unknown
+    /// sits between the parameters and the tapes.
+    pub sens: Option<Tape>,
     /// Unknowns solved before the tapes are evaluated (the last inputs), if any.
     pub block: Option<ImplicitBlock>,
     pub n_sensors: usize,

@@ -68,13 +68,31 @@ pub fn decide(
     blanking: &Blanking,
     fsm: &FaultSignatureMatrix,
 ) -> Decision {
+    decide_adaptive(t, residuals, thresholds, &[], settings, blanking, fsm)
+}
+
+/// [`decide`] with adaptive thresholds: residual `k` alarms when
+/// `|r_k(t)| > thresholds[k] + bands[k][i]` (the fixed noise band plus the band of the
+/// declared parameter uncertainties, [`crate::Diagnoser::residuals_and_bands`]). Empty
+/// `bands` means none.
+pub fn decide_adaptive(
+    t: &[f64],
+    residuals: &[Vec<f64>],
+    thresholds: &[f64],
+    bands: &[Vec<f64>],
+    settings: &DecisionSettings,
+    blanking: &Blanking,
+    fsm: &FaultSignatureMatrix,
+) -> Decision {
     let n = residuals.len();
     let mut alarm_times = vec![None; n];
     for k in 0..n {
         let mut since: Option<f64> = None;
         for (i, &ti) in t.iter().enumerate() {
             let r = residuals[k][i];
-            let over = !blanking.blanked(ti) && (r.abs() > thresholds[k] || !r.is_finite());
+            let band = bands.get(k).map_or(0.0, |b| b[i]);
+            let over =
+                !blanking.blanked(ti) && (r.abs() > thresholds[k] + band || !r.is_finite());
             if over {
                 let s = *since.get_or_insert(ti);
                 if ti - s >= settings.persistence_s - 1e-12 {

@@ -98,6 +98,79 @@ impl Diagnoser {
     /// that is not finite (a relation leaving its domain on these measurements, an implicit
     /// solve of the DBG that failed) is an error naming it and the first such sample.
     pub fn residuals(&self, t: &[f64], y: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ResidualError> {
+        self.run_generator(t, y, None)
+    }
+
+    /// True when some parameter declares an uncertainty (`+- 15%`): residuals then get
+    /// adaptive thresholds.
+    pub fn uncertain(&self) -> bool {
+        self.model.params.iter().any(|p| p.delta() > 0.0)
+    }
+
+    /// Residuals and their **adaptive bands** `a_k(t) = Σ_j |δ_j · dr_k/dθ_j(t)|` (BG-LFT:
+    /// the largest excursion the declared parameter uncertainties `δ_j` can cause, to first
+    /// order, evaluated from the measured signals), both `[k][i]`. Bands are zero without
+    /// uncertainty declarations.
+    pub fn residuals_and_bands(
+        &self,
+        t: &[f64],
+        y: &[Vec<f64>],
+    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>), ResidualError> {
+        let ns = self.compiled.n_sensors;
+        if !self.uncertain() {
+            let r = self.residuals(t, y)?;
+            let bands = vec![vec![0.0; t.len()]; ns];
+            return Ok((r, bands));
+        }
+        let delta: Vec<f64> = self.model.params.iter().map(|p| p.delta()).collect();
+        let np = delta.len();
+        let mut bands: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
+        let mut sink = |sens: &[f64]| {
+            for (k, band) in bands.iter_mut().enumerate() {
+                let row = &sens[k * np..(k + 1) * np];
+                band.push(row.iter().zip(&delta).map(|(s, d)| (s * d).abs()).sum());
+            }
+        };
+        let r = self.run_generator(t, y, Some(&mut sink))?;
+        Ok((r, bands))
+    }
+
+    /// RMS over a record (after the warm-up) of each residual's sensitivity to each
+    /// parameter, `[k][j]`: the numerical counterpart of the FSM.
+    pub fn sensitivity_rms(&self, t: &[f64], y: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ResidualError> {
+        let ns = self.compiled.n_sensors;
+        let np = self.model.params.len();
+        let mut sum = vec![vec![0.0; np]; ns];
+        let mut count = 0usize;
+        let b = self.blanking(t.first().copied().unwrap_or(0.0));
+        let mut i = 0usize;
+        let mut sink = |sens: &[f64]| {
+            if !b.blanked(t[i]) {
+                for k in 0..ns {
+                    for j in 0..np {
+                        sum[k][j] += sens[k * np + j] * sens[k * np + j];
+                    }
+                }
+                count += 1;
+            }
+            i += 1;
+        };
+        self.run_generator(t, y, Some(&mut sink))?;
+        let n = count.max(1) as f64;
+        Ok(sum
+            .into_iter()
+            .map(|row| row.into_iter().map(|v| (v / n).sqrt()).collect())
+            .collect())
+    }
+
+    /// The generator over a record; `sens`, when given, receives `dr_k/dθ_j` (row-major)
+    /// after every sample.
+    fn run_generator(
+        &self,
+        t: &[f64],
+        y: &[Vec<f64>],
+        mut sens: Option<&mut dyn FnMut(&[f64])>,
+    ) -> Result<Vec<Vec<f64>>, ResidualError> {
         // The mean interval: robust to the jitter the record reader tolerates.
         let h = if t.len() > 1 {
             (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64
@@ -105,17 +178,40 @@ impl Diagnoser {
             1.0
         };
         let mut g = self.generator(h);
+        if sens.is_some() {
+            g.enable_sensitivities().map_err(|why| ResidualError {
+                residual: self.dbg.residuals.first().map(|r| r.name.clone()).unwrap_or_default(),
+                time: t.first().copied().unwrap_or(0.0),
+                sample: 0,
+                what: "without sensitivities",
+                cause: format!("adaptive thresholds and sensitivities need them: {why}"),
+            })?;
+        }
         let signals = &self.model.signals;
         let first = t.first().copied().unwrap_or(0.0);
-        let u_of_t = |ti: f64, u: &mut [f64]| {
+        let ns = y.len();
+        let mut r: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
+        let mut yy = vec![0.0; ns];
+        let mut uu = vec![0.0; signals.len()];
+        let mut rr = vec![0.0; ns];
+        for (i, &ti) in t.iter().enumerate() {
+            for k in 0..ns {
+                yy[k] = y[k][i];
+            }
             // The record's first sample sees the inputs just before it (the plant was at
             // rest before the record started).
             let at = if ti == first { ti.next_down() } else { ti };
-            for (v, s) in u.iter_mut().zip(signals) {
+            for (v, s) in uu.iter_mut().zip(signals) {
                 *v = s.kind.value(at);
             }
-        };
-        let r = residuals_of_record(&mut g, t, y, &u_of_t, signals.len());
+            g.push(ti, &yy, &uu, &mut rr);
+            for k in 0..ns {
+                r[k].push(rr[k]);
+            }
+            if let (Some(f), Some(s)) = (sens.as_mut(), g.sensitivities()) {
+                f(s);
+            }
+        }
         // The earliest non-finite sample over all residuals.
         let bad = r
             .iter()
@@ -213,6 +309,23 @@ impl Diagnoser {
         )
     }
 
+    /// A Monte-Carlo plant: the model with every parameter that declares an uncertainty
+    /// drawn uniformly within `value ± δ` (ChaCha8 seeded with `seed`, stable across runs
+    /// and platforms); the others at their nominal values.
+    pub fn mismatched_plant(&self, seed: u64) -> Model {
+        use rand::{Rng, SeedableRng};
+        // A stream apart from the noise stream of the same seed.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
+        let mut m = self.model.clone();
+        for p in &mut m.params {
+            let d = p.delta();
+            if d > 0.0 {
+                p.value += d * (2.0 * rng.gen::<f64>() - 1.0);
+            }
+        }
+        m
+    }
+
     /// Simulate a scenario with the given absolute noise standard deviations per sensor.
     pub fn simulate_with_sigma(
         &self,
@@ -222,8 +335,22 @@ impl Diagnoser {
         t_end: f64,
         rate: f64,
     ) -> Result<SimResult, bgfdi_sim::SimError> {
+        self.simulate_plant(&self.model, fault, sigma, seed, t_end, rate)
+    }
+
+    /// Simulate `plant` (this model with other parameter values, e.g.
+    /// [`Diagnoser::mismatched_plant`]) in a scenario with the given noise.
+    pub fn simulate_plant(
+        &self,
+        plant: &Model,
+        fault: Option<&str>,
+        sigma: &[f64],
+        seed: u64,
+        t_end: f64,
+        rate: f64,
+    ) -> Result<SimResult, bgfdi_sim::SimError> {
         bgfdi_sim::simulate(
-            &self.model,
+            plant,
             &SimOptions {
                 t_end,
                 rate,
@@ -242,10 +369,10 @@ impl Diagnoser {
         y: &[Vec<f64>],
         th: &Thresholds,
     ) -> Result<(Vec<Vec<f64>>, Decision), ResidualError> {
-        let r = self.residuals(t, y)?;
+        let (r, bands) = self.residuals_and_bands(t, y)?;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
-        let d = decide(t, &r, &thr, &th.decision, &b, &self.fsm);
+        let d = decide_adaptive(t, &r, &thr, &bands, &th.decision, &b, &self.fsm);
         Ok((r, d))
     }
 }

@@ -155,6 +155,10 @@ struct Observer {
     q: Vec<f64>,
     /// Rates at the previous sample.
     f: Vec<f64>,
+    /// Sensitivities of the states to the parameters, `∂q_i/∂θ_j` (row-major nq × np).
+    s: Vec<f64>,
+    /// `∂rate_i/∂θ_j` at the previous sample.
+    b: Vec<f64>,
 }
 
 /// Streaming residual generator: feed it samples with [`ResidualGenerator::push`].
@@ -201,6 +205,11 @@ pub struct ResidualGenerator {
     mat: Vec<f64>,
     gain: Vec<f64>,
     d: Vec<f64>,
+    /// Sensitivities `dr_k/dθ_j` (row-major ns × np) of the last sample, when enabled.
+    sens: Option<Vec<f64>>,
+    regs_sens: Vec<f64>,
+    sens_out: Vec<f64>,
+    col: Vec<f64>,
 }
 
 impl ResidualGenerator {
@@ -224,6 +233,8 @@ impl ResidualGenerator {
                     k,
                     q: vec![0.0; nq],
                     f: vec![0.0; nq],
+                    s: Vec::new(),
+                    b: Vec::new(),
                 })
                 .collect()
         };
@@ -254,6 +265,10 @@ impl ResidualGenerator {
             mat: vec![0.0; nq * nq],
             gain: vec![0.0; nq],
             d: vec![0.0; nq],
+            sens: None,
+            regs_sens: Vec::new(),
+            sens_out: Vec::new(),
+            col: vec![0.0; nq],
             c: c.clone(),
         }
     }
@@ -275,12 +290,99 @@ impl ResidualGenerator {
         self.failure.as_ref()
     }
 
+    /// Also compute, with every sample, each residual's sensitivity to each parameter
+    /// `dr_k/dθ_j` (read with [`ResidualGenerator::sensitivities`]): the direct term of
+    /// the relation plus, for relations with integrated states, the path through them,
+    /// propagated by the same implicit trapezoid and observer as the states. `Err` when
+    /// numeric unknowns of the DBG stand in between (not supported).
+    pub fn enable_sensitivities(&mut self) -> Result<(), String> {
+        let Some(t) = &self.c.sens else {
+            return Err("the Diagnostic Bond Graph solves numeric unknowns (an algebraic loop or an inverted law) with every sample; parameter sensitivities through them are not supported".into());
+        };
+        if self.c.n_integral > 0 && self.c.jac.is_none() {
+            return Err("the integrated states depend on numeric unknowns; parameter sensitivities through them are not supported".into());
+        }
+        let np = self.c.n_params;
+        let nq = self.c.n_integral;
+        self.regs_sens = t.registers();
+        self.sens_out = vec![0.0; np * (nq + self.c.n_sensors)];
+        self.sens = Some(vec![0.0; np * self.c.n_sensors]);
+        for o in &mut self.observers {
+            o.s = vec![0.0; nq * np];
+            o.b = vec![0.0; nq * np];
+        }
+        Ok(())
+    }
+
+    /// `dr_k/dθ_j` at the last sample (row-major: residual `k`, parameter `j`), when
+    /// enabled.
+    pub fn sensitivities(&self) -> Option<&[f64]> {
+        self.sens.as_deref()
+    }
+
+    fn eval_sens(&mut self, q: &[f64]) {
+        let ns = self.c.n_sensors;
+        let nq = q.len();
+        self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
+        if let Some(t) = &self.c.sens {
+            t.eval(&self.inputs, &mut self.regs_sens, &mut self.sens_out);
+        }
+    }
+
+    /// Propagate observer `o`'s state sensitivities over the step just taken (the
+    /// factors of its matrix `J` still in place) and write its residual's row.
+    fn step_sensitivities(&mut self, o: usize, tau: f64, first: bool) {
+        let nq = self.c.n_integral;
+        let np = self.c.n_params;
+        let h = self.h;
+        let k = self.observers[o].k;
+        let q = std::mem::take(&mut self.observers[o].q);
+        self.eval_sens(&q);
+        self.observers[o].q = q;
+        let (b_new, c_all) = self.sens_out.split_at(nq * np);
+        let c_new = &c_all[k * np..(k + 1) * np];
+        let ob = &mut self.observers[o];
+        if !first {
+            let f = &self.jac_out[..nq * nq];
+            let grad = &self.jac_out[nq * nq + k * nq..nq * nq + (k + 1) * nq];
+            for j in 0..np {
+                for i in 0..nq {
+                    let mut fs = 0.0;
+                    for l in 0..nq {
+                        fs += f[i * nq + l] * ob.s[l * np + j];
+                    }
+                    self.col[i] = ob.s[i * np + j]
+                        + 0.5 * h * (fs + ob.b[i * np + j] + b_new[i * np + j])
+                        - h / tau * self.gain[i] * c_new[j];
+                }
+                lu_solve(&self.mat, nq, &self.perm, &mut self.col, &mut self.d);
+                for i in 0..nq {
+                    ob.s[i * np + j] = self.col[i];
+                }
+            }
+            let sens = self.sens.as_mut().expect("enabled");
+            for j in 0..np {
+                let mut v = c_new[j];
+                for i in 0..nq {
+                    v += grad[i] * ob.s[i * np + j];
+                }
+                sens[k * np + j] = v;
+            }
+        } else {
+            let sens = self.sens.as_mut().expect("enabled");
+            sens[k * np..(k + 1) * np].copy_from_slice(c_new);
+        }
+        ob.b.copy_from_slice(b_new);
+    }
+
     /// Start again from an empty history (a new record).
     pub fn reset(&mut self) {
         self.started = false;
         for o in &mut self.observers {
             o.q.iter_mut().for_each(|v| *v = 0.0);
             o.f.iter_mut().for_each(|v| *v = 0.0);
+            o.s.iter_mut().for_each(|v| *v = 0.0);
+            o.b.iter_mut().for_each(|v| *v = 0.0);
         }
         self.failure = None;
     }
@@ -436,6 +538,13 @@ impl ResidualGenerator {
         let mut q = std::mem::take(&mut self.qtry);
         q.iter_mut().for_each(|v| *v = 0.0);
         self.eval_at(&q, false);
+        if self.sens.is_some() {
+            self.eval_sens(&q);
+            let np = self.c.n_params;
+            let off = nq * np;
+            let sens = self.sens.as_mut().expect("enabled");
+            sens.copy_from_slice(&self.sens_out[off..off + ns * np]);
+        }
         self.qtry = q;
         out[..ns].copy_from_slice(&self.raw);
         // 4. Each observer: an implicit-trapezoid step (the first sample only evaluates).
@@ -458,12 +567,21 @@ impl ResidualGenerator {
                         ));
                     }
                     self.raw[k] = f64::NAN;
+                } else if self.sens.is_some() {
+                    let r = self.raw[k];
+                    self.step_sensitivities(o, tau, false);
+                    self.raw[k] = r;
                 }
             } else {
                 let q = std::mem::take(&mut self.observers[o].q);
                 self.eval_at(&q, true);
                 self.observers[o].q = q;
                 self.observers[o].f.copy_from_slice(&self.fq);
+                if self.sens.is_some() {
+                    let r = self.raw[k];
+                    self.step_sensitivities(o, tau, true);
+                    self.raw[k] = r;
+                }
             }
             out[k] = self.raw[k];
         }
