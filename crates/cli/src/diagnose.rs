@@ -724,7 +724,9 @@ pub fn runs_csv(metrics: &[ScenarioMetrics], runs: &[RunOutcome]) -> String {
             r.scenario,
             r.seed,
             dec.candidates.join(";"),
-            dec.detection_time.map(|t| format!("{t:.6}")).unwrap_or_default(),
+            dec.detection_time
+                .map(|t| format!("{t:.6}"))
+                .unwrap_or_default(),
         ));
     }
     s

@@ -276,7 +276,7 @@ fn dbg_matches_its_golden_file() {
         "C   mpt.spring           integral (forced",
         "C   coupling.spring      integral (forced",
         "r_i_m = U_s * on - L_w * d(i_m)/dt - R_w * i_m - K_m * omega_m",
-        "r_v_L = k_cL * coupling.x_cL + R_cL * (v_r - v_L) - M_L * d(v_L)/dt - F_aer * on   [moving-window form]",
+        "r_v_L = k_cL * coupling.x_cL + R_cL * (v_r - v_L) - M_L * d(v_L)/dt - F_aer * on   [observer-corrected integrated states]",
     ] {
         assert!(out.contains(needle), "`{needle}` not in:\n{out}");
     }
@@ -698,7 +698,11 @@ fn existing_outputs_are_not_overwritten_without_force() {
 #[test]
 fn an_observer_time_constant_that_is_not_positive_is_refused_up_front() {
     let out = std::env::temp_dir().join(format!("bgfdi-no-tau-{}.csv", std::process::id()));
-    for tau in ["--observer-tau=0", "--observer-tau=-1", "--observer-tau=nan"] {
+    for tau in [
+        "--observer-tau=0",
+        "--observer-tau=-1",
+        "--observer-tau=nan",
+    ] {
         let o = bgfdi(&[
             "residuals",
             EMA,
@@ -714,4 +718,3 @@ fn an_observer_time_constant_that_is_not_positive_is_refused_up_front() {
         assert!(!out.exists(), "no output written");
     }
 }
-

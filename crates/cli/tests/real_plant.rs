@@ -77,7 +77,17 @@ fn a_mismatched_plant_raises_no_alarm_with_declared_uncertainty() {
     std::fs::write(&mp, plant).unwrap();
     let (rec, th_u, th_n) = (tmp("plant.csv"), tmp("th_u.json"), tmp("th_n.json"));
     let s = |p: &PathBuf| p.to_str().unwrap().to_string();
-    run_ok(&["simulate", &s(&mp), "--noise", "0.01", "--seed", "4", "--out", &s(&rec), "--force"]);
+    run_ok(&[
+        "simulate",
+        &s(&mp),
+        "--noise",
+        "0.01",
+        "--seed",
+        "4",
+        "--out",
+        &s(&rec),
+        "--force",
+    ]);
     let tau = ["--observer-tau", "0.05"];
     let cal = |model: &PathBuf, out: &PathBuf| {
         let mut a = vec!["calibrate", s(model).leak() as &str];
@@ -90,13 +100,28 @@ fn a_mismatched_plant_raises_no_alarm_with_declared_uncertainty() {
     let diag = |model: &str, th: &PathBuf| -> serde_json::Value {
         let mut a = vec!["diagnose", model];
         a.extend(tau);
-        a.extend(["--measurements", s(&rec).leak(), "--thresholds", s(th).leak(), "--format", "json"]);
+        a.extend([
+            "--measurements",
+            s(&rec).leak(),
+            "--thresholds",
+            s(th).leak(),
+            "--format",
+            "json",
+        ]);
         serde_json::from_str(&run_ok(&a)).unwrap()
     };
     let with_band = diag(s(&mu).leak(), &th_u);
-    assert_eq!(with_band["coherence"], serde_json::json!([0, 0, 0, 0]), "{with_band}");
+    assert_eq!(
+        with_band["coherence"],
+        serde_json::json!([0, 0, 0, 0]),
+        "{with_band}"
+    );
     let nominal = diag(s(&root().join("models/ema.bg")).leak(), &th_n);
-    assert_ne!(nominal["coherence"], serde_json::json!([0, 0, 0, 0]), "{nominal}");
+    assert_ne!(
+        nominal["coherence"],
+        serde_json::json!([0, 0, 0, 0]),
+        "{nominal}"
+    );
 }
 
 #[test]
@@ -109,8 +134,20 @@ fn a_jam_growing_over_ten_seconds_is_detected_and_isolated() {
     let ms = m.to_str().unwrap();
     run_ok(&["calibrate", ms, "--out", th.to_str().unwrap(), "--force"]);
     let out = run_ok(&[
-        "diagnose", ms, "--fault", "jam_growing", "--noise", "0.01", "--seed", "7", "--t-end", "11",
-        "--thresholds", th.to_str().unwrap(), "--format", "json",
+        "diagnose",
+        ms,
+        "--fault",
+        "jam_growing",
+        "--noise",
+        "0.01",
+        "--seed",
+        "7",
+        "--t-end",
+        "11",
+        "--thresholds",
+        th.to_str().unwrap(),
+        "--format",
+        "json",
     ]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["coherence"], serde_json::json!([0, 0, 1, 0]), "{v}");

@@ -122,7 +122,7 @@ fn dbg_relations_match_the_hand_derivation() {
         assert_eq!(r["sink"], sink, "{name}");
         assert_eq!(r["junction"], junction, "{name}");
         assert_eq!(r["text"], text, "{name}");
-        assert_eq!(r["moving_window"], false, "{name}");
+        assert_eq!(r["observer"], false, "{name}");
     }
 }
 

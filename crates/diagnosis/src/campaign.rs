@@ -2,7 +2,8 @@
 //! are collected in seed order, so they do not depend on the number of threads.
 
 use crate::{
-    decide_adaptive, excursions, Decision, DecisionSettings, Diagnoser, ResidualThreshold, Thresholds,
+    decide_adaptive, excursions, Decision, DecisionSettings, Diagnoser, ResidualThreshold,
+    Thresholds,
 };
 use bgfdi_sim::SimError;
 use rayon::prelude::*;
@@ -86,7 +87,12 @@ pub fn calibrate(
             .map(|(s, &sigma)| crate::SensorNoise {
                 sensor: s.name.clone(),
                 sigma,
-                source: if s.noise.is_some() { "declared" } else { "relative" }.into(),
+                source: if s.noise.is_some() {
+                    "declared"
+                } else {
+                    "relative"
+                }
+                .into(),
             })
             .collect(),
         t_end: o.t_end,

@@ -541,7 +541,7 @@ impl DiagnosticBondGraph {
                 )
                 .label("kept integral")
                 .help(format!(
-                    "its state is integrated from measured signals and its relations use the moving-window form; {hint}"
+                    "its state is integrated from measured signals (implicit trapezoid, observer-corrected per residual); {hint}"
                 )),
             );
         }

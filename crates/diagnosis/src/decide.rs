@@ -91,8 +91,7 @@ pub fn decide_adaptive(
         for (i, &ti) in t.iter().enumerate() {
             let r = residuals[k][i];
             let band = bands.get(k).map_or(0.0, |b| b[i]);
-            let over =
-                !blanking.blanked(ti) && (r.abs() > thresholds[k] + band || !r.is_finite());
+            let over = !blanking.blanked(ti) && (r.abs() > thresholds[k] + band || !r.is_finite());
             if over {
                 let s = *since.get_or_insert(ti);
                 if ti - s >= settings.persistence_s - 1e-12 {

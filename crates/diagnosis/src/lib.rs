@@ -137,7 +137,11 @@ impl Diagnoser {
 
     /// RMS over a record (after the warm-up) of each residual's sensitivity to each
     /// parameter, `[k][j]`: the numerical counterpart of the FSM.
-    pub fn sensitivity_rms(&self, t: &[f64], y: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, ResidualError> {
+    pub fn sensitivity_rms(
+        &self,
+        t: &[f64],
+        y: &[Vec<f64>],
+    ) -> Result<Vec<Vec<f64>>, ResidualError> {
         let ns = self.compiled.n_sensors;
         let np = self.model.params.len();
         let mut sum = vec![vec![0.0; np]; ns];
@@ -180,7 +184,12 @@ impl Diagnoser {
         let mut g = self.generator(h);
         if sens.is_some() {
             g.enable_sensitivities().map_err(|why| ResidualError {
-                residual: self.dbg.residuals.first().map(|r| r.name.clone()).unwrap_or_default(),
+                residual: self
+                    .dbg
+                    .residuals
+                    .first()
+                    .map(|r| r.name.clone())
+                    .unwrap_or_default(),
                 time: t.first().copied().unwrap_or(0.0),
                 sample: 0,
                 what: "without sensitivities",

@@ -6,7 +6,7 @@
 //! three samples, non-increasing (duplicated or decreasing) time stamps, and sampling
 //! intervals that vary by more than 1 % of the median interval are rejected; extra columns
 //! (states, other signals) are ignored; a sample rate below the residual filter's minimum, or
-//! above the maximum its moving window can hold ([`crate::ResidualSettings::max_rate_hz`]),
+//! above the maximum the residual filters support ([`crate::ResidualSettings::max_rate_hz`]),
 //! is rejected. Irregular records are not resampled silently.
 
 use std::fmt;
@@ -249,8 +249,8 @@ pub fn parse_record(
         return Err(err(
             None,
             Some("t"),
-            format!("sample rate {rate:.3e} Hz is above the {max_rate_hz:.3e} Hz the residual filters' moving window can hold"),
-            "check the time column's unit (seconds), downsample the record, or shorten --window",
+            format!("sample rate {rate:.3e} Hz is above the {max_rate_hz:.3e} Hz the residual filters support (10^5 samples per filter period)"),
+            "check the time column's unit (seconds), downsample the record, or raise --filter-hz",
         ));
     }
     Ok(Record { t, y, h })

@@ -451,7 +451,11 @@ impl ResidualGenerator {
         let grad = &self.jac_out[nq * nq + k * nq..nq * nq + (k + 1) * nq];
         let gg: f64 = grad.iter().map(|v| v * v).sum();
         for j in 0..nq {
-            self.gain[j] = if gg > 0.0 && gg.is_finite() { grad[j] / gg } else { 0.0 };
+            self.gain[j] = if gg > 0.0 && gg.is_finite() {
+                grad[j] / gg
+            } else {
+                0.0
+            };
         }
         // J = I − h/2 ∂f/∂q + (h/τ) g ∇r_kᵀ
         for i in 0..nq {

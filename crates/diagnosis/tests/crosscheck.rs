@@ -18,7 +18,7 @@
 //!   state the compliance dampers `R_cr`, `R_cL` carry no force (no relative velocity), so
 //!   `R_cr` leaves `r_omega_m` at its floor and `R_cL` leaves `r_v_L` at its floor.
 //! * **The aerodynamic force** enters `r_v_L` as `F_aer × (input)`. `r_v_L` is evaluated in
-//!   moving-window form `r(t) - r(t - W)`, which cancels any constant: with the EMA's step
+//!   observer-corrected form, which forgets a constant with its time constant: with the EMA's step
 //!   input, `F_aer` changed from `t = 0` only adds a constant to the raw relation and stays
 //!   invisible after the warm-up (measured: 0.6 × the floor, `X *= 1.2`). So the test model
 //!   drives the aerodynamic source with its own profile `gust` (the same step at 0, then a

@@ -112,9 +112,9 @@ fn the_integrated_residuals_respond_as_the_fsm_says() {
     // nominal R_1 = 1 and settles at i_1 = (1 - v_1) / R_1 = 3/14 A, so the raw relation
     // r_v_1 = i_1 - C dv_1/dt - i_2 settles at 3/14 - 1/14 = 1/7 A, while r_v_2 does not
     // read R_1. After R_2 *= 3: i_2 = (v_1 - v_2) / R_2 = 3/14 in the DBG against 1/14 in
-    // the plant: r_v_1 settles at -1/7 A and r_v_2 at +1/7 A. The moving-window form shows
-    // that offset for one window after the fault (the peak over that window is the
-    // settled value: the filter's overshoot has died out by then).
+    // the plant: r_v_1 settles at -1/7 A and r_v_2 at +1/7 A. The observer-corrected
+    // residual keeps that offset (scaled as below); its peak over the first 50 ms after the
+    // fault is the settled value (the filter's overshoot has died out by then).
     let d = diagnoser();
     let t_end = 1.0;
     let w = 0.05; // the span inspected after the fault [s]
@@ -206,7 +206,10 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
         fault > 100.0 * floor,
         "r_v1 after K *= 2: {fault:e} N (floor {floor:e})"
     );
-    assert!(floor < 1e-4, "fault-free r_v1 {floor:e} N: a first-order error again?");
+    assert!(
+        floor < 1e-4,
+        "fault-free r_v1 {floor:e} N: a first-order error again?"
+    );
     let fine = peak_after(None, 100_000.0);
     assert!(
         fine < 1e-4 && (fine - floor).abs() < 0.2 * floor,

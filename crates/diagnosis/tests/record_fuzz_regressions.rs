@@ -107,16 +107,17 @@ fn a_hundred_thousand_rows_parse() {
 // `vec![0.0; window * ns]` panicked ("attempt to multiply with overflow" in a debug build,
 // "capacity overflow" in a release build, where `bgfdi residuals --measurements` stopped
 // on an internal error); between about 1e10 Hz and 1e18 Hz the allocation was merely
-// enormous and aborted the process. Now the reader refuses rates above
-// `ResidualSettings::max_rate_hz` (the window holds at most `MAX_WINDOW_SAMPLES` samples)
-// with a message on the `t` column, and the generator caps its window for callers that
-// bypass the reader.
+// enormous and aborted the process. The moving window is gone (observer-corrected states
+// need no history), and the reader still refuses rates above
+// `ResidualSettings::max_rate_hz` (10^5 samples per filter period, where the discrete
+// filter's coefficients lose their precision) with a message on the `t` column; the
+// generator copes with any interval for callers that bypass the reader.
 
 fn too_fast(times: &[&str]) {
-    let e = check(&rows(times)).expect_err("a record too fast for the moving window");
+    let e = check(&rows(times)).expect_err("a record too fast for the residual filters");
     assert!(e.contains("column `t`"), "{e}");
     assert!(
-        e.contains("is above the") && e.contains("moving window"),
+        e.contains("is above the") && e.contains("residual filters support"),
         "{e}"
     );
     assert!(e.contains("hint: check the time column's unit"), "{e}");

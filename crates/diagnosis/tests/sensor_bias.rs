@@ -204,7 +204,7 @@ impl Sweep<'_> {
 /// Largest |r_biased - r_nominal| after the fault time, per residual, for a bias of one
 /// nominal value, noise-free: the residuals' response to the bias alone (the true signals
 /// of a sensor fault are the nominal ones). Whole response, and what is left once 0.2 s
-/// have passed (a constant offset in a moving-window residual lasts one window).
+/// have passed (an observer-corrected residual forgets a constant offset with its time constant).
 fn response(src: &str, r0: &[Vec<f64>], sensor: &str, bias: f64) -> (Vec<f64>, Vec<f64>) {
     let d = biased(src, sensor, bias);
     let run = d

@@ -18,10 +18,8 @@ fn read(rel: &str) -> String {
 
 #[test]
 fn an_undamped_unmeasured_mode_keeps_the_residual_bounded_over_100_s() {
-    let src = read("tests/models/two_mass_one_sensor.bg").replace(
-        "param B2 = 1     [N*s/m]",
-        "param B2 = 0     [N*s/m]",
-    );
+    let src = read("tests/models/two_mass_one_sensor.bg")
+        .replace("param B2 = 1     [N*s/m]", "param B2 = 0     [N*s/m]");
     assert!(src.contains("param B2 = 0 "));
     let model = bgfdi_model::parse_model("undamped.bg", &src).unwrap();
     let d = Diagnoser::new(&model, &src, Default::default()).unwrap();

@@ -341,7 +341,12 @@ fn declared_sigmas(model: &Model, noise: f64, rms: &[f64]) -> Result<Vec<f64>, S
 /// sensor's signal over a fault-free, noise-free run of `t_end` seconds at `rate` (the
 /// whole run, inputs as they come: not a steady state, not the inputs frozen at `t_end`).
 /// An error names the sensor whose level cannot be formed.
-pub fn noise_sigmas(model: &Model, noise: f64, t_end: f64, rate: f64) -> Result<Vec<f64>, SimError> {
+pub fn noise_sigmas(
+    model: &Model,
+    noise: f64,
+    t_end: f64,
+    rate: f64,
+) -> Result<Vec<f64>, SimError> {
     if noise == 0.0 || model.sensors.iter().all(|s| s.noise.is_some()) {
         return declared_sigmas(model, noise, &[]);
     }
@@ -355,7 +360,11 @@ pub fn noise_sigmas(model: &Model, noise: f64, t_end: f64, rate: f64) -> Result<
             ..Default::default()
         },
     )
-    .map_err(|e| SimError::Noise(format!("the fault-free run that sets the relative noise level failed: {e}")))?;
+    .map_err(|e| {
+        SimError::Noise(format!(
+            "the fault-free run that sets the relative noise level failed: {e}"
+        ))
+    })?;
     declared_sigmas(model, noise, &rms_of(&run.sensors_true))
 }
 

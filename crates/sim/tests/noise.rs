@@ -128,19 +128,40 @@ fn declared_noise_is_used_and_a_level_that_cannot_be_formed_names_the_sensor() {
     let src = "param R = 1\nparam C = 1\nsignal on = step(0)\nSe U = on\nR r = R\nC c = C state q\n1 j\n0 k\nR leak = R\nU -> j\nj -> r, k\nk -> c, leak\nDf i on j noise 0.004 [A]\nDe v on k\n";
     let m = parse("rc_noise.bg", src);
     // Declared noise applies with --noise 0, the relative level to the others.
-    let r = run(&m, &SimOptions { t_end: 1.0, rate: 1000.0, ..noisy(3) });
+    let r = run(
+        &m,
+        &SimOptions {
+            t_end: 1.0,
+            rate: 1000.0,
+            ..noisy(3)
+        },
+    );
     let v = &r.sensors_true[1];
     let rms = (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
     assert_eq!(r.noise_sigma[0], 0.004);
     assert!((r.noise_sigma[1] - 0.01 * rms).abs() <= 1e-12 * rms);
-    let r0 = run(&m, &SimOptions { t_end: 1.0, rate: 1000.0, ..Default::default() });
+    let r0 = run(
+        &m,
+        &SimOptions {
+            t_end: 1.0,
+            rate: 1000.0,
+            ..Default::default()
+        },
+    );
     assert_eq!(r0.noise_sigma, [0.004, 0.0]);
     // With no input the voltmeter reads exactly 0: a relative level is 0, which is refused
     // with the sensor named rather than silently used.
     let still = parse("rc_still.bg", &src.replace("step(0)", "step(5)"));
-    let e = bgfdi_sim::simulate(&still, &SimOptions { t_end: 1.0, rate: 1000.0, ..noisy(3) })
-        .unwrap_err()
-        .to_string();
+    let e = bgfdi_sim::simulate(
+        &still,
+        &SimOptions {
+            t_end: 1.0,
+            rate: 1000.0,
+            ..noisy(3)
+        },
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("sensor `v` reads exactly 0"), "{e}");
     assert!(e.contains("noise SIGMA"), "{e}");
     // The same level in a faulty run comes from the fault-free run, not from the fault.
@@ -148,7 +169,15 @@ fn declared_noise_is_used_and_a_level_that_cannot_be_formed_names_the_sensor() {
         "rc_fault.bg",
         &format!("{src}fault short at 0.5 {{ R *= 0.1 }}\n"),
     );
-    let f = run(&faulty, &SimOptions { t_end: 1.0, rate: 1000.0, fault: Some("short".into()), ..noisy(3) });
+    let f = run(
+        &faulty,
+        &SimOptions {
+            t_end: 1.0,
+            rate: 1000.0,
+            fault: Some("short".into()),
+            ..noisy(3)
+        },
+    );
     assert_eq!(f.noise_sigma, r.noise_sigma);
 }
 
