@@ -48,6 +48,12 @@ pub struct Diagnoser {
     pub model_hash: String,
 }
 
+/// Columns of samples, `[k][i]` for signal `k` at sample `i`.
+pub type Columns = Vec<Vec<f64>>;
+
+/// Receives `dr_k/dθ_j` (row-major) after every sample.
+type SensitivitySink<'a> = &'a mut dyn FnMut(&[f64]);
+
 /// Hex SHA-256 of a model's source.
 pub fn model_hash(src: &str) -> String {
     let d = Sha256::digest(src.as_bytes());
@@ -115,7 +121,7 @@ impl Diagnoser {
         &self,
         t: &[f64],
         y: &[Vec<f64>],
-    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>), ResidualError> {
+    ) -> Result<(Columns, Columns), ResidualError> {
         let ns = self.compiled.n_sensors;
         if !self.uncertain() {
             let r = self.residuals(t, y)?;
@@ -173,7 +179,7 @@ impl Diagnoser {
         &self,
         t: &[f64],
         y: &[Vec<f64>],
-        mut sens: Option<&mut dyn FnMut(&[f64])>,
+        mut sens: Option<SensitivitySink<'_>>,
     ) -> Result<Vec<Vec<f64>>, ResidualError> {
         // The mean interval: robust to the jitter the record reader tolerates.
         let h = if t.len() > 1 {

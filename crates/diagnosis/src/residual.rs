@@ -25,6 +25,9 @@
 //! random walk of integrated noise are forgotten at that pace (bounded), while a fault's
 //! level stays visible for seconds and a slowly growing fault shows as its slope times `τ`.
 
+// Small dense linear algebra over states and parameters reads best with indices.
+#![allow(clippy::needless_range_loop)]
+
 use crate::dbg::CompiledDbg;
 use nalgebra::{Matrix4, Vector2};
 
@@ -485,7 +488,7 @@ impl ResidualGenerator {
                         + q[i].abs()
                         + h * (self.observers[o].f[i].abs() + self.fq[i].abs())
                         + 1e-300;
-                    if !(self.d[i].abs() <= 1e-10 * scale) {
+                    if self.d[i].is_nan() || self.d[i].abs() > 1e-10 * scale {
                         small = false;
                     }
                     q[i] -= self.d[i];
