@@ -219,6 +219,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
             &names,
             &r,
             Some(&th),
+            &[],
             run.fault_time,
         );
         write(

@@ -261,7 +261,7 @@ pub fn calibrate_thresholds(d: &Diagnoser, o: &CalibrationOptions) -> Result<Thr
 }
 
 /// Options shared by the calibration paths.
-#[derive(Clone, Copy, Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Args)]
 pub struct CalArgs {
     /// Number of fault-free noisy runs for the calibration (when no --thresholds file is
     /// given; `bgfdi calibrate` takes --runs).
@@ -273,6 +273,25 @@ pub struct CalArgs {
     /// A residual must stay above its threshold this long to alarm [s].
     #[arg(long, default_value_t = 0.002)]
     pub persistence: f64,
+    /// How each residual's filter cut-off and observer time constant are chosen: `auto`
+    /// tries cut-offs f, f/4, f/20 (f = --filter-hz) and time constants τ, τ/4, τ/20 and
+    /// keeps, per residual, the fastest design whose weakest expected fault mode reaches 4
+    /// times the threshold without a fault mode outside its signature reaching a quarter of it
+    /// (else the best ratio); it simulates one noise-free run per fault mode. `default`
+    /// uses --filter-hz and --observer-tau for every residual.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub design: DesignArg,
+    /// Fix one residual's design, `NAME=FILTER_HZ:TAU_S`, e.g. `r_i_m=5:1` (repeatable;
+    /// not searched).
+    #[arg(long = "residual-design", value_name = "NAME=HZ:S")]
+    pub residual_design: Vec<String>,
+}
+
+/// How residual designs are chosen at calibration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DesignArg {
+    Auto,
+    Default,
 }
 
 fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<CalibrationOptions> {
@@ -294,8 +313,31 @@ fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<Calibra
         decision: DecisionSettings {
             persistence_s: c.persistence,
         },
+        auto_design: c.design == DesignArg::Auto,
+        fixed: c
+            .residual_design
+            .iter()
+            .map(|s| parse_design(s))
+            .collect::<Result<_>>()?,
         ..Default::default()
     })
+}
+
+/// `NAME=FILTER_HZ:TAU_S`.
+fn parse_design(s: &str) -> Result<(String, f64, f64)> {
+    let bad = || {
+        anyhow::anyhow!(
+            "--residual-design `{s}`: write NAME=FILTER_HZ:TAU_S with a positive cut-off and time constant, e.g. r_i_m=5:1"
+        )
+    };
+    let (name, rest) = s.split_once('=').ok_or_else(bad)?;
+    let (f, tau) = rest.split_once(':').ok_or_else(bad)?;
+    let f: f64 = f.trim().parse().map_err(|_| bad())?;
+    let tau: f64 = tau.trim().parse().map_err(|_| bad())?;
+    if !(f > 0.0 && f.is_finite() && tau > 0.0 && tau.is_finite()) || name.trim().is_empty() {
+        return Err(bad());
+    }
+    Ok((name.trim().to_string(), f, tau))
 }
 
 /// `bgfdi calibrate`.
@@ -316,6 +358,12 @@ pub fn calibrate_cmd(
     };
     let th = calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?;
     files::write_atomic(out, serde_json::to_string_pretty(&th)?.as_bytes(), force)?;
+    for g in &th.designs {
+        eprintln!(
+            "  design {:<12} filter {} Hz, observer {} s  ({})",
+            g.residual, g.filter_hz, g.observer_tau_s, g.chosen
+        );
+    }
     for n in &th.sensor_noise {
         eprintln!(
             "  sensor {:<12} noise sigma {:.4e} ({})",
@@ -333,23 +381,33 @@ pub fn calibrate_cmd(
 }
 
 /// Residual plot: one panel per residual with its thresholds, the fault time marked.
+/// `adaptive`, when not empty, holds `±(threshold + band)` per residual and sample (the
+/// adaptive thresholds of declared parameter uncertainty), drawn as two curves.
 pub fn residual_figure<'a>(
     title: String,
     t: &'a [f64],
     names: &[String],
     r: &'a [Vec<f64>],
     thresholds: Option<&Thresholds>,
+    adaptive: &'a [(Vec<f64>, Vec<f64>)],
     fault_time: Option<f64>,
 ) -> Figure<'a> {
     let panels = names
         .iter()
         .enumerate()
-        .map(|(k, n)| Panel {
-            title: n.clone(),
-            series: vec![Series::new(n.clone(), &r[k])],
-            hlines: thresholds
-                .map(|th| vec![(th.residuals[k].threshold, "threshold".to_string())])
-                .unwrap_or_default(),
+        .map(|(k, n)| {
+            let mut series = vec![Series::new(n.clone(), &r[k])];
+            if let Some((up, down)) = adaptive.get(k) {
+                series.push(Series::new("adaptive threshold", up));
+                series.push(Series::new("-adaptive threshold", down));
+            }
+            Panel {
+                title: n.clone(),
+                series,
+                hlines: thresholds
+                    .map(|th| vec![(th.residuals[k].threshold, "threshold".to_string())])
+                    .unwrap_or_default(),
+            }
         })
         .collect();
     Figure {
@@ -422,7 +480,12 @@ pub fn residuals_cmd(
     };
     let rec = load_record(measurements, &d)?;
     let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
-    let r = d.residuals(&rec.t, &rec.y)?;
+    let mut d = d;
+    if let Some(th) = &th {
+        d.adopt(th)?;
+    }
+    let (r, bands) = d.residuals_and_bands(&rec.t, &rec.y)?;
+    let adaptive = adaptive_curves(&d, th.as_ref(), &bands);
     let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
     files::write_atomic(out, residuals_csv(&rec.t, &names, &r).as_bytes(), force)?;
     eprintln!(
@@ -440,12 +503,37 @@ pub fn residuals_cmd(
             &names,
             &r,
             th.as_ref(),
+            &adaptive,
             None,
         );
         write_plot(p, &fig, force)?;
         eprintln!("wrote {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `±(threshold + band)` per residual when uncertainties are declared and thresholds are
+/// known; empty otherwise.
+fn adaptive_curves(
+    d: &Diagnoser,
+    th: Option<&Thresholds>,
+    bands: &[Vec<f64>],
+) -> Vec<(Vec<f64>, Vec<f64>)> {
+    let Some(th) = th else {
+        return Vec::new();
+    };
+    if !d.uncertain() {
+        return Vec::new();
+    }
+    bands
+        .iter()
+        .zip(&th.residuals)
+        .map(|(b, r)| {
+            let up: Vec<f64> = b.iter().map(|v| r.threshold + v).collect();
+            let down = up.iter().map(|v| -v).collect();
+            (up, down)
+        })
+        .collect()
 }
 
 /// Output formats of `diagnose`.
@@ -535,7 +623,11 @@ pub fn diagnose_cmd(
             l.model.name,
             fault.unwrap_or("normal operation")
         );
-        let fig = residual_figure(title, &t, &names, &r, Some(&th), fault_time);
+        let mut dd = d.clone();
+        dd.adopt(&th)?;
+        let (_, bands) = dd.residuals_and_bands(&t, &y)?;
+        let adaptive = adaptive_curves(&dd, Some(&th), &bands);
+        let fig = residual_figure(title, &t, &names, &r, Some(&th), &adaptive, fault_time);
         write_plot(p, &fig, force)?;
         eprintln!("wrote {}", p.display());
     }

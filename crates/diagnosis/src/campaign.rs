@@ -19,6 +19,12 @@ pub struct CalibrationOptions {
     /// Seeds `seed0 .. seed0 + runs` (campaigns use other seeds by default).
     pub seed0: u64,
     pub decision: DecisionSettings,
+    /// Choose each residual's design (filter cut-off, observer time constant) from a grid
+    /// around the residual settings, by the fault-to-threshold ratio of the fault modes
+    /// it must see ([`choose_designs`]); otherwise every residual keeps the settings.
+    pub auto_design: bool,
+    /// Designs fixed by the user, `(residual, filter_hz, observer_tau_s)`: not searched.
+    pub fixed: Vec<(String, f64, f64)>,
 }
 
 impl Default for CalibrationOptions {
@@ -31,29 +37,252 @@ impl Default for CalibrationOptions {
             margin: 1.5,
             seed0: 1_000_000,
             decision: DecisionSettings::default(),
+            auto_design: false,
+            fixed: Vec::new(),
         }
     }
 }
 
+/// A fault-to-threshold ratio a design must reach before a faster one is preferred to it.
+pub const DESIGN_TARGET_RATIO: f64 = 4.0;
+
+/// Largest response, relative to the threshold, a design may give to a fault mode that the
+/// FSM says the residual does not see (a leak above a quarter of the threshold rules it out: with noise on top it would alarm).
+pub const DESIGN_LEAK_RATIO: f64 = 0.25;
+
+/// The candidate designs of a residual: filter cut-offs `f, f/4, f/20` (those the sample
+/// rate supports) and, for relations with integrated states, observer time constants
+/// `τ, τ/4, τ/20`.
+fn design_grid(d: &Diagnoser, integrates: bool, rate: f64) -> Vec<crate::ResidualSettings> {
+    let s = d.settings;
+    let mut out = Vec::new();
+    for fd in [1.0, 4.0, 20.0] {
+        let f = s.filter_hz / fd;
+        if 20.0 * f > rate {
+            continue;
+        }
+        let taus: &[f64] = if integrates {
+            &[1.0, 4.0, 20.0]
+        } else {
+            &[1.0]
+        };
+        for td in taus {
+            out.push(crate::ResidualSettings {
+                filter_hz: f,
+                observer_tau_s: s.observer_tau_s / td,
+                ..s
+            });
+        }
+    }
+    out
+}
+
+/// Largest `|r_k|` of each residual after `from`, outside blanking.
+fn peaks_after(t: &[f64], r: &[Vec<f64>], b: &crate::Blanking, from: f64) -> Vec<f64> {
+    r.iter()
+        .map(|rk| {
+            t.iter()
+                .zip(rk)
+                .filter(|(ti, _)| **ti >= from && !b.blanked(**ti))
+                .map(|(_, v)| v.abs())
+                .fold(0.0, f64::max)
+        })
+        .collect()
+}
+
+/// The outcome of the design search for one residual.
+#[derive(Clone, Debug)]
+pub struct DesignChoice {
+    pub design: crate::ResidualSettings,
+    /// Smallest fault-to-threshold ratio over the fault modes the residual must see, and
+    /// that fault mode (none when it must see none).
+    pub score: Option<(f64, String)>,
+    /// Largest ratio over the fault modes it must not see.
+    pub leak: f64,
+    pub why: String,
+}
+
+/// Choose each residual's design: for every candidate of [`design_grid`], thresholds from
+/// the fault-free noisy runs `normal` and responses from one noise-free run per fault mode
+/// (`faults`); the score of a design is the smallest `peak |r_k| / threshold` over the
+/// fault modes whose FSM signature includes `k`, its leak the largest over the others.
+/// Among designs with a leak below [`DESIGN_LEAK_RATIO`], the fastest (highest cut-off,
+/// then the slowest observer) reaching [`DESIGN_TARGET_RATIO`] is chosen, else the best
+/// score. A residual that must see no fault mode keeps the settings.
+pub fn choose_designs(
+    d: &Diagnoser,
+    normal: &[bgfdi_sim::SimResult],
+    faults: &[(String, bgfdi_sim::SimResult)],
+    margin: f64,
+    rate: f64,
+) -> Result<Vec<DesignChoice>, RunError> {
+    let ns = d.dbg.residuals.len();
+    let expected: Vec<Vec<u8>> = faults
+        .iter()
+        .map(|(f, _)| d.fsm.predicted(&d.fault_components(f)))
+        .collect();
+    let mut choices = Vec::with_capacity(ns);
+    for k in 0..ns {
+        let grid = design_grid(d, d.compiled.integrates[k], rate);
+        let mut evaluated: Vec<(crate::ResidualSettings, Option<(f64, String)>, f64)> = Vec::new();
+        for g in &grid {
+            let mut probe = d.clone();
+            probe.designs[k] = *g;
+            let b = probe.blanking(0.0);
+            let thr: Result<Vec<f64>, RunError> = normal
+                .par_iter()
+                .map(|run| {
+                    let r = probe.residuals(&run.t, &run.sensors)?;
+                    Ok(peaks_after(&run.t, &r, &b, f64::NEG_INFINITY)[k])
+                })
+                .collect();
+            let thr = margin * thr?.into_iter().fold(0.0, f64::max);
+            let mut score: Option<(f64, String)> = None;
+            let mut leak = 0.0f64;
+            for ((name, run), exp) in faults.iter().zip(&expected) {
+                if exp.iter().all(|e| *e == 0) {
+                    continue;
+                }
+                let r = probe.residuals(&run.t, &run.sensors)?;
+                let tf = run.fault_time.unwrap_or(0.0);
+                let ratio = peaks_after(&run.t, &r, &b, tf)[k] / thr.max(f64::MIN_POSITIVE);
+                if exp[k] == 1 {
+                    if score.as_ref().is_none_or(|(s, _)| ratio < *s) {
+                        score = Some((ratio, name.clone()));
+                    }
+                } else {
+                    leak = leak.max(ratio);
+                }
+            }
+            evaluated.push((*g, score, leak));
+        }
+        let feasible: Vec<&(crate::ResidualSettings, Option<(f64, String)>, f64)> = evaluated
+            .iter()
+            .filter(|e| e.2 < DESIGN_LEAK_RATIO)
+            .collect();
+        let pick = if evaluated.iter().all(|e| e.1.is_none()) {
+            None
+        } else {
+            let fast_enough = feasible
+                .iter()
+                .filter(|e| e.1.as_ref().is_some_and(|(s, _)| *s >= DESIGN_TARGET_RATIO))
+                .max_by(|a, b| {
+                    (a.0.filter_hz, a.0.observer_tau_s)
+                        .partial_cmp(&(b.0.filter_hz, b.0.observer_tau_s))
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                });
+            fast_enough
+                .or_else(|| {
+                    feasible.iter().max_by(|a, b| {
+                        let sa = a.1.as_ref().map_or(0.0, |x| x.0);
+                        let sb = b.1.as_ref().map_or(0.0, |x| x.0);
+                        sa.total_cmp(&sb)
+                    })
+                })
+                .copied()
+        };
+        choices.push(match pick {
+            Some((g, score, leak)) => DesignChoice {
+                design: *g,
+                score: score.clone(),
+                leak: *leak,
+                why: match score {
+                    Some((s, f)) => format!(
+                        "auto: fault/threshold {s:.3} (weakest: {f}), leak {leak:.3}, over {} designs",
+                        evaluated.len()
+                    ),
+                    None => "auto".into(),
+                },
+            },
+            None => DesignChoice {
+                design: d.settings,
+                score: None,
+                leak: 0.0,
+                why: if evaluated.iter().all(|e| e.1.is_none()) {
+                    "default: no fault mode of the model is expected in this residual".into()
+                } else {
+                    format!("default: every candidate design leaks a fault mode outside the signature above {DESIGN_LEAK_RATIO} of its threshold")
+                },
+            },
+        });
+    }
+    Ok(choices)
+}
+
 /// Thresholds from `runs` fault-free noisy simulations: `margin ×` the largest `|r|` seen
-/// after the warm-up, per residual.
+/// after the warm-up, per residual; with `auto_design`, after choosing each residual's
+/// design ([`choose_designs`], which also simulates one noise-free run per fault mode).
 pub fn calibrate(
     d: &Diagnoser,
     o: &CalibrationOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Thresholds, RunError> {
     let sigma = d.noise_sigmas(o.noise, o.t_end, o.rate)?;
-    let exc: Result<Vec<Vec<f64>>, RunError> = (0..o.runs)
+    let normal: Result<Vec<bgfdi_sim::SimResult>, RunError> = (0..o.runs)
         .into_par_iter()
         .map(|i| {
             let run = d.simulate_with_sigma(None, &sigma, o.seed0 + i as u64, o.t_end, o.rate)?;
-            let r = d.residuals(&run.t, &run.sensors)?;
             progress();
-            Ok(excursions(&run.t, &r, &d.blanking(0.0)))
+            Ok(run)
+        })
+        .collect();
+    let normal = normal?;
+    let mut designed = d.clone();
+    let mut why: Vec<String> = vec!["default".into(); d.dbg.residuals.len()];
+    if o.auto_design {
+        let faults: Result<Vec<(String, bgfdi_sim::SimResult)>, RunError> = d
+            .model
+            .faults
+            .par_iter()
+            .filter(|f| f.time < o.t_end)
+            .map(|f| {
+                Ok((
+                    f.name.clone(),
+                    d.simulate_with_sigma(
+                        Some(&f.name),
+                        &vec![0.0; sigma.len()],
+                        0,
+                        o.t_end,
+                        o.rate,
+                    )?,
+                ))
+            })
+            .collect();
+        let choices = choose_designs(d, &normal, &faults?, o.margin, o.rate)?;
+        for (k, c) in choices.into_iter().enumerate() {
+            designed.designs[k] = c.design;
+            why[k] = c.why;
+        }
+    }
+    for (name, f, tau) in &o.fixed {
+        let Some(k) = d.dbg.residuals.iter().position(|r| &r.name == name) else {
+            return Err(RunError::Design(format!(
+                "no residual `{name}`; the residuals are {}",
+                d.dbg
+                    .residuals
+                    .iter()
+                    .map(|r| r.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        };
+        designed.designs[k] = crate::ResidualSettings {
+            filter_hz: *f,
+            observer_tau_s: *tau,
+            ..d.settings
+        };
+        why[k] = "user".into();
+    }
+    let b = designed.blanking(0.0);
+    let exc: Result<Vec<Vec<f64>>, RunError> = normal
+        .par_iter()
+        .map(|run| {
+            let r = designed.residuals(&run.t, &run.sensors)?;
+            Ok(excursions(&run.t, &r, &b))
         })
         .collect();
     let exc = exc?;
-    let residuals = d
+    let residuals: Vec<ResidualThreshold> = d
         .dbg
         .residuals
         .iter()
@@ -65,6 +294,29 @@ pub fn calibrate(
                 threshold: o.margin * m,
                 max_excursion: m,
             }
+        })
+        .collect();
+    // A threshold that is not a finite positive number cannot be trusted: an error, never
+    // a stored value (a diverging residual, a residual identically zero).
+    if let Some(r) = residuals
+        .iter()
+        .find(|r| !(r.threshold.is_finite() && r.threshold > 0.0))
+    {
+        return Err(RunError::Design(format!(
+            "the calibrated threshold of `{}` is {:e}: its largest fault-free excursion over {} runs is {:e}, which gives no usable threshold (a residual identically 0 needs noise on its sensors; a huge one is a diverging relation)",
+            r.name, r.threshold, o.runs, r.max_excursion
+        )));
+    }
+    let designs = designed
+        .designs
+        .iter()
+        .zip(&d.dbg.residuals)
+        .zip(why)
+        .map(|((g, r), why)| crate::ResidualDesign {
+            residual: r.name.clone(),
+            filter_hz: g.filter_hz,
+            observer_tau_s: g.observer_tau_s,
+            chosen: why,
         })
         .collect();
     Ok(Thresholds {
@@ -98,6 +350,7 @@ pub fn calibrate(
         t_end: o.t_end,
         rate: o.rate,
         residuals,
+        designs,
     })
 }
 
@@ -170,6 +423,11 @@ pub fn campaign(
         .collect();
     let thr: Vec<f64> = th.residuals.iter().map(|r| r.threshold).collect();
     let sigma = d.noise_sigmas(o.noise, o.t_end, o.rate)?;
+    let mut adopted = d.clone();
+    adopted
+        .adopt(th)
+        .map_err(|e| RunError::Design(e.to_string()))?;
+    let d = &adopted;
     let outcomes: Result<Vec<RunOutcome>, RunError> = jobs
         .par_iter()
         .map(|&(s, seed)| {
@@ -283,4 +541,6 @@ pub enum RunError {
     Sim(#[from] SimError),
     #[error(transparent)]
     Residual(#[from] crate::ResidualError),
+    #[error("{0}")]
+    Design(String),
 }

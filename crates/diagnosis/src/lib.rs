@@ -38,12 +38,16 @@ use bgfdi_sim::{SimOptions, SimResult};
 use sha2::{Digest, Sha256};
 
 /// Everything needed to diagnose one model.
+#[derive(Clone)]
 pub struct Diagnoser {
     pub model: Model,
     pub dbg: DiagnosticBondGraph,
     pub compiled: CompiledDbg,
     pub fsm: FaultSignatureMatrix,
     pub settings: ResidualSettings,
+    /// The design of each residual (filter cut-off, observer time constant): `settings`
+    /// for all until a calibration chooses them per residual ([`Diagnoser::adopt`]).
+    pub designs: Vec<ResidualSettings>,
     /// SHA-256 of the model source text.
     pub model_hash: String,
 }
@@ -71,12 +75,14 @@ impl Diagnoser {
         let dbg = DiagnosticBondGraph::derive(model)?;
         let compiled = dbg.compile(model);
         let fsm = FaultSignatureMatrix::derive(model, &dbg);
+        let designs = vec![settings; dbg.residuals.len()];
         Ok(Diagnoser {
             model: model.clone(),
             dbg,
             compiled,
             fsm,
             settings,
+            designs,
             model_hash: model_hash(src),
         })
     }
@@ -92,10 +98,10 @@ impl Diagnoser {
 
     /// A residual generator for samples `h` apart.
     pub fn generator(&self, h: f64) -> ResidualGenerator {
-        ResidualGenerator::new(
+        ResidualGenerator::with_designs(
             &self.compiled,
             &self.model.nominal_values(),
-            &self.settings,
+            &self.designs,
             h,
         )
     }
@@ -252,9 +258,47 @@ impl Diagnoser {
         Ok(r)
     }
 
+    /// The design with the longest warm-up: blanking holds for every residual until the
+    /// slowest has settled.
+    pub fn slowest_design(&self) -> ResidualSettings {
+        self.designs
+            .iter()
+            .copied()
+            .max_by(|a, b| a.warmup_s().total_cmp(&b.warmup_s()))
+            .unwrap_or(self.settings)
+    }
+
+    /// The per-residual designs a thresholds file records, as settings.
+    pub fn designs_of(&self, th: &Thresholds) -> Vec<ResidualSettings> {
+        if th.designs.is_empty() {
+            return vec![self.settings; self.dbg.residuals.len()];
+        }
+        th.designs
+            .iter()
+            .map(|d| ResidualSettings {
+                filter_hz: d.filter_hz,
+                observer_tau_s: d.observer_tau_s,
+                ..self.settings
+            })
+            .collect()
+    }
+
+    /// True when this diagnoser already uses the designs of `th`.
+    pub fn uses_designs_of(&self, th: &Thresholds) -> bool {
+        self.designs == self.designs_of(th)
+    }
+
+    /// Use the per-residual designs a thresholds file records (checked by
+    /// [`Thresholds::check`] first).
+    pub fn adopt(&mut self, th: &Thresholds) -> Result<(), ThresholdMismatch> {
+        th.check(self)?;
+        self.designs = self.designs_of(th);
+        Ok(())
+    }
+
     /// Blanking for a record starting at `t0`.
     pub fn blanking(&self, t0: f64) -> Blanking {
-        Blanking::new(&self.settings, t0, &self.input_events())
+        Blanking::new(&self.slowest_design(), t0, &self.input_events())
     }
 
     /// The components a fault mode changes: the parameters it sets or scales, the
@@ -384,6 +428,11 @@ impl Diagnoser {
         y: &[Vec<f64>],
         th: &Thresholds,
     ) -> Result<(Vec<Vec<f64>>, Decision), ResidualError> {
+        if !th.designs.is_empty() && !self.uses_designs_of(th) {
+            let mut adopted = self.clone();
+            adopted.designs = self.designs_of(th);
+            return adopted.evaluate(t, y, th);
+        }
         let (r, bands) = self.residuals_and_bands(t, y)?;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
@@ -422,6 +471,20 @@ pub struct Thresholds {
     pub t_end: f64,
     pub rate: f64,
     pub residuals: Vec<ResidualThreshold>,
+    /// The design of each residual, as calibration chose it (empty: `residual_settings`
+    /// for all).
+    #[serde(default)]
+    pub designs: Vec<ResidualDesign>,
+}
+
+/// One residual's filter and observer, and why.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ResidualDesign {
+    pub residual: String,
+    pub filter_hz: f64,
+    pub observer_tau_s: f64,
+    /// `default`, `user`, or `auto: ...` with the fault-to-threshold ratio that chose it.
+    pub chosen: String,
 }
 
 /// One sensor's calibration noise.
@@ -492,6 +555,25 @@ impl Thresholds {
             return Err(ThresholdMismatch(format!(
                 "the thresholds name residuals {theirs:?}, the model has {names:?}"
             )));
+        }
+        if !self.designs.is_empty() {
+            let designed: Vec<&str> = self.designs.iter().map(|r| r.residual.as_str()).collect();
+            if designed != names {
+                return Err(ThresholdMismatch(format!(
+                    "the thresholds file designs residuals {designed:?}, the model has {names:?}"
+                )));
+            }
+            if let Some(bad) = self.designs.iter().find(|r| {
+                !(r.filter_hz > 0.0
+                    && r.filter_hz.is_finite()
+                    && r.observer_tau_s > 0.0
+                    && r.observer_tau_s.is_finite())
+            }) {
+                return Err(ThresholdMismatch(format!(
+                    "the design of `{}` in the thresholds file is not usable (filter {} Hz, observer {} s): both must be positive and finite",
+                    bad.residual, bad.filter_hz, bad.observer_tau_s
+                )));
+            }
         }
         Ok(())
     }

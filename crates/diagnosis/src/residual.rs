@@ -164,20 +164,9 @@ struct Observer {
     b: Vec<f64>,
 }
 
-/// Streaming residual generator: feed it samples with [`ResidualGenerator::push`].
-///
-/// ```
-/// # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
-/// # let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
-/// use bgfdi_diagnosis::{DiagnosticBondGraph, ResidualGenerator, ResidualSettings};
-/// let dbg = DiagnosticBondGraph::derive(&model).unwrap();
-/// let mut gen = ResidualGenerator::new(&dbg.compile(&model), &model.nominal_values(), &ResidualSettings::default(), 1e-4);
-/// let mut r = vec![0.0; 4];
-/// // At rest with no input: every residual is zero.
-/// gen.push(0.0, &[0.0; 4], &[0.0], &mut r);
-/// assert!(r.iter().all(|v| *v == 0.0));
-/// ```
-pub struct ResidualGenerator {
+/// One filter-and-observer design evaluating the relations (every residual of a
+/// [`ResidualGenerator`] comes from the lane of its design).
+struct Lane {
     c: CompiledDbg,
     theta: Vec<f64>,
     settings: ResidualSettings,
@@ -215,15 +204,16 @@ pub struct ResidualGenerator {
     col: Vec<f64>,
 }
 
-impl ResidualGenerator {
+impl Lane {
     /// A generator for samples `h` seconds apart with parameter values `theta` (the model's
     /// nominal values: the DBG is the fault-free reference).
-    pub fn new(
+    fn new(
         c: &CompiledDbg,
         theta: &[f64],
         settings: &ResidualSettings,
         h: f64,
-    ) -> ResidualGenerator {
+        mine: &[bool],
+    ) -> Lane {
         let ns = c.n_sensors;
         let nsig = c.n_signals;
         let nq = c.n_integral;
@@ -231,7 +221,7 @@ impl ResidualGenerator {
             Vec::new()
         } else {
             (0..ns)
-                .filter(|&k| c.integrates[k])
+                .filter(|&k| c.integrates[k] && mine[k])
                 .map(|k| Observer {
                     k,
                     q: vec![0.0; nq],
@@ -241,7 +231,7 @@ impl ResidualGenerator {
                 })
                 .collect()
         };
-        ResidualGenerator {
+        Lane {
             theta: theta.to_vec(),
             settings: *settings,
             svf: Svf::new(settings, h),
@@ -274,16 +264,6 @@ impl ResidualGenerator {
             col: vec![0.0; nq],
             c: c.clone(),
         }
-    }
-
-    /// Number of residuals.
-    pub fn len(&self) -> usize {
-        self.c.n_sensors
-    }
-
-    /// True when there is no residual.
-    pub fn is_empty(&self) -> bool {
-        self.c.n_sensors == 0
     }
 
     /// The first failed solve since the generator was made or reset — of the DBG's numeric
@@ -593,6 +573,147 @@ impl ResidualGenerator {
             out[k] = self.raw[k];
         }
         self.started = true;
+    }
+}
+
+/// Streaming residual generator: feed it samples with [`ResidualGenerator::push`].
+///
+/// ```
+/// # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
+/// # let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+/// use bgfdi_diagnosis::{DiagnosticBondGraph, ResidualGenerator, ResidualSettings};
+/// let dbg = DiagnosticBondGraph::derive(&model).unwrap();
+/// let mut gen = ResidualGenerator::new(&dbg.compile(&model), &model.nominal_values(), &ResidualSettings::default(), 1e-4);
+/// let mut r = vec![0.0; 4];
+/// // At rest with no input: every residual is zero.
+/// gen.push(0.0, &[0.0; 4], &[0.0], &mut r);
+/// assert!(r.iter().all(|v| *v == 0.0));
+/// ```
+pub struct ResidualGenerator {
+    lanes: Vec<Lane>,
+    /// The lane of each residual.
+    owner: Vec<usize>,
+    n_params: usize,
+    scratch: Vec<f64>,
+    sens: Option<Vec<f64>>,
+}
+
+impl ResidualGenerator {
+    /// A generator for samples `h` seconds apart with parameter values `theta` (the model's
+    /// nominal values: the DBG is the fault-free reference), every residual with the same
+    /// design `settings`.
+    pub fn new(
+        c: &CompiledDbg,
+        theta: &[f64],
+        settings: &ResidualSettings,
+        h: f64,
+    ) -> ResidualGenerator {
+        ResidualGenerator::with_designs(c, theta, &vec![*settings; c.n_sensors], h)
+    }
+
+    /// A generator whose residual `k` uses its own design `designs[k]` (filter cut-off,
+    /// observer time constant): residuals that share a design share one lane.
+    pub fn with_designs(
+        c: &CompiledDbg,
+        theta: &[f64],
+        designs: &[ResidualSettings],
+        h: f64,
+    ) -> ResidualGenerator {
+        let ns = c.n_sensors;
+        let mut distinct: Vec<ResidualSettings> = Vec::new();
+        let owner: Vec<usize> = (0..ns)
+            .map(|k| {
+                let d = designs.get(k).copied().unwrap_or_default();
+                match distinct.iter().position(|x| *x == d) {
+                    Some(i) => i,
+                    None => {
+                        distinct.push(d);
+                        distinct.len() - 1
+                    }
+                }
+            })
+            .collect();
+        if distinct.is_empty() {
+            distinct.push(designs.first().copied().unwrap_or_default());
+        }
+        let lanes = distinct
+            .iter()
+            .enumerate()
+            .map(|(l, d)| {
+                let mine: Vec<bool> = owner.iter().map(|&o| o == l).collect();
+                Lane::new(c, theta, d, h, &mine)
+            })
+            .collect();
+        ResidualGenerator {
+            lanes,
+            owner,
+            n_params: c.n_params,
+            scratch: vec![0.0; ns],
+            sens: None,
+        }
+    }
+
+    /// Number of residuals.
+    pub fn len(&self) -> usize {
+        self.owner.len()
+    }
+
+    /// True when there is no residual.
+    pub fn is_empty(&self) -> bool {
+        self.owner.is_empty()
+    }
+
+    /// The first failed solve since the generator was made or reset — of the DBG's numeric
+    /// unknowns or of the implicit trapezoid of the integrated states: its time and why
+    /// (the residuals are NaN from there).
+    pub fn failure(&self) -> Option<&(f64, String)> {
+        self.lanes
+            .iter()
+            .filter_map(|l| l.failure())
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
+    /// Also compute, with every sample, each residual's sensitivity to each parameter
+    /// `dr_k/dθ_j` (read with [`ResidualGenerator::sensitivities`]): the direct term of
+    /// the relation plus, for relations with integrated states, the path through them,
+    /// propagated by the same implicit trapezoid and observer as the states. `Err` when
+    /// numeric unknowns of the DBG stand in between (not supported).
+    pub fn enable_sensitivities(&mut self) -> Result<(), String> {
+        for l in &mut self.lanes {
+            l.enable_sensitivities()?;
+        }
+        self.sens = Some(vec![0.0; self.owner.len() * self.n_params]);
+        Ok(())
+    }
+
+    /// `dr_k/dθ_j` at the last sample (row-major: residual `k`, parameter `j`), when
+    /// enabled.
+    pub fn sensitivities(&self) -> Option<&[f64]> {
+        self.sens.as_deref()
+    }
+
+    /// Start again from an empty history (a new record).
+    pub fn reset(&mut self) {
+        for l in &mut self.lanes {
+            l.reset();
+        }
+    }
+
+    /// Feed one sample: time `t`, measured values `y` (sensor order), input signal values
+    /// `u` (model signal order). Writes the residuals into `out`.
+    pub fn push(&mut self, t: f64, y: &[f64], u: &[f64], out: &mut [f64]) {
+        let np = self.n_params;
+        for (l, lane) in self.lanes.iter_mut().enumerate() {
+            lane.push(t, y, u, &mut self.scratch);
+            for (k, &o) in self.owner.iter().enumerate() {
+                if o == l {
+                    out[k] = self.scratch[k];
+                    if let (Some(dst), Some(src)) = (self.sens.as_mut(), lane.sensitivities()) {
+                        dst[k * np..(k + 1) * np].copy_from_slice(&src[k * np..(k + 1) * np]);
+                    }
+                }
+            }
+        }
     }
 }
 
