@@ -669,6 +669,8 @@ fn print_decision(
                 "candidates": dec.candidates,
                 "detection_time": dec.detection_time,
                 "isolation_time": dec.isolation_time,
+                "ranking": dec.ranking.iter().map(|r| json!({"name": r.name, "score": r.score, "consistent": r.consistent, "confidence": r.confidence})).collect::<Vec<_>>(),
+                "unknown": dec.unknown,
                 "fault_time": fault_time,
                 "residuals": d.dbg.residuals.iter().map(|r| r.name.clone()).collect::<Vec<_>>(),
                 "alarm_times": dec.alarm_times,
@@ -704,6 +706,18 @@ fn print_decision(
             if let Some(ti) = dec.isolation_time {
                 println!("isolated at:       {ti:.4} s");
             }
+            if dec.unknown {
+                println!("ranking:           unknown: no single fault fits these alarms");
+            } else if !dec.ranking.is_empty() {
+                let top: Vec<String> = dec
+                    .ranking
+                    .iter()
+                    .filter(|r| r.consistent)
+                    .take(6)
+                    .map(|r| format!("{} {:.2} ({:.0} %)", r.name, r.score, 100.0 * r.confidence))
+                    .collect();
+                println!("ranking:           {}", top.join(", "));
+            }
         }
     }
     Ok(())
@@ -712,8 +726,15 @@ fn print_decision(
 /// Campaign tables: Markdown and CSV.
 pub fn campaign_tables(d: &Diagnoser, metrics: &[ScenarioMetrics]) -> (String, String) {
     let _ = d;
-    let mut md = String::from("| scenario | runs | expected coherence | detection rate | false-alarm rate | mean delay [ms] | worst delay [ms] | correct coherence | correct isolation |\n|---|---|---|---|---|---|---|---|---|\n");
+    let mut md = String::from("| scenario | runs | expected coherence | detection rate | false-alarm rate | mean delay [ms] | worst delay [ms] | correct coherence | correct isolation | ranked: correct, unique | ranked: correct among several | ranked: wrong |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     let mut csv = String::from("scenario,runs,expected_coherence,detection_rate,false_alarm_rate,mean_delay_s,worst_delay_s,correct_coherence_rate,correct_isolation_rate\n");
+    let pct = |normal: bool, v: f64| {
+        if normal {
+            "-".to_string()
+        } else {
+            format!("{:.0} %", 100.0 * v)
+        }
+    };
     let ms = |v: Option<f64>| {
         v.map(|x| format!("{:.1}", 1e3 * x))
             .unwrap_or_else(|| "-".into())
@@ -722,7 +743,7 @@ pub fn campaign_tables(d: &Diagnoser, metrics: &[ScenarioMetrics]) -> (String, S
         let coh: Vec<String> = m.expected_coherence.iter().map(|c| c.to_string()).collect();
         let normal = m.scenario == "normal";
         md.push_str(&format!(
-            "| {} | {} | [{}] | {} | {:.0} % | {} | {} | {:.0} % | {:.0} % |\n",
+            "| {} | {} | [{}] | {} | {:.0} % | {} | {} | {:.0} % | {:.0} % | {} | {} | {} |\n",
             m.scenario,
             m.runs,
             coh.join(","),
@@ -735,7 +756,10 @@ pub fn campaign_tables(d: &Diagnoser, metrics: &[ScenarioMetrics]) -> (String, S
             ms(m.mean_delay_s),
             ms(m.worst_delay_s),
             100.0 * m.correct_coherence_rate,
-            100.0 * m.correct_isolation_rate
+            100.0 * m.correct_isolation_rate,
+            pct(normal, m.correct_unique_rate),
+            pct(normal, m.correct_among_several_rate),
+            pct(normal, m.wrong_rate),
         ));
         csv.push_str(&format!(
             "{},{},{},{},{},{},{},{},{}\n",
@@ -785,7 +809,7 @@ pub fn run_campaign(
 /// run is correct (its coherence vector is the expected one; no alarm for `normal`).
 pub fn runs_csv(metrics: &[ScenarioMetrics], runs: &[RunOutcome]) -> String {
     let mut s = String::from(
-        "scenario,seed,coherence,candidates,detection_time_s,delay_s,false_alarm,correct\n",
+        "scenario,seed,coherence,candidates,detection_time_s,delay_s,false_alarm,correct,ranking,graded\n",
     );
     for r in runs {
         let Some(m) = metrics.iter().find(|m| m.scenario == r.scenario) else {
@@ -811,14 +835,30 @@ pub fn runs_csv(metrics: &[ScenarioMetrics], runs: &[RunOutcome]) -> String {
             Some(_) => dec.coherence == m.expected_coherence,
             None => dec.detection_time.is_none(),
         };
+        let ranking: Vec<String> = dec
+            .ranking
+            .iter()
+            .filter(|c| c.consistent)
+            .take(5)
+            .map(|c| format!("{}:{:.3}", c.name, c.score))
+            .collect();
+        let graded = match r.fault_time {
+            Some(_) => match bgfdi_diagnosis::grade(&dec.ranking, &m.injected) {
+                bgfdi_diagnosis::Graded::CorrectUnique => "correct_unique",
+                bgfdi_diagnosis::Graded::CorrectAmongSeveral => "correct_among_several",
+                bgfdi_diagnosis::Graded::Wrong => "wrong",
+            },
+            None => "",
+        };
         s.push_str(&format!(
-            "{},{},{coherence},{},{},{delay},{false_alarm},{correct}\n",
+            "{},{},{coherence},{},{},{delay},{false_alarm},{correct},{},{graded}\n",
             r.scenario,
             r.seed,
             dec.candidates.join(";"),
             dec.detection_time
                 .map(|t| format!("{t:.6}"))
                 .unwrap_or_default(),
+            ranking.join(";"),
         ));
     }
     s

@@ -307,6 +307,11 @@ pub fn calibrate(
             r.name, r.threshold, o.runs, r.max_excursion
         )));
     }
+    // Sensitivities over a nominal noise-free run, with the chosen designs.
+    let nominal = d.simulate_with_sigma(None, &vec![0.0; sigma.len()], 0, o.t_end, o.rate)?;
+    let sensitivity = designed
+        .sensitivity_rms(&nominal.t, &nominal.sensors)
+        .unwrap_or_default();
     let designs = designed
         .designs
         .iter()
@@ -351,6 +356,7 @@ pub fn calibrate(
         rate: o.rate,
         residuals,
         designs,
+        sensitivity,
     })
 }
 
@@ -408,6 +414,12 @@ pub struct ScenarioMetrics {
     pub correct_coherence_rate: f64,
     /// Runs whose candidates include every injected component.
     pub correct_isolation_rate: f64,
+    /// Graded isolation ([`crate::grade`]): the only top-ranked candidate is injected.
+    pub correct_unique_rate: f64,
+    /// An injected component among several top-ranked candidates.
+    pub correct_among_several_rate: f64,
+    /// Neither (no alarm, unknown, or wrong top candidates).
+    pub wrong_rate: f64,
 }
 
 /// Simulate every scenario (`None` is normal operation) over `runs` seeds and evaluate.
@@ -428,6 +440,7 @@ pub fn campaign(
         .adopt(th)
         .map_err(|e| RunError::Design(e.to_string()))?;
     let d = &adopted;
+    let iso = th.isolation_model(d);
     let outcomes: Result<Vec<RunOutcome>, RunError> = jobs
         .par_iter()
         .map(|&(s, seed)| {
@@ -447,6 +460,7 @@ pub fn campaign(
                 &th.decision,
                 &d.blanking(0.0),
                 &d.fsm,
+                Some(&iso),
             );
             progress();
             Ok(RunOutcome {
@@ -474,6 +488,7 @@ pub fn campaign(
         let mut delays = Vec::new();
         let mut coh_ok = 0usize;
         let mut iso_ok = 0usize;
+        let mut graded = [0usize; 3];
         for r in &runs {
             let dec = &r.decision;
             match r.fault_time {
@@ -503,6 +518,13 @@ pub fn campaign(
             if dec.coherence == expected {
                 coh_ok += 1;
             }
+            if sc.is_some() {
+                graded[match crate::grade(&dec.ranking, &injected) {
+                    crate::Graded::CorrectUnique => 0,
+                    crate::Graded::CorrectAmongSeveral => 1,
+                    crate::Graded::Wrong => 2,
+                }] += 1;
+            }
             if !injected.is_empty() && injected.iter().all(|c| dec.candidates.contains(c)) {
                 iso_ok += 1;
             }
@@ -529,6 +551,9 @@ pub fn campaign(
             worst_delay_s: delays.iter().copied().reduce(f64::max),
             correct_coherence_rate: coh_ok as f64 / n,
             correct_isolation_rate: iso_ok as f64 / n,
+            correct_unique_rate: graded[0] as f64 / n,
+            correct_among_several_rate: graded[1] as f64 / n,
+            wrong_rate: graded[2] as f64 / n,
         });
     }
     Ok((metrics, outcomes))

@@ -737,16 +737,17 @@ impl DiagnosticBondGraph {
             }
             Tape::compile(&target, &roots)
         });
-        // Sensitivities to the parameters: `[∂rate_i/∂θ_j (nq × np), ∂r_k/∂θ_j (ns × np)]`,
-        // row-major, for the adaptive thresholds and the numerical detectability (the
-        // path through the integrated states is propagated by the generator).
+        // Sensitivities to the parameters and to a constant bias of each measured signal:
+        // `[∂rate_i/∂c_j (nq × nc), ∂r_k/∂c_j (ns × nc)]`, row-major, columns `c` the
+        // parameters then the sensors (a bias moves the filtered `y`, not its derivative),
+        // for the adaptive thresholds, graded isolation and the numerical detectability
+        // (the path through the integrated states is propagated by the generator).
         let sens = (m == 0).then(|| {
-            let mut by_theta: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(np);
-            for j in 0..np {
-                let v = (base_theta + j) as u32;
+            let mut by_theta: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(np + ns);
+            for v in (0..np).map(|j| (base_theta + j) as u32).chain((0..ns).map(|k| (1 + k) as u32)) {
                 by_theta.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
             }
-            let mut roots: Vec<Id> = Vec::with_capacity(np * (nq + ns));
+            let mut roots: Vec<Id> = Vec::with_capacity((np + ns) * (nq + ns));
             for i in 0..nq {
                 for d in &by_theta {
                     roots.push(d.0[i]);
@@ -796,6 +797,11 @@ pub struct CompiledDbg {
 }
 
 impl CompiledDbg {
+    /// Columns of the sensitivity tape: the parameters, then a bias of each sensor.
+    pub fn n_sens_cols(&self) -> usize {
+        self.n_params + self.n_sensors
+    }
+
     /// Length of the tapes' input vector.
     pub fn n_inputs(&self) -> usize {
         1 + 2 * self.n_sensors

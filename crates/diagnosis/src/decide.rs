@@ -32,6 +32,11 @@ pub struct Decision {
     pub detection_time: Option<f64>,
     /// When the coherence vector took its final value (last residual to alarm).
     pub isolation_time: Option<f64>,
+    /// Graded isolation ([`crate::rank`]): every component, best first (empty without an
+    /// alarm).
+    pub ranking: Vec<crate::Ranked>,
+    /// No component is consistent with the alarms: no single fault fits.
+    pub unknown: bool,
 }
 
 /// Blanking intervals: the warm-up after the record start and after each known input event,
@@ -68,13 +73,14 @@ pub fn decide(
     blanking: &Blanking,
     fsm: &FaultSignatureMatrix,
 ) -> Decision {
-    decide_adaptive(t, residuals, thresholds, &[], settings, blanking, fsm)
+    decide_adaptive(t, residuals, thresholds, &[], settings, blanking, fsm, None)
 }
 
 /// [`decide`] with adaptive thresholds: residual `k` alarms when
 /// `|r_k(t)| > thresholds[k] + bands[k][i]` (the fixed noise band plus the band of the
 /// declared parameter uncertainties, [`crate::Diagnoser::residuals_and_bands`]). Empty
-/// `bands` means none.
+/// `bands` means none. `isolation` feeds the ranking with sensitivities.
+#[allow(clippy::too_many_arguments)]
 pub fn decide_adaptive(
     t: &[f64],
     residuals: &[Vec<f64>],
@@ -83,6 +89,7 @@ pub fn decide_adaptive(
     settings: &DecisionSettings,
     blanking: &Blanking,
     fsm: &FaultSignatureMatrix,
+    isolation: Option<&crate::IsolationModel>,
 ) -> Decision {
     let n = residuals.len();
     let mut alarm_times = vec![None; n];
@@ -106,8 +113,13 @@ pub fn decide_adaptive(
     let coherence: Vec<u8> = alarm_times.iter().map(|a| a.is_some() as u8).collect();
     let detection_time = alarm_times.iter().flatten().copied().reduce(f64::min);
     let isolation_time = alarm_times.iter().flatten().copied().reduce(f64::max);
+    let peaks = excursions(t, residuals, blanking);
+    let ranking = crate::rank(fsm, &coherence, &peaks, thresholds, isolation);
+    let unknown = coherence.iter().any(|c| *c == 1) && !ranking.iter().any(|r| r.consistent);
     Decision {
         candidates: fsm.candidates(&coherence),
+        ranking,
+        unknown,
         alarm_times,
         coherence,
         detection_time,

@@ -23,6 +23,7 @@ mod campaign;
 mod dbg;
 mod decide;
 mod fsm;
+mod rank;
 mod record;
 mod residual;
 
@@ -30,6 +31,7 @@ pub use campaign::*;
 pub use dbg::*;
 pub use decide::*;
 pub use fsm::*;
+pub use rank::*;
 pub use record::*;
 pub use residual::*;
 
@@ -135,11 +137,11 @@ impl Diagnoser {
             return Ok((r, bands));
         }
         let delta: Vec<f64> = self.model.params.iter().map(|p| p.delta()).collect();
-        let np = delta.len();
+        let ncol = self.compiled.n_sens_cols();
         let mut bands: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
         let mut sink = |sens: &[f64]| {
             for (k, band) in bands.iter_mut().enumerate() {
-                let row = &sens[k * np..(k + 1) * np];
+                let row = &sens[k * ncol..k * ncol + delta.len()];
                 band.push(row.iter().zip(&delta).map(|(s, d)| (s * d).abs()).sum());
             }
         };
@@ -148,14 +150,15 @@ impl Diagnoser {
     }
 
     /// RMS over a record (after the warm-up) of each residual's sensitivity to each
-    /// parameter, `[k][j]`: the numerical counterpart of the FSM.
+    /// parameter and to a constant bias of each sensor, `[k][c]` (columns: the parameters,
+    /// then the sensors): the numerical counterpart of the FSM.
     pub fn sensitivity_rms(
         &self,
         t: &[f64],
         y: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, ResidualError> {
         let ns = self.compiled.n_sensors;
-        let np = self.model.params.len();
+        let np = self.compiled.n_sens_cols();
         let mut sum = vec![vec![0.0; np]; ns];
         let mut count = 0usize;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
@@ -436,7 +439,17 @@ impl Diagnoser {
         let (r, bands) = self.residuals_and_bands(t, y)?;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
-        let d = decide_adaptive(t, &r, &thr, &bands, &th.decision, &b, &self.fsm);
+        let iso = th.isolation_model(self);
+        let d = decide_adaptive(
+            t,
+            &r,
+            &thr,
+            &bands,
+            &th.decision,
+            &b,
+            &self.fsm,
+            Some(&iso),
+        );
         Ok((r, d))
     }
 }
@@ -475,6 +488,27 @@ pub struct Thresholds {
     /// for all).
     #[serde(default)]
     pub designs: Vec<ResidualDesign>,
+    /// RMS over a nominal, noise-free run of each residual's sensitivity to each model
+    /// parameter, `[k][j]` (empty when the DBG does not support sensitivities): graded
+    /// isolation and numerical detectability use it.
+    #[serde(default)]
+    pub sensitivity: Vec<Vec<f64>>,
+}
+
+impl Thresholds {
+    /// What graded isolation needs from this calibration.
+    pub fn isolation_model(&self, d: &Diagnoser) -> IsolationModel {
+        IsolationModel {
+            sensitivity: self.sensitivity.clone(),
+            params: d
+                .model
+                .params
+                .iter()
+                .map(|p| p.name.clone())
+                .chain(d.model.sensors.iter().map(|s| s.name.clone()))
+                .collect(),
+        }
+    }
 }
 
 /// One residual's filter and observer, and why.

@@ -285,7 +285,7 @@ impl Lane {
         if self.c.n_integral > 0 && self.c.jac.is_none() {
             return Err("the integrated states depend on numeric unknowns; parameter sensitivities through them are not supported".into());
         }
-        let np = self.c.n_params;
+        let np = self.c.n_sens_cols();
         let nq = self.c.n_integral;
         self.regs_sens = t.registers();
         self.sens_out = vec![0.0; np * (nq + self.c.n_sensors)];
@@ -316,7 +316,7 @@ impl Lane {
     /// factors of its matrix `J` still in place) and write its residual's row.
     fn step_sensitivities(&mut self, o: usize, tau: f64, first: bool) {
         let nq = self.c.n_integral;
-        let np = self.c.n_params;
+        let np = self.c.n_sens_cols();
         let h = self.h;
         let k = self.observers[o].k;
         let q = std::mem::take(&mut self.observers[o].q);
@@ -527,7 +527,7 @@ impl Lane {
         self.eval_at(&q, false);
         if self.sens.is_some() {
             self.eval_sens(&q);
-            let np = self.c.n_params;
+            let np = self.c.n_sens_cols();
             let off = nq * np;
             let sens = self.sens.as_mut().expect("enabled");
             sens.copy_from_slice(&self.sens_out[off..off + ns * np]);
@@ -647,7 +647,7 @@ impl ResidualGenerator {
         ResidualGenerator {
             lanes,
             owner,
-            n_params: c.n_params,
+            n_params: c.n_sens_cols(),
             scratch: vec![0.0; ns],
             sens: None,
         }

@@ -54,12 +54,15 @@ fn sensitivities_match_central_differences_on_the_ema() {
     let theta0 = model.nominal_values();
     let np = theta0.len();
     let ns = model.sensors.len();
-    let residuals_with = |theta: &[f64]| {
+    // Columns of the sensitivities: the parameters, then a bias of each sensor.
+    let ncol = d.compiled.n_sens_cols();
+    assert_eq!(ncol, np + ns);
+    let residuals_biased = |theta: &[f64], bias: &[f64]| {
         let mut g = ResidualGenerator::new(&d.compiled, theta, &d.settings, h);
         let mut out = vec![vec![0.0; run.t.len()]; ns];
         let mut rr = vec![0.0; ns];
         for i in 0..run.t.len() {
-            let y: Vec<f64> = run.sensors.iter().map(|c| c[i]).collect();
+            let y: Vec<f64> = run.sensors.iter().zip(bias).map(|(c, b)| c[i] + b).collect();
             let u = [if i == 0 { 0.0 } else { 1.0 }];
             g.push(run.t[i], &y, &u, &mut rr);
             for k in 0..ns {
@@ -71,7 +74,7 @@ fn sensitivities_match_central_differences_on_the_ema() {
     // Sensitivities at every sample from the generator.
     let mut g = ResidualGenerator::new(&d.compiled, &theta0, &d.settings, h);
     g.enable_sensitivities().unwrap();
-    let mut sens = vec![vec![0.0; run.t.len()]; ns * np];
+    let mut sens = vec![vec![0.0; run.t.len()]; ns * ncol];
     let mut rr = vec![0.0; ns];
     for i in 0..run.t.len() {
         let y: Vec<f64> = run.sensors.iter().map(|c| c[i]).collect();
@@ -82,7 +85,35 @@ fn sensitivities_match_central_differences_on_the_ema() {
             col[i] = s[kj];
         }
     }
+    let residuals_with = |theta: &[f64]| residuals_biased(theta, &vec![0.0; ns]);
     let mut checked = 0;
+    // A constant bias on each sensor (the columns after the parameters).
+    for s in 0..ns {
+        let y_scale = run.sensors[s].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let db = 1e-4 * y_scale;
+        let mut up = vec![0.0; ns];
+        up[s] = db;
+        let mut dn = vec![0.0; ns];
+        dn[s] = -db;
+        let (ru, rd) = (residuals_biased(&theta0, &up), residuals_biased(&theta0, &dn));
+        for k in 0..ns {
+            let fd: Vec<f64> = (0..run.t.len())
+                .map(|i| (ru[k][i] - rd[k][i]) / (2.0 * db))
+                .collect();
+            let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let got = &sens[k * ncol + np + s];
+            let err = fd
+                .iter()
+                .zip(got)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                err <= 1e-4 * scale.max(1e-12),
+                "d r_{k} / d bias({}): max error {err:e} against a scale {scale:e}",
+                model.sensors[s].name
+            );
+            checked += (scale > 0.0) as usize;
+        }
+    }
     for (j, p) in model.params.iter().enumerate() {
         let dth = 1e-4 * theta0[j].abs().max(1e-12);
         let mut up = theta0.clone();
@@ -95,7 +126,7 @@ fn sensitivities_match_central_differences_on_the_ema() {
                 .map(|i| (ru[k][i] - rd[k][i]) / (2.0 * dth))
                 .collect();
             let scale = fd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let got = &sens[k * np + j];
+            let got = &sens[k * ncol + j];
             let err = fd
                 .iter()
                 .zip(got)
