@@ -73,6 +73,46 @@ fn sig(s: &[u8]) -> String {
     )
 }
 
+/// The numerical counterpart of the FSM: per component, the smallest change that brings
+/// each residual's RMS to its threshold (first order, sensitivities of a nominal run).
+fn detectability_table(d: &Diagnoser, th: &bgfdi_diagnosis::Thresholds) -> Result<String> {
+    let v = crate::diagnose::numerical_detectability(d, Some(th))?;
+    let mut s = String::from("\n### Numerical detectability\n\nStructural detectability is not numerical detectability: the smallest change of each component that brings a residual's RMS over a nominal run to its calibrated threshold (first order: threshold / RMS sensitivity; for a sensor, a constant bias; relative to the nominal value where there is one). A dash: the residual does not respond.\n\n| component | ");
+    let res: Vec<String> = d.fsm.residuals.clone();
+    s.push_str(&res.join(" | "));
+    s.push_str(" |\n|---|");
+    s.push_str(&"---|".repeat(res.len()));
+    s.push('\n');
+    for c in v["components"].as_array().into_iter().flatten() {
+        let name = c["name"].as_str().unwrap_or_default();
+        let nominal = d
+            .model
+            .params
+            .iter()
+            .find(|p| p.name == name)
+            .map(|p| p.value.abs())
+            .filter(|v| *v > 0.0);
+        let _ = write!(s, "| {name} |");
+        for x in c["smallest_detectable_change"]
+            .as_array()
+            .into_iter()
+            .flatten()
+        {
+            match (x.as_f64(), nominal) {
+                (Some(x), Some(n)) => {
+                    let _ = write!(s, " {:.3} % |", 100.0 * x / n);
+                }
+                (Some(x), None) => {
+                    let _ = write!(s, " {x:.3e} |");
+                }
+                _ => s.push_str(" – |"),
+            }
+        }
+        s.push('\n');
+    }
+    Ok(s)
+}
+
 /// Markdown comparison of the derived FSM with the paper's, each differing entry with the
 /// relation that proves the derived value.
 fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow]) -> String {
@@ -181,7 +221,11 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     let eqs = bgfdi_equations::derive_equations(m).map_err(|e| anyhow::anyhow!("{e}"))?;
 
     // Thresholds.
-    let cal = CalibrationOptions::default();
+    // As `bgfdi calibrate` does by default: each residual's design chosen by calibration.
+    let cal = CalibrationOptions {
+        auto_design: true,
+        ..Default::default()
+    };
     let th = calibrate_thresholds(&d, &cal)?;
     write(
         "thresholds.json",
@@ -345,6 +389,15 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         1e3 * s.warmup_s(),
         th.rule
     );
+    md.push_str("Per-residual designs chosen by calibration (cut-off, observer time constant, and why):\n\n| residual | filter [Hz] | observer τ [s] | chosen |\n|---|---|---|---|\n");
+    for g in &th.designs {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} |",
+            g.residual, g.filter_hz, g.observer_tau_s, g.chosen
+        );
+    }
+    md.push('\n');
     md.push_str("| residual | threshold | largest fault-free excursion |\n|---|---|---|\n");
     for r in &th.residuals {
         let _ = writeln!(
@@ -359,6 +412,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         md.push_str("\n### Derived against the paper's Table 1\n\n");
         md.push_str(&fsm_comparison(&d, &d.fsm, p));
     }
+    md.push_str(&detectability_table(&d, &th)?);
     let _ = write!(
         md,
         "\n## FDI results (Table 3), noise {} %, seed {seed}\n\n",

@@ -202,18 +202,95 @@ pub enum FsmFormat {
 }
 
 /// `bgfdi fsm`.
-pub fn fsm(path: &Path, format: FsmFormat) -> Result<ExitCode> {
-    let Some((_, d)) = diagnoser(path, ResidualSettings::default())? else {
+pub fn fsm(path: &Path, format: FsmFormat, thresholds: Option<&Path>) -> Result<ExitCode> {
+    let Some((_, mut d)) = diagnoser(path, ResidualSettings::default())? else {
         return Ok(ExitCode::from(1));
     };
+    let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
+    if let Some(th) = &th {
+        d.adopt(th)?;
+    }
     let f = &d.fsm;
     match format {
         FsmFormat::Table => print!("{}", f.to_table()),
         FsmFormat::Markdown => print!("{}", f.to_markdown()),
         FsmFormat::Csv => print!("{}", f.to_csv()),
-        FsmFormat::Json => println!("{}", f.to_json()),
+        FsmFormat::Json => {
+            if th.is_some() {
+                let mut v: serde_json::Value = serde_json::from_str(&f.to_json())?;
+                v["numerical"] = numerical_detectability(&d, th.as_ref())?;
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                println!("{}", f.to_json());
+            }
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Per component and residual: RMS sensitivity over a nominal run and, with thresholds,
+/// the smallest change that brings the residual's RMS to its threshold.
+pub fn numerical_detectability(
+    d: &Diagnoser,
+    th: Option<&Thresholds>,
+) -> Result<serde_json::Value> {
+    let (sens, source) = match th {
+        Some(th) if !th.sensitivity.is_empty() => (
+            th.sensitivity.clone(),
+            format!(
+                "the thresholds file: a nominal noise-free run of {} s at {} Hz with its designs",
+                th.t_end, th.rate
+            ),
+        ),
+        _ => {
+            let run = d.simulate(None, 0.0, 0, 2.0, 10_000.0).map_err(|e| {
+                anyhow::anyhow!("the nominal run for the sensitivities failed: {e}")
+            })?;
+            let s = d.sensitivity_rms(&run.t, &run.sensors)?;
+            (
+                s,
+                "a nominal noise-free run of 2 s at 10 kHz, default designs".to_string(),
+            )
+        }
+    };
+    let names: Vec<String> = d
+        .model
+        .params
+        .iter()
+        .map(|p| p.name.clone())
+        .chain(d.model.sensors.iter().map(|s| s.name.clone()))
+        .collect();
+    let comps: Vec<serde_json::Value> = d
+        .fsm
+        .components
+        .iter()
+        .filter_map(|c| {
+            let j = names.iter().position(|n| *n == c.name)?;
+            let s: Vec<f64> = sens.iter().map(|row| row[j]).collect();
+            let smallest: Option<Vec<Option<f64>>> = th.map(|th| {
+                s.iter()
+                    .zip(&th.residuals)
+                    .map(|(sk, r)| (*sk > 0.0).then(|| r.threshold / sk))
+                    .collect()
+            });
+            let any = smallest
+                .as_ref()
+                .and_then(|v| v.iter().flatten().copied().reduce(f64::min));
+            Some(json!({
+                "name": c.name,
+                "sensitivity_rms": s,
+                "smallest_detectable_change": smallest,
+                "smallest_detectable_change_any_residual": any,
+            }))
+        })
+        .collect();
+    Ok(json!({
+        "source": source,
+        "unit": "sensitivity: residual unit per parameter unit (a sensor: per unit of a constant bias); change: parameter unit",
+        "rule": "smallest detectable change = threshold / RMS sensitivity (first order)",
+        "residuals": d.fsm.residuals,
+        "components": comps,
+    }))
 }
 
 fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {

@@ -134,10 +134,20 @@ enum Command {
     },
     /// Fault Signature Matrix from causal paths in the DBG, with detectability (D) and
     /// isolability (I) indices.
+    ///
+    /// With `--thresholds`, `--format json` adds `numerical`: per component and residual,
+    /// the RMS sensitivity dr/dθ over the calibration's nominal, noise-free run (for a
+    /// sensor: to a constant bias) and the smallest change that moves the residual's RMS
+    /// to its threshold (first order). Structural detectability is not numerical
+    /// detectability.
     Fsm {
         model: PathBuf,
         #[arg(long, value_enum, default_value_t = diagnose::FsmFormat::Table)]
         format: diagnose::FsmFormat,
+        /// A thresholds file from `bgfdi calibrate`: its sensitivities, designs and
+        /// thresholds give the smallest detectable changes.
+        #[arg(long)]
+        thresholds: Option<PathBuf>,
     },
     /// Compute the residuals of a measurement file (a `t` column and one column per
     /// sensor, as `bgfdi simulate` writes, or a recorded file of the same shape).
@@ -311,7 +321,11 @@ fn run(cli: Cli) -> ExitCode {
             dbg,
         } => report::draw(&model, &out, force, derivative, dbg),
         Command::Dbg { model, format } => diagnose::dbg(&model, format == Format::Json),
-        Command::Fsm { model, format } => diagnose::fsm(&model, format),
+        Command::Fsm {
+            model,
+            format,
+            thresholds,
+        } => diagnose::fsm(&model, format, thresholds.as_deref()),
         Command::Residuals {
             model,
             measurements,

@@ -155,3 +155,80 @@ fn a_jam_growing_over_ten_seconds_is_detected_and_isolated() {
     let t = v["detection_time"].as_f64().unwrap();
     assert!(t > 1.0 && t < 2.0, "detected at {t} s");
 }
+
+#[test]
+fn calibration_designs_each_residual_and_the_fsm_gains_numerical_detectability() {
+    let th = tmp("th_auto.json");
+    let ema = root().join("models/ema.bg");
+    let (ms, ts) = (ema.to_str().unwrap(), th.to_str().unwrap());
+    let o = bgfdi(&["calibrate", ms, "--out", ts, "--force"]);
+    let (_, err) = texts(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("design r_i_m"),
+        "the choice is printed:\n{err}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&th).unwrap()).unwrap();
+    let cutoffs: Vec<f64> = v["designs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["filter_hz"].as_f64().unwrap())
+        .collect();
+    assert_eq!(cutoffs.len(), 4);
+    // A slow residual and a fast one in the same diagnoser.
+    let (lo, hi) = cutoffs
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(a, b), &c| (a.min(c), b.max(c)));
+    assert!(lo < hi, "one design for all: {cutoffs:?}");
+    // Both kinds of fault are isolated in one campaign with these designs.
+    let out = run_ok(&["campaign", ms, "--runs", "10", "--thresholds", ts]);
+    for line in out
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| scenario"))
+    {
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        assert_eq!(cells[8], "100 %", "correct coherence: {line}");
+    }
+    // Numerical detectability beside the FSM.
+    let fsm: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "fsm",
+        ms,
+        "--format",
+        "json",
+        "--thresholds",
+        ts,
+    ]))
+    .unwrap();
+    let comps = fsm["numerical"]["components"].as_array().unwrap();
+    assert_eq!(comps.len(), 19);
+    let km = comps.iter().find(|c| c["name"] == "K_m").unwrap();
+    let smallest = km["smallest_detectable_change_any_residual"]
+        .as_f64()
+        .unwrap();
+    assert!(smallest > 0.0 && smallest < 0.01 * 0.46, "K_m: {smallest}");
+    // Graded isolation: the ranking is printed, the injected sensor among the best.
+    let dg: serde_json::Value = serde_json::from_str(&run_ok(&[
+        "diagnose",
+        ms,
+        "--fault",
+        "bias_i_m",
+        "--noise",
+        "0.01",
+        "--seed",
+        "3",
+        "--thresholds",
+        ts,
+        "--format",
+        "json",
+    ]))
+    .unwrap();
+    assert_eq!(dg["unknown"], false);
+    let ranking = dg["ranking"].as_array().unwrap();
+    assert_eq!(ranking.len(), 19);
+    let best = ranking[0]["score"].as_f64().unwrap();
+    let im = ranking.iter().find(|r| r["name"] == "i_m").unwrap();
+    assert_eq!(im["consistent"], true);
+    assert!(best - im["score"].as_f64().unwrap() <= 0.05, "{ranking:?}");
+}

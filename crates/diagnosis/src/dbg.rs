@@ -744,7 +744,10 @@ impl DiagnosticBondGraph {
         // (the path through the integrated states is propagated by the generator).
         let sens = (m == 0).then(|| {
             let mut by_theta: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(np + ns);
-            for v in (0..np).map(|j| (base_theta + j) as u32).chain((0..ns).map(|k| (1 + k) as u32)) {
+            for v in (0..np)
+                .map(|j| (base_theta + j) as u32)
+                .chain((0..ns).map(|k| (1 + k) as u32))
+            {
                 by_theta.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
             }
             let mut roots: Vec<Id> = Vec::with_capacity((np + ns) * (nq + ns));

@@ -440,16 +440,7 @@ impl Diagnoser {
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
         let iso = th.isolation_model(self);
-        let d = decide_adaptive(
-            t,
-            &r,
-            &thr,
-            &bands,
-            &th.decision,
-            &b,
-            &self.fsm,
-            Some(&iso),
-        );
+        let d = decide_adaptive(t, &r, &thr, &bands, &th.decision, &b, &self.fsm, Some(&iso));
         Ok((r, d))
     }
 }
@@ -588,6 +579,20 @@ impl Thresholds {
         if names != theirs {
             return Err(ThresholdMismatch(format!(
                 "the thresholds name residuals {theirs:?}, the model has {names:?}"
+            )));
+        }
+        let cols = d.compiled.n_sens_cols();
+        if !self.sensitivity.is_empty()
+            && (self.sensitivity.len() != names.len()
+                || self
+                    .sensitivity
+                    .iter()
+                    .any(|row| row.len() != cols || row.iter().any(|v| !v.is_finite())))
+        {
+            return Err(ThresholdMismatch(format!(
+                "the sensitivities in the thresholds file do not fit this model ({} residuals x {} columns expected: its parameters, then its sensors) or are not finite: recalibrate",
+                names.len(),
+                cols
             )));
         }
         if !self.designs.is_empty() {

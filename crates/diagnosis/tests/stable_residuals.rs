@@ -62,7 +62,12 @@ fn sensitivities_match_central_differences_on_the_ema() {
         let mut out = vec![vec![0.0; run.t.len()]; ns];
         let mut rr = vec![0.0; ns];
         for i in 0..run.t.len() {
-            let y: Vec<f64> = run.sensors.iter().zip(bias).map(|(c, b)| c[i] + b).collect();
+            let y: Vec<f64> = run
+                .sensors
+                .iter()
+                .zip(bias)
+                .map(|(c, b)| c[i] + b)
+                .collect();
             let u = [if i == 0 { 0.0 } else { 1.0 }];
             g.push(run.t[i], &y, &u, &mut rr);
             for k in 0..ns {
@@ -95,7 +100,10 @@ fn sensitivities_match_central_differences_on_the_ema() {
         up[s] = db;
         let mut dn = vec![0.0; ns];
         dn[s] = -db;
-        let (ru, rd) = (residuals_biased(&theta0, &up), residuals_biased(&theta0, &dn));
+        let (ru, rd) = (
+            residuals_biased(&theta0, &up),
+            residuals_biased(&theta0, &dn),
+        );
         for k in 0..ns {
             let fd: Vec<f64> = (0..run.t.len())
                 .map(|i| (ru[k][i] - rd[k][i]) / (2.0 * db))
