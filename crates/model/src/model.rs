@@ -232,6 +232,10 @@ pub enum SignalKind {
         path: String,
         column: String,
     },
+    /// Sample and hold: the value of the last point at or before `t` (the first point's
+    /// before it). Made by the simulator for what a feedback law reads of a sensor (its
+    /// sampled measurement); not written in model files.
+    Held(Vec<(f64, f64)>),
 }
 
 impl SignalKind {
@@ -240,6 +244,12 @@ impl SignalKind {
         match self {
             SignalKind::Step { t0, .. } | SignalKind::Ramp { t0, .. } => vec![*t0],
             SignalKind::Table(pts) => pts.iter().map(|p| p.0).collect(),
+            // Only where the held value changes.
+            SignalKind::Held(pts) => pts
+                .windows(2)
+                .filter(|w| w[1].1 != w[0].1)
+                .map(|w| w[1].0)
+                .collect(),
             _ => Vec::new(),
         }
     }
@@ -274,6 +284,10 @@ impl SignalKind {
                 offset,
             } => offset + amplitude * (2.0 * std::f64::consts::PI * freq * t + phase).sin(),
             SignalKind::Table(pts) => table_value(pts, t),
+            SignalKind::Held(pts) => match pts.partition_point(|p| p.0 <= t) {
+                0 => pts.first().map_or(0.0, |p| p.1),
+                k => pts[k - 1].1,
+            },
             SignalKind::Csv { .. } => f64::NAN,
         }
     }

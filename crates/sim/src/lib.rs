@@ -380,6 +380,154 @@ pub fn simulate_with_progress(
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
 ) -> Result<SimResult, SimError> {
+    let fb = feedback_sensors(model);
+    if fb.is_empty() {
+        return simulate_open(model, opts, progress, None);
+    }
+    closed_loop(model, opts, progress, &fb)
+}
+
+/// The sensors a law or modulus reads (feedback, in the nominal model or a fault's
+/// replacement law).
+pub fn feedback_sensors(model: &Model) -> Vec<usize> {
+    let mut exprs: Vec<bgfdi_expr::Id> = Vec::new();
+    for e in &model.elements {
+        exprs.extend(e.law.as_ref().map(|l| l.expr));
+        exprs.extend(e.modulus);
+    }
+    for f in &model.faults {
+        for c in &f.changes {
+            if let bgfdi_model::FaultChange::ReplaceLaw { law, .. } = c {
+                exprs.push(law.expr);
+            }
+        }
+    }
+    let mut out: Vec<usize> = exprs
+        .iter()
+        .flat_map(|&e| model.pool.vars(e))
+        .filter_map(|v| match model.syms.get(v as usize) {
+            Some(bgfdi_model::Sym::Sensor(k)) => Some(*k),
+            _ => None,
+        })
+        .collect();
+    out.sort_unstable();
+    out.dedup();
+    out
+}
+
+/// A model whose laws read sensors (a controller): they read the **measured** signal —
+/// noise and sensor faults included — sampled at the output rate and held in between (a
+/// digital controller sampling with the record). Each read `y_k` becomes
+/// `gain_k(t) · y_k + offset_k(t)` with two sample-and-hold signals carrying the sensor
+/// faults' affine map and the noise of the same stream the record gets; the record's
+/// measured column is exactly what the law read at each sample.
+fn closed_loop(
+    model: &Model,
+    opts: &SimOptions,
+    progress: &mut dyn FnMut(f64),
+    fb: &[usize],
+) -> Result<SimResult, SimError> {
+    let sigma = match &opts.noise_sigma {
+        Some(s) => s.clone(),
+        None => noise_sigmas(model, opts.noise, opts.t_end, opts.rate)?,
+    };
+    let fault = match &opts.fault {
+        Some(name) => Some(model.fault(name).cloned().ok_or_else(|| {
+            SimError::UnknownFault {
+                name: name.clone(),
+                known: model
+                    .faults
+                    .iter()
+                    .map(|f| f.name.clone())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }
+        })?),
+        None => None,
+    };
+    let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
+    let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
+    let noise = measure::noise_matrix(&times, &sigma, fault.as_ref(), opts.seed);
+    let sensor_faulted = fault.as_ref().is_some_and(|f| {
+        f.changes.iter().any(
+            |c| matches!(c, bgfdi_model::FaultChange::Sensor { sensor, .. } if fb.contains(sensor)),
+        )
+    });
+    let open = SimOptions {
+        noise_sigma: Some(sigma.clone()),
+        ..opts.clone()
+    };
+    if noise.is_none() && !sensor_faulted {
+        // Measured = true for what the laws read: nothing to sample.
+        return simulate_open(model, &open, progress, None);
+    }
+    let mut m = model.clone();
+    let mut replace: Vec<(u32, bgfdi_expr::Id)> = Vec::new();
+    for &k in fb {
+        let mut gain = Vec::with_capacity(n_samples);
+        let mut offset = Vec::with_capacity(n_samples);
+        for (i, &t) in times.iter().enumerate() {
+            let (g, o) = measure::fault_map(fault.as_ref(), k, t).map_err(|why| {
+                SimError::Options(format!(
+                    "sensor `{}` is read by a law (feedback), which reads its measured signal; {why} is not supported there: give the stuck value (`sensor {} stuck VALUE`)",
+                    model.sensors[k].name, model.sensors[k].name
+                ))
+            })?;
+            gain.push((t, g));
+            offset.push((t, o + noise.as_ref().map_or(0.0, |n| n[k][i])));
+        }
+        let signal = |name: String, pts: Vec<(f64, f64)>, m: &mut Model| -> bgfdi_expr::Id {
+            let j = m.signals.len();
+            m.signals.push(bgfdi_model::Signal {
+                name,
+                kind: SignalKind::Held(pts),
+                span: 0..0,
+            });
+            let v = m.syms.len() as u32;
+            m.syms.push(bgfdi_model::Sym::Signal(j));
+            m.pool.var(v)
+        };
+        let name = &model.sensors[k].name;
+        let g = signal(format!("{name}#gain"), gain, &mut m);
+        let o = signal(format!("{name}#offset"), offset, &mut m);
+        let sv = model
+            .syms
+            .iter()
+            .position(|s| *s == bgfdi_model::Sym::Sensor(k))
+            .expect("a feedback sensor has a symbol") as u32;
+        let y = m.pool.var(sv);
+        let gy = m.pool.mul(g, y);
+        replace.push((sv, m.pool.add(gy, o)));
+    }
+    let subst = |p: &mut bgfdi_expr::Pool, e: bgfdi_expr::Id| {
+        p.substitute(&[e], |v| replace.iter().find(|r| r.0 == v).map(|r| r.1))[0]
+    };
+    for e in &mut m.elements {
+        if let Some(l) = &mut e.law {
+            l.expr = subst(&mut m.pool, l.expr);
+        }
+        if let Some(md) = e.modulus {
+            e.modulus = Some(subst(&mut m.pool, md));
+        }
+    }
+    for f in &mut m.faults {
+        for c in &mut f.changes {
+            if let bgfdi_model::FaultChange::ReplaceLaw { law, .. } = c {
+                law.expr = subst(&mut m.pool, law.expr);
+            }
+        }
+    }
+    simulate_open(&m, &open, progress, noise.as_deref())
+}
+
+/// [`simulate_with_progress`] without the feedback rewrite; `noise`, when given, is the
+/// noise matrix the measured record gets.
+fn simulate_open(
+    model: &Model,
+    opts: &SimOptions,
+    progress: &mut dyn FnMut(f64),
+    noise: Option<&[Vec<f64>]>,
+) -> Result<SimResult, SimError> {
     let prep = prepare(model, opts)?;
     // The noise level first: a run whose noise cannot be set must not be computed at all.
     // Relative noise needs the fault-free signal: of this run when it is fault-free (known
@@ -439,7 +587,7 @@ pub fn simulate_with_progress(
         None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
     };
     let fault = prep.faulty.as_ref().map(|(_, _, f)| f);
-    let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed);
+    let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed, noise);
     sensors_true.shrink_to_fit();
     Ok(SimResult {
         t: times,

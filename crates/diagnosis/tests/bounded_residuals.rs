@@ -1,0 +1,93 @@
+//! Fault-free, noise-free residuals stay bounded over a 100 s run on every model of the
+//! test suite that derives a DBG and simulates: no growth from the first 10 s to the last
+//! 10 s beyond a factor 10 of the early excursion (plus 1e-9 of the signals' scale), and
+//! never a non-finite value. The implicit trapezoid and the observers make this hold for
+//! undamped and lightly damped unmeasured modes (the explicit two-step update they replaced
+//! reached 1e81 on a belt-and-drum model).
+//!
+//! Filter 10 Hz and 500 samples per second keep the 100 s runs short; this checks the
+//! generator's stability, not its sensitivity.
+
+use bgfdi_diagnosis::{Diagnoser, ResidualSettings};
+use std::path::{Path, PathBuf};
+
+fn models() -> Vec<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut out = vec![root.join("models/ema.bg")];
+    for dir in [
+        "tests/models",
+        "tests/models/textbook",
+        "tests/models/fields",
+    ] {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(root.join(dir))
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e == "bg"))
+            .collect();
+        v.sort();
+        out.extend(v);
+    }
+    out
+}
+
+#[test]
+fn residuals_stay_bounded_over_100_s_on_every_test_model() {
+    let settings = ResidualSettings {
+        filter_hz: 10.0,
+        ..Default::default()
+    };
+    let (mut checked, mut skipped) = (Vec::new(), Vec::new());
+    for path in models() {
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        let src = std::fs::read_to_string(&path).unwrap();
+        let Ok(model) = bgfdi_model::parse_model(&name, &src) else {
+            skipped.push(format!("{name}: does not parse (a malformed-input case)"));
+            continue;
+        };
+        if model.sensors.is_empty() {
+            skipped.push(format!("{name}: no sensor"));
+            continue;
+        }
+        let Ok(d) = Diagnoser::new(&model, &src, settings) else {
+            skipped.push(format!("{name}: no DBG (refused with a located error)"));
+            continue;
+        };
+        let run = match d.simulate(None, 0.0, 0, 100.0, 500.0) {
+            Ok(r) => r,
+            Err(e) => {
+                skipped.push(format!("{name}: does not simulate: {e}"));
+                continue;
+            }
+        };
+        let r = d
+            .residuals(&run.t, &run.sensors)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let b = d.blanking(0.0);
+        let scale = run
+            .sensors
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, v| m.max(v.abs()))
+            .max(1.0);
+        for (k, rk) in r.iter().enumerate() {
+            let peak = |from: f64, to: f64| {
+                run.t
+                    .iter()
+                    .zip(rk)
+                    .filter(|(t, _)| **t >= from && **t < to && !b.blanked(**t))
+                    .map(|(_, v)| v.abs())
+                    .fold(0.0, f64::max)
+            };
+            let (early, late) = (peak(0.0, 10.0), peak(90.0, 100.1));
+            assert!(
+                late <= 10.0 * early + 1e-9 * scale,
+                "{name}: {} grows from {early:e} (first 10 s) to {late:e} (last 10 s)",
+                d.dbg.residuals[k].name
+            );
+        }
+        checked.push(name);
+    }
+    eprintln!("checked {} models: {}", checked.len(), checked.join(", "));
+    eprintln!("skipped {}:\n  {}", skipped.len(), skipped.join("\n  "));
+    assert!(checked.len() >= 25, "{checked:?}");
+}
