@@ -423,7 +423,7 @@ impl Lane {
     /// `G(q) = q − q_n − h/2 (f_n + f(q)) + (h/τ) g r_k(q) = 0`, `g = ∇r_k / |∇r_k|²`
     /// (frozen over the step), by Newton's method with the Jacobian at `q_n`. Leaves `raw`
     /// and `fq` at the solution; false when it does not converge.
-    fn step_observer(&mut self, o: usize, tau: f64) -> bool {
+    fn step_observer(&mut self, o: usize, tau: f64, correct: bool) -> bool {
         let nq = self.c.n_integral;
         let h = self.h;
         let k = self.observers[o].k;
@@ -434,7 +434,7 @@ impl Lane {
         let grad = &self.jac_out[nq * nq + k * nq..nq * nq + (k + 1) * nq];
         let gg: f64 = grad.iter().map(|v| v * v).sum();
         for j in 0..nq {
-            self.gain[j] = if gg > 0.0 && gg.is_finite() {
+            self.gain[j] = if correct && gg > 0.0 && gg.is_finite() {
                 grad[j] / gg
             } else {
                 0.0
@@ -545,7 +545,11 @@ impl Lane {
         for o in 0..self.observers.len() {
             let k = self.observers[o].k;
             if self.started {
-                if !self.step_observer(o, tau) {
+                // Where the relation's gradient in the states nearly vanishes the
+                // observer's gain `∇r / |∇r|²` is ill-conditioned and a nonlinear
+                // relation can stall Newton's method: that step is then taken by the
+                // plain trapezoid (no correction), which the gain only ever damps.
+                if !self.step_observer(o, tau, true) && !self.step_observer(o, tau, false) {
                     if self.failure.is_none() {
                         self.failure = Some((
                             t,

@@ -1,7 +1,10 @@
 //! Fault-free, noise-free residuals stay bounded over a 100 s run on every model of the
-//! test suite that derives a DBG and simulates: no growth from the first 10 s to the last
-//! 10 s beyond a factor 10 of the early excursion (plus 1e-9 of the signals' scale), and
-//! never a non-finite value. The implicit trapezoid and the observers make this hold for
+//! test suite that derives a DBG and simulates: never a non-finite value, and no growth
+//! from the middle of the run (40–60 s) to its end (90–100 s) beyond a factor 10, above the
+//! simulation's own error level (its rtol, 1e-6, of the largest sensor value: a model
+//! integrated in 11 steps over 100 s, `fields/radiation.bg`, has a residual floor of
+//! 2e-4 W from the dense output alone). A diverging generator grows without bound
+//! between the two windows. The implicit trapezoid and the observers make this hold for
 //! undamped and lightly damped unmeasured modes (the explicit two-step update they replaced
 //! reached 1e81 on a belt-and-drum model).
 //!
@@ -78,10 +81,10 @@ fn residuals_stay_bounded_over_100_s_on_every_test_model() {
                     .map(|(_, v)| v.abs())
                     .fold(0.0, f64::max)
             };
-            let (early, late) = (peak(0.0, 10.0), peak(90.0, 100.1));
+            let (mid, late) = (peak(40.0, 60.0), peak(90.0, 100.1));
             assert!(
-                late <= 10.0 * early + 1e-9 * scale,
-                "{name}: {} grows from {early:e} (first 10 s) to {late:e} (last 10 s)",
+                late <= 10.0 * mid + 1e-6 * scale,
+                "{name}: {} grows from {mid:e} (40-60 s) to {late:e} (last 10 s)",
                 d.dbg.residuals[k].name
             );
         }

@@ -6,7 +6,9 @@
 //!
 //! * EMA, 1 % noise, designs chosen by calibration: 3,000 seeds per fault mode of the
 //!   model and 3,000 normal runs; at least 99.9 % correct coherence per fault and no false
-//!   alarm.
+//!   alarm. Thresholds from 100 calibration runs: with the default 20 (`margin 1.5 × the
+//!   largest excursion`), one normal run in 3,000 alarmed (seed printed by the test when
+//!   it happens): the largest of 20 noise excursions is not the tail of 3,000.
 //! * Every EMA parameter declared `+- 1%` (R_w `+- 15%`), observer τ = 0.05 s: 200
 //!   Monte-Carlo plants (`mismatch`) give no false alarm, and the five faults of Table 3
 //!   stay at least 99 % correct.
@@ -43,6 +45,7 @@ fn ema_three_thousand_seeds_per_fault() {
         &d,
         &CalibrationOptions {
             auto_design: true,
+            runs: 100,
             ..Default::default()
         },
         &|| {},
@@ -50,7 +53,7 @@ fn ema_three_thousand_seeds_per_fault() {
     .unwrap();
     let mut scenarios: Vec<Option<String>> = vec![None];
     scenarios.extend(model.faults.iter().map(|f| Some(f.name.clone())));
-    let (metrics, _) = campaign(
+    let (metrics, runs) = campaign(
         &d,
         &th,
         &scenarios,
@@ -62,6 +65,15 @@ fn ema_three_thousand_seeds_per_fault() {
     )
     .unwrap();
     report(&metrics);
+    for r in runs
+        .iter()
+        .filter(|r| r.fault_time.is_none() && r.decision.detection_time.is_some())
+    {
+        eprintln!(
+            "false alarm: seed {} alarms {:?}",
+            r.seed, r.decision.alarm_times
+        );
+    }
     for m in &metrics {
         assert_eq!(m.false_alarm_rate, 0.0, "{}", m.scenario);
         assert!(
