@@ -462,13 +462,29 @@ impl Lane {
                         + h / tau * self.gain[i] * rk;
                 }
                 lu_solve(&self.mat, nq, &self.perm, &mut self.d, &mut self.f0);
-                let mut small = true;
+                // Per state: the size of the terms that cancel in G_i, not just of its
+                // value (at an equilibrium the rate is ~0 while its terms are not, and
+                // rounding in them is all Newton's step can still remove); plus a floor of
+                // 1e-13 of the largest, since the solve mixes the states' rounding.
                 for i in 0..nq {
-                    let scale = qn[i].abs()
+                    let terms: f64 = (0..nq)
+                        .map(|j| {
+                            (self.jac_out[i * nq + j].abs() * h
+                                + h / tau
+                                    * (self.gain[i] * self.jac_out[nq * nq + k * nq + j]).abs())
+                                * qn[j].abs()
+                        })
+                        .sum();
+                    self.col[i] = qn[i].abs()
                         + q[i].abs()
                         + h * (self.observers[o].f[i].abs() + self.fq[i].abs())
+                        + terms
                         + 1e-300;
-                    if self.d[i].is_nan() || self.d[i].abs() > 1e-10 * scale {
+                }
+                let floor = 1e-13 * self.col.iter().fold(0.0f64, |m, v| m.max(*v));
+                let mut small = true;
+                for i in 0..nq {
+                    if self.d[i].is_nan() || self.d[i].abs() > 1e-10 * self.col[i] + floor {
                         small = false;
                     }
                     q[i] -= self.d[i];
@@ -550,7 +566,14 @@ impl Lane {
                 // relation can stall Newton's method: that step is then taken by the
                 // plain trapezoid (no correction), which the gain only ever damps.
                 if !self.step_observer(o, tau, true) && !self.step_observer(o, tau, false) {
-                    if self.failure.is_none() {
+                    // At the previous states: a relation or rate that is not finite there
+                    // has left its domain (the caller names the relation); otherwise the
+                    // trapezoid itself failed.
+                    let q = std::mem::take(&mut self.observers[o].q);
+                    self.eval_at(&q, true);
+                    self.observers[o].q = q;
+                    let defined = self.raw[k].is_finite() && self.fq.iter().all(|v| v.is_finite());
+                    if defined && self.failure.is_none() {
                         self.failure = Some((
                             t,
                             "the implicit trapezoid of the integrated states did not converge"

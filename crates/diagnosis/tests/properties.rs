@@ -17,6 +17,12 @@
 //!   that a residual's expression uses (through lets and integrated states' rates) is in
 //!   that residual's signature.
 //!
+//! * (j) **residuals stay bounded** (`dbg_residuals_stay_bounded`, graphs whose DBG
+//!   integrates states): a fault-free, noise-free 100 s run at 500 Hz, residuals with a
+//!   10 Hz filter, never non-finite by a failed trapezoid step, and no growth from 40–60 s
+//!   to 90–100 s beyond a factor 10 above the simulation's error level (1e-6 of the largest
+//!   sensor value). Runs the solver cannot finish within 50,000 steps per segment are skipped.
+//!
 //! The normal suite runs 256 cases; the `#[ignore]`d `dbg_properties_10k` runs 10,000
 //! (`BGFDI_PROPTEST_CASES` overrides):
 //!
@@ -158,6 +164,101 @@ fn dbg_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError
     prop_assert!(misses.is_empty(), "{}", misses[0]);
     tally.check();
     Ok(())
+}
+
+/// (j): see the module documentation.
+fn bounded_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseError> {
+    let _ = raw;
+    let Ok(mut m) = bgfdi_model::parse_model("random.bg", &g.text) else {
+        tally.skip();
+        return Ok(());
+    };
+    if m.sensors.is_empty() {
+        let kw = if raw.junctions[0].one { "Df" } else { "De" };
+        let text = format!("{}{kw} y_root on j0\n", g.text);
+        let Ok(m2) = bgfdi_model::parse_model("random.bg", &text) else {
+            tally.skip();
+            return Ok(());
+        };
+        m = m2;
+    }
+    let settings = bgfdi_diagnosis::ResidualSettings {
+        filter_hz: 10.0,
+        ..Default::default()
+    };
+    let src = g.text.clone();
+    let Ok(d) = bgfdi_diagnosis::Diagnoser::new(&m, &src, settings) else {
+        why("no DBG");
+        tally.skip();
+        return Ok(());
+    };
+    if d.dbg.integral.is_empty() {
+        why("nothing integrated");
+        tally.skip();
+        return Ok(());
+    }
+    let opts = bgfdi_sim::SimOptions {
+        t_end: 100.0,
+        rate: 500.0,
+        max_steps: 50_000,
+        ..Default::default()
+    };
+    let Ok(run) = bgfdi_sim::simulate(&m, &opts) else {
+        why("does not simulate");
+        tally.skip();
+        return Ok(());
+    };
+    let r = match d.residuals(&run.t, &run.sensors) {
+        Ok(r) => r,
+        Err(e) => {
+            prop_assert!(
+                !e.cause.contains("trapezoid"),
+                "the generator failed: {e}\n{}",
+                g.text
+            );
+            why("a relation leaves its domain");
+            tally.skip();
+            return Ok(());
+        }
+    };
+    let b = d.blanking(0.0);
+    let scale = run
+        .sensors
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()))
+        .max(1.0);
+    for (k, rk) in r.iter().enumerate() {
+        let peak = |from: f64, to: f64| {
+            run.t
+                .iter()
+                .zip(rk)
+                .filter(|(t, _)| **t >= from && **t < to && !b.blanked(**t))
+                .map(|(_, v)| v.abs())
+                .fold(0.0, f64::max)
+        };
+        let (mid, late) = (peak(40.0, 60.0), peak(90.0, 100.1));
+        prop_assert!(
+            late <= 10.0 * mid + 1e-6 * scale,
+            "{} grows from {mid:e} (40-60 s) to {late:e} (90-100 s)\n{}",
+            d.dbg.residuals[k].name,
+            g.text
+        );
+    }
+    tally.check();
+    Ok(())
+}
+
+#[test]
+fn dbg_residuals_stay_bounded() {
+    let checked = check(
+        "bounded",
+        128,
+        vec![ANY, INTEGRAL, DERIVATIVE],
+        6,
+        bounded_property,
+    );
+    assert!(checked >= 20, "only {checked} of 128 cases checked");
 }
 
 #[test]
