@@ -90,6 +90,9 @@ fn peaks_after(t: &[f64], r: &[Vec<f64>], b: &crate::Blanking, from: f64) -> Vec
         .collect()
 }
 
+/// A candidate design: its settings, its smallest ratio (and that fault mode), its leak.
+type Evaluated = (crate::ResidualSettings, Option<(f64, String)>, f64);
+
 /// The outcome of the design search for one residual.
 #[derive(Clone, Debug)]
 pub struct DesignChoice {
@@ -124,7 +127,7 @@ pub fn choose_designs(
     let mut choices = Vec::with_capacity(ns);
     for k in 0..ns {
         let grid = design_grid(d, d.compiled.integrates[k], rate);
-        let mut evaluated: Vec<(crate::ResidualSettings, Option<(f64, String)>, f64)> = Vec::new();
+        let mut evaluated: Vec<Evaluated> = Vec::new();
         for g in &grid {
             let mut probe = d.clone();
             probe.designs[k] = *g;
@@ -156,7 +159,7 @@ pub fn choose_designs(
             }
             evaluated.push((*g, score, leak));
         }
-        let feasible: Vec<&(crate::ResidualSettings, Option<(f64, String)>, f64)> = evaluated
+        let feasible: Vec<&Evaluated> = evaluated
             .iter()
             .filter(|e| e.2 < DESIGN_LEAK_RATIO)
             .collect();

@@ -115,7 +115,7 @@ pub fn decide_adaptive(
     let isolation_time = alarm_times.iter().flatten().copied().reduce(f64::max);
     let peaks = excursions(t, residuals, blanking);
     let ranking = crate::rank(fsm, &coherence, &peaks, thresholds, isolation);
-    let unknown = coherence.iter().any(|c| *c == 1) && !ranking.iter().any(|r| r.consistent);
+    let unknown = coherence.contains(&1) && !ranking.iter().any(|r| r.consistent);
     Decision {
         candidates: fsm.candidates(&coherence),
         ranking,
