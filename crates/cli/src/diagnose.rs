@@ -25,6 +25,11 @@ pub struct ResidualArgs {
     /// faults show more, but integrated sensor noise grows as its square root.
     #[arg(long, default_value_t = 1.0)]
     pub observer_tau: f64,
+    /// Estimate the integrated states at the start of each record (a 2 ms observer during
+    /// the warm-up) instead of starting them at rest: for recordings taken mid-run. A fault
+    /// already present at the start is then partly absorbed.
+    #[arg(long)]
+    pub estimate_initial_state: bool,
 }
 
 impl ResidualArgs {
@@ -38,6 +43,7 @@ impl ResidualArgs {
         Ok(ResidualSettings {
             filter_hz: self.filter_hz,
             observer_tau_s: self.observer_tau,
+            estimate_initial_state: self.estimate_initial_state,
             ..Default::default()
         })
     }
@@ -296,8 +302,13 @@ pub fn numerical_detectability(
 fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     let text = files::read_text_of(path, "thresholds files")?;
     let th: Thresholds = serde_json::from_str(&text).with_context(|| {
+        let old = if text.contains("\"window_s\"") {
+            " (it comes from a version with moving-window residuals, which observer-corrected residuals replaced: run `bgfdi calibrate` again)"
+        } else {
+            ""
+        };
         format!(
-            "`{}` is not a thresholds file written by `bgfdi calibrate`",
+            "`{}` is not a thresholds file written by `bgfdi calibrate`{old}",
             path.display()
         )
     })?;

@@ -157,3 +157,46 @@ fn sensitivities_match_central_differences_on_the_ema() {
     }
     assert!(checked >= 20, "{checked}");
 }
+
+#[test]
+fn a_record_taken_mid_run_starts_closer_with_the_initial_state_estimated() {
+    // The EMA, noise-free, recorded from 0.5 s on: its compliances are deflected by the
+    // running force (about 1.3e-5 m). Started at rest, the relations' copies of the
+    // deflections are wrong by that much at first and the observer (τ = 1 s) forgets it
+    // slowly; estimated during the warm-up (2 ms observer), they start right.
+    let src = read("models/ema.bg");
+    let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+    let peaks = |settings: bgfdi_diagnosis::ResidualSettings| {
+        let d = Diagnoser::new(&model, &src, settings).unwrap();
+        let run = d.simulate(None, 0.0, 0, 1.0, 10_000.0).unwrap();
+        let i0 = run.t.iter().position(|t| *t >= 0.5).unwrap();
+        let t = run.t[i0..].to_vec();
+        let y: Vec<Vec<f64>> = run.sensors.iter().map(|c| c[i0..].to_vec()).collect();
+        let r = d.residuals(&t, &y).unwrap();
+        let b = d.blanking(t[0]);
+        r.iter()
+            .map(|rk| {
+                t.iter()
+                    .zip(rk)
+                    .filter(|(ti, _)| !b.blanked(**ti))
+                    .map(|(_, v)| v.abs())
+                    .fold(0.0, f64::max)
+            })
+            .collect::<Vec<f64>>()
+    };
+    let at_rest = peaks(Default::default());
+    let estimated = peaks(bgfdi_diagnosis::ResidualSettings {
+        estimate_initial_state: true,
+        ..Default::default()
+    });
+    eprintln!("peaks after the warm-up: at rest {at_rest:?}, estimated {estimated:?}");
+    // r_i_m reads no integrated state; the three mechanical relations do.
+    for k in 1..4 {
+        assert!(
+            estimated[k] < 0.1 * at_rest[k],
+            "residual {k}: estimated {:e} vs at rest {:e}",
+            estimated[k],
+            at_rest[k]
+        );
+    }
+}
