@@ -95,8 +95,9 @@ enum Command {
         /// Fault mode to inject (one of the model's `fault` blocks), at its time.
         #[arg(long)]
         fault: Option<String>,
-        /// Sensor noise: standard deviation as a fraction of each sensor's nominal
-        /// steady-state value (0.01 = 1 %).
+        /// Sensor noise of the sensors that declare none: standard deviation as a fraction
+        /// of the RMS of the sensor's fault-free signal over the run (0.01 = 1 %). Noise
+        /// declared in the model (`Df i on j noise 0.04`) always applies.
         #[arg(long, default_value_t = 0.0)]
         noise: f64,
         /// Seed of the noise generator (same seed, same noise, bit for bit).
@@ -180,7 +181,8 @@ enum Command {
         runs: Option<usize>,
         #[command(flatten)]
         cal: diagnose::CalArgs,
-        /// Sensor noise of the calibration runs (fraction of each sensor's steady state).
+        /// Sensor noise of the calibration runs (fraction of each sensor's fault-free RMS;
+        /// declared noise always applies).
         #[arg(long, default_value_t = 0.01)]
         noise: f64,
         #[arg(long, default_value_t = 2.0)]
