@@ -63,6 +63,10 @@ pub enum Tok {
     Slash,
     #[token("^")]
     Caret,
+    /// `+-`: a parameter's uncertainty (`param R = 1.5 [Ohm] +- 15%`). One token, so that
+    /// `1 +- 0.2` is never read as `1 + (-0.2)`.
+    #[token("+-")]
+    PlusMinus,
     #[token("%")]
     Percent,
     /// End of input (added by the lexer).
@@ -78,6 +82,7 @@ impl Tok {
             Tok::Number => "a number",
             Tok::Str => "a string",
             Tok::Unit => "a unit in brackets",
+            Tok::PlusMinus => "`+-`",
             Tok::Percent => "`%`",
             Tok::Arrow => "`->`",
             Tok::StarEq => "`*=`",

@@ -340,22 +340,18 @@ impl<'s> Parser<'s> {
         let name = self.ident("a parameter name")?;
         self.expect(Tok::Eq, "`=` and the parameter's value")?;
         let value = self.expr()?;
+        // `+- 15%` or `+- 0.2`: the declared uncertainty (BG-LFT adaptive thresholds),
+        // after the unit (or before it).
+        let mut uncertainty = self.uncertainty()?;
         let unit = if self.peek() == Tok::Unit {
             let t = self.bump();
             Some(self.text(t)[1..self.text(t).len() - 1].trim().to_string())
         } else {
             None
         };
-        // `+- 15%` or `+- 0.2`: the declared uncertainty (BG-LFT adaptive thresholds).
-        let uncertainty = if self.peek() == Tok::Plus && self.peek_at(1) == Tok::Minus {
-            self.bump();
-            self.bump();
-            let e = self.expr()?;
-            let relative = self.eat(Tok::Percent);
-            Some((e, relative))
-        } else {
-            None
-        };
+        if uncertainty.is_none() {
+            uncertainty = self.uncertainty()?;
+        }
         let description = self.string();
         self.end_of_stmt()?;
         Ok(Stmt::Param {
@@ -365,6 +361,16 @@ impl<'s> Parser<'s> {
             uncertainty,
             description,
         })
+    }
+
+    /// `+- EXPR [%]`, if the next token is `+-`.
+    fn uncertainty(&mut self) -> PResult<Option<(Expr, bool)>> {
+        if !self.eat(Tok::PlusMinus) {
+            return Ok(None);
+        }
+        let e = self.expr()?;
+        let relative = self.eat(Tok::Percent);
+        Ok(Some((e, relative)))
     }
 
     fn let_stmt(&mut self) -> PResult<Stmt> {
