@@ -293,6 +293,22 @@ enum Format {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // A reader that stops early (`bgfdi ... | head`) closes stdout: that is not a bug, so
+    // exit quietly with the shell's status for SIGPIPE (128 + 13) instead of reporting an
+    // internal error. Output files are written atomically, so none is left half-written.
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default_hook(info);
+    }));
     // Deep models mean deep (but bounded) recursion in printing: run on a large stack.
     let child = std::thread::Builder::new()
         .stack_size(256 * 1024 * 1024)

@@ -1,0 +1,32 @@
+//! A reader that closes stdout early (`bgfdi ... | head`) is not an internal error: the
+//! command exits quietly with the shell's SIGPIPE status (141).
+
+mod common;
+
+use std::io::Read;
+use std::process::{Command, Stdio};
+
+#[test]
+fn a_closed_stdout_ends_the_command_quietly() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bgfdi"))
+        .args(["fsm", "models/ema.bg", "--format", "json"])
+        .current_dir(common::root())
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run bgfdi");
+    // Close the read end before the command has derived anything to print.
+    drop(child.stdout.take());
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert!(!err.contains("internal error"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(status.code(), Some(141), "{err}");
+}
