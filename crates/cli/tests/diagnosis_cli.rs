@@ -288,13 +288,13 @@ fn dbg_matches_its_golden_file() {
         .map(|r| r["name"].as_str().unwrap())
         .collect();
     assert_eq!(names, ["r_i_m", "r_omega_m", "r_v_r", "r_v_L"]);
-    let windowed: Vec<bool> = v["residuals"]
+    let observed: Vec<bool> = v["residuals"]
         .as_array()
         .unwrap()
         .iter()
         .map(|r| r["observer"].as_bool().unwrap())
         .collect();
-    assert_eq!(windowed, [false, true, true, true]);
+    assert_eq!(observed, [false, true, true, true]);
 }
 
 // ---- 4. bad diagnostic input ---------------------------------------------------------------
