@@ -227,6 +227,9 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         ..Default::default()
     };
     let th = calibrate_thresholds(&d, &cal)?;
+    // Every scenario below is evaluated with the designs calibration chose.
+    let mut d = d;
+    d.adopt(&th)?;
     write(
         "thresholds.json",
         serde_json::to_string_pretty(&th)?.as_bytes(),

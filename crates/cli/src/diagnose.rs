@@ -446,6 +446,11 @@ pub fn calibrate_cmd(
     };
     let th = calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?;
     files::write_atomic(out, serde_json::to_string_pretty(&th)?.as_bytes(), force)?;
+    if th.sensitivity.is_empty() {
+        eprintln!(
+            "  sensitivities: not available (the DBG solves numeric unknowns): graded isolation uses the signatures alone, and adaptive thresholds are refused"
+        );
+    }
     for g in &th.designs {
         eprintln!(
             "  design {:<12} filter {} Hz, observer {} s  ({})",
@@ -692,7 +697,9 @@ pub fn diagnose_cmd(
         }
     };
     warn_if_noisier(&d, &th, &y);
-    let (r, dec) = d.evaluate(&t, &y, &th)?;
+    let mut d = d;
+    d.adopt(&th)?;
+    let (r, bands, dec) = d.evaluate_with_bands(&t, &y, &th)?;
     print_decision(
         &d,
         fault.unwrap_or(if measurements.is_some() {
@@ -711,10 +718,7 @@ pub fn diagnose_cmd(
             l.model.name,
             fault.unwrap_or("normal operation")
         );
-        let mut dd = d.clone();
-        dd.adopt(&th)?;
-        let (_, bands) = dd.residuals_and_bands(&t, &y)?;
-        let adaptive = adaptive_curves(&dd, Some(&th), &bands);
+        let adaptive = adaptive_curves(&d, Some(&th), &bands);
         let fig = residual_figure(title, &t, &names, &r, Some(&th), &adaptive, fault_time);
         write_plot(p, &fig, force)?;
         eprintln!("wrote {}", p.display());

@@ -77,19 +77,6 @@ fn design_grid(d: &Diagnoser, integrates: bool, rate: f64) -> Vec<crate::Residua
     out
 }
 
-/// Largest `|r_k|` of each residual after `from`, outside blanking.
-fn peaks_after(t: &[f64], r: &[Vec<f64>], b: &crate::Blanking, from: f64) -> Vec<f64> {
-    r.iter()
-        .map(|rk| {
-            t.iter()
-                .zip(rk)
-                .filter(|(ti, _)| **ti >= from && !b.blanked(**ti))
-                .map(|(_, v)| v.abs())
-                .fold(0.0, f64::max)
-        })
-        .collect()
-}
-
 /// A candidate design: its settings, its smallest ratio (and that fault mode), its leak.
 type Evaluated = (crate::ResidualSettings, Option<(f64, String)>, f64);
 
@@ -136,7 +123,7 @@ pub fn choose_designs(
                 .par_iter()
                 .map(|run| {
                     let r = probe.residuals(&run.t, &run.sensors)?;
-                    Ok(peaks_after(&run.t, &r, &b, f64::NEG_INFINITY)[k])
+                    Ok(excursions(&run.t, &r, &b)[k])
                 })
                 .collect();
             let thr = margin * thr?.into_iter().fold(0.0, f64::max);
@@ -148,7 +135,8 @@ pub fn choose_designs(
                 }
                 let r = probe.residuals(&run.t, &run.sensors)?;
                 let tf = run.fault_time.unwrap_or(0.0);
-                let ratio = peaks_after(&run.t, &r, &b, tf)[k] / thr.max(f64::MIN_POSITIVE);
+                let ratio =
+                    crate::excursions_after(&run.t, &r, &b, tf)[k] / thr.max(f64::MIN_POSITIVE);
                 if exp[k] == 1 {
                     if score.as_ref().is_none_or(|(s, _)| ratio < *s) {
                         score = Some((ratio, name.clone()));

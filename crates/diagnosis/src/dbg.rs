@@ -719,23 +719,8 @@ impl DiagnosticBondGraph {
         // row-major, then ∂r/∂q per residual), unless numeric unknowns stand between the
         // states and the tapes (their dependence on q is then taken by difference quotients).
         let jac = (m == 0 && nq > 0).then(|| {
-            let mut roots: Vec<Id> = Vec::with_capacity(nq * (nq + ns));
-            let mut by_q: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(nq);
-            for j in 0..nq {
-                let v = (1 + 2 * ns + j) as u32;
-                by_q.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
-            }
-            for i in 0..nq {
-                for dq in &by_q {
-                    roots.push(dq.0[i]);
-                }
-            }
-            for k in 0..ns {
-                for dq in &by_q {
-                    roots.push(dq.1[k]);
-                }
-            }
-            Tape::compile(&target, &roots)
+            let q_vars: Vec<u32> = (0..nq).map(|j| (1 + 2 * ns + j) as u32).collect();
+            derivative_tape(&mut target, &rate_t, &res_t, &q_vars)
         });
         // Sensitivities to the parameters and to a constant bias of each measured signal:
         // `[∂rate_i/∂c_j (nq × nc), ∂r_k/∂c_j (ns × nc)]`, row-major, columns `c` the
@@ -743,25 +728,11 @@ impl DiagnosticBondGraph {
         // for the adaptive thresholds, graded isolation and the numerical detectability
         // (the path through the integrated states is propagated by the generator).
         let sens = (m == 0).then(|| {
-            let mut by_theta: Vec<(Vec<Id>, Vec<Id>)> = Vec::with_capacity(np + ns);
-            for v in (0..np)
+            let cols: Vec<u32> = (0..np)
                 .map(|j| (base_theta + j) as u32)
                 .chain((0..ns).map(|k| (1 + k) as u32))
-            {
-                by_theta.push((target.diff_many(&rate_t, v), target.diff_many(&res_t, v)));
-            }
-            let mut roots: Vec<Id> = Vec::with_capacity((np + ns) * (nq + ns));
-            for i in 0..nq {
-                for d in &by_theta {
-                    roots.push(d.0[i]);
-                }
-            }
-            for k in 0..ns {
-                for d in &by_theta {
-                    roots.push(d.1[k]);
-                }
-            }
-            Tape::compile(&target, &roots)
+                .collect();
+            derivative_tape(&mut target, &rate_t, &res_t, &cols)
         });
         CompiledDbg {
             residuals: Tape::compile(&target, &res_t),
@@ -776,6 +747,23 @@ impl DiagnosticBondGraph {
             integrates: self.residuals.iter().map(|r| r.uses_integral).collect(),
         }
     }
+}
+
+/// One tape of the derivatives of `rates` then `residuals` with respect to the input
+/// variables `vars`: `[∂rate_i/∂v_j (row-major), ∂r_k/∂v_j (row-major)]`.
+fn derivative_tape(pool: &mut Pool, rates: &[Id], residuals: &[Id], vars: &[u32]) -> Tape {
+    let by_var: Vec<(Vec<Id>, Vec<Id>)> = vars
+        .iter()
+        .map(|&v| (pool.diff_many(rates, v), pool.diff_many(residuals, v)))
+        .collect();
+    let mut roots: Vec<Id> = Vec::with_capacity(vars.len() * (rates.len() + residuals.len()));
+    for i in 0..rates.len() {
+        roots.extend(by_var.iter().map(|d| d.0[i]));
+    }
+    for k in 0..residuals.len() {
+        roots.extend(by_var.iter().map(|d| d.1[k]));
+    }
+    Tape::compile(pool, &roots)
 }
 
 /// Tapes of the residuals and of the integrated states' rates.

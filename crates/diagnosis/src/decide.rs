@@ -129,12 +129,22 @@ pub fn decide_adaptive(
 
 /// Largest excursion `max |r|` of each residual outside the blanked intervals.
 pub fn excursions(t: &[f64], residuals: &[Vec<f64>], blanking: &Blanking) -> Vec<f64> {
+    excursions_after(t, residuals, blanking, f64::NEG_INFINITY)
+}
+
+/// [`excursions`] over the samples at or after `from` (a fault time).
+pub fn excursions_after(
+    t: &[f64],
+    residuals: &[Vec<f64>],
+    blanking: &Blanking,
+    from: f64,
+) -> Vec<f64> {
     residuals
         .iter()
         .map(|r| {
             t.iter()
                 .zip(r)
-                .filter(|(ti, _)| !blanking.blanked(**ti))
+                .filter(|(ti, _)| **ti >= from && !blanking.blanked(**ti))
                 .map(|(_, v)| v.abs())
                 .fold(0.0, f64::max)
         })

@@ -431,17 +431,29 @@ impl Diagnoser {
         y: &[Vec<f64>],
         th: &Thresholds,
     ) -> Result<(Vec<Vec<f64>>, Decision), ResidualError> {
+        self.evaluate_with_bands(t, y, th).map(|(r, _, d)| (r, d))
+    }
+
+    /// [`Diagnoser::evaluate`], also returning the adaptive bands it used (zero without
+    /// declared uncertainty). Thresholds with their own designs are evaluated with them
+    /// (adopt them once with [`Diagnoser::adopt`] to avoid a copy per call).
+    pub fn evaluate_with_bands(
+        &self,
+        t: &[f64],
+        y: &[Vec<f64>],
+        th: &Thresholds,
+    ) -> Result<(Columns, Columns, Decision), ResidualError> {
         if !th.designs.is_empty() && !self.uses_designs_of(th) {
             let mut adopted = self.clone();
             adopted.designs = self.designs_of(th);
-            return adopted.evaluate(t, y, th);
+            return adopted.evaluate_with_bands(t, y, th);
         }
         let (r, bands) = self.residuals_and_bands(t, y)?;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
         let thr: Vec<f64> = th.residuals.iter().map(|x| x.threshold).collect();
         let iso = th.isolation_model(self);
         let d = decide_adaptive(t, &r, &thr, &bands, &th.decision, &b, &self.fsm, Some(&iso));
-        Ok((r, d))
+        Ok((r, bands, d))
     }
 }
 

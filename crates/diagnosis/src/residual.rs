@@ -29,6 +29,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::dbg::CompiledDbg;
+use bgfdi_equations::{lu_apply_into, lu_factor_into};
 use nalgebra::{Matrix4, Vector2};
 
 /// Settings of the residual generator (they are part of a thresholds file: thresholds are
@@ -338,7 +339,7 @@ impl Lane {
                         + 0.5 * h * (fs + ob.b[i * np + j] + b_new[i * np + j])
                         - h / tau * self.gain[i] * c_new[j];
                 }
-                lu_solve(&self.mat, nq, &self.perm, &mut self.col, &mut self.d);
+                lu_apply_into(&self.mat, &self.perm, &mut self.col, &mut self.d, nq);
                 for i in 0..nq {
                     ob.s[i * np + j] = self.col[i];
                 }
@@ -447,7 +448,7 @@ impl Lane {
                     + h / tau * self.gain[i] * self.jac_out[nq * nq + k * nq + j];
             }
         }
-        let mut ok = lu_in_place(&mut self.mat, nq, &mut self.perm);
+        let mut ok = lu_factor_into(&mut self.mat, nq, &mut self.perm);
         let mut converged = false;
         if ok {
             // Predictor: explicit Euler.
@@ -461,7 +462,7 @@ impl Lane {
                     self.d[i] = q[i] - qn[i] - 0.5 * h * (self.observers[o].f[i] + self.fq[i])
                         + h / tau * self.gain[i] * rk;
                 }
-                lu_solve(&self.mat, nq, &self.perm, &mut self.d, &mut self.f0);
+                lu_apply_into(&self.mat, &self.perm, &mut self.d, &mut self.f0, nq);
                 // Per state: the size of the terms that cancel in G_i, not just of its
                 // value (at an equilibrium the rate is ~0 while its terms are not, and
                 // rounding in them is all Newton's step can still remove); plus a floor of
@@ -742,57 +743,6 @@ impl ResidualGenerator {
             }
         }
     }
-}
-
-/// LU factorisation with partial pivoting in place (row-major `n × n`; the row swaps in
-/// `perm`). False on a zero or non-finite pivot.
-fn lu_in_place(a: &mut [f64], n: usize, perm: &mut [usize]) -> bool {
-    for (i, p) in perm.iter_mut().enumerate() {
-        *p = i;
-    }
-    for p in 0..n {
-        let best = (p..n)
-            .max_by(|&i, &j| a[i * n + p].abs().total_cmp(&a[j * n + p].abs()))
-            .unwrap_or(p);
-        if best != p {
-            for j in 0..n {
-                a.swap(p * n + j, best * n + j);
-            }
-            perm.swap(p, best);
-        }
-        let piv = a[p * n + p];
-        if piv == 0.0 || !piv.is_finite() {
-            return false;
-        }
-        for i in p + 1..n {
-            let l = a[i * n + p] / piv;
-            a[i * n + p] = l;
-            for j in p + 1..n {
-                a[i * n + j] -= l * a[p * n + j];
-            }
-        }
-    }
-    true
-}
-
-/// Solve `A x = b` with the factors of [`lu_in_place`]; `x` overwrites `b` (`tmp`: scratch
-/// of length `n`).
-fn lu_solve(a: &[f64], n: usize, perm: &[usize], b: &mut [f64], tmp: &mut [f64]) {
-    for i in 0..n {
-        tmp[i] = b[perm[i]];
-    }
-    for i in 0..n {
-        for j in 0..i {
-            tmp[i] -= a[i * n + j] * tmp[j];
-        }
-    }
-    for i in (0..n).rev() {
-        for j in i + 1..n {
-            tmp[i] -= a[i * n + j] * tmp[j];
-        }
-        tmp[i] /= a[i * n + i];
-    }
-    b[..n].copy_from_slice(&tmp[..n]);
 }
 
 /// Residuals of a whole record, `out[k][i]` for residual `k` at sample `i`.

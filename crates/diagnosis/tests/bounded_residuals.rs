@@ -11,6 +11,8 @@
 //! Filter 10 Hz and 500 samples per second keep the 100 s runs short; this checks the
 //! generator's stability, not its sensitivity.
 
+mod common;
+
 use bgfdi_diagnosis::{Diagnoser, ResidualSettings};
 use std::path::{Path, PathBuf};
 
@@ -65,28 +67,8 @@ fn residuals_stay_bounded_over_100_s_on_every_test_model() {
         let r = d
             .residuals(&run.t, &run.sensors)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let b = d.blanking(0.0);
-        let scale = run
-            .sensors
-            .iter()
-            .flatten()
-            .fold(0.0f64, |m, v| m.max(v.abs()))
-            .max(1.0);
-        for (k, rk) in r.iter().enumerate() {
-            let peak = |from: f64, to: f64| {
-                run.t
-                    .iter()
-                    .zip(rk)
-                    .filter(|(t, _)| **t >= from && **t < to && !b.blanked(**t))
-                    .map(|(_, v)| v.abs())
-                    .fold(0.0, f64::max)
-            };
-            let (mid, late) = (peak(40.0, 60.0), peak(90.0, 100.1));
-            assert!(
-                late <= 10.0 * mid + 1e-6 * scale,
-                "{name}: {} grows from {mid:e} (40-60 s) to {late:e} (last 10 s)",
-                d.dbg.residuals[k].name
-            );
+        if let Some(why) = common::growing_residual(&d, &run, &r) {
+            panic!("{name}: {why}");
         }
         checked.push(name);
     }

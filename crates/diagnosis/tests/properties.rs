@@ -221,29 +221,8 @@ fn bounded_property(g: &Graph, raw: &Raw, tally: &Tally) -> Result<(), TestCaseE
             return Ok(());
         }
     };
-    let b = d.blanking(0.0);
-    let scale = run
-        .sensors
-        .iter()
-        .flatten()
-        .fold(0.0f64, |m, v| m.max(v.abs()))
-        .max(1.0);
-    for (k, rk) in r.iter().enumerate() {
-        let peak = |from: f64, to: f64| {
-            run.t
-                .iter()
-                .zip(rk)
-                .filter(|(t, _)| **t >= from && **t < to && !b.blanked(**t))
-                .map(|(_, v)| v.abs())
-                .fold(0.0, f64::max)
-        };
-        let (mid, late) = (peak(40.0, 60.0), peak(90.0, 100.1));
-        prop_assert!(
-            late <= 10.0 * mid + 1e-6 * scale,
-            "{} grows from {mid:e} (40-60 s) to {late:e} (90-100 s)\n{}",
-            d.dbg.residuals[k].name,
-            g.text
-        );
+    if let Some(why) = common::growing_residual(&d, &run, &r) {
+        return Err(TestCaseError::fail(format!("{why}\n{}", g.text)));
     }
     tally.check();
     Ok(())

@@ -10,11 +10,10 @@
 //!   integrated states, propagated by the same trapezoid and observer) match central
 //!   differences of residuals recomputed with the parameter perturbed, on the EMA.
 
-use bgfdi_diagnosis::{Diagnoser, ResidualGenerator};
+mod common;
 
-fn read(rel: &str) -> String {
-    std::fs::read_to_string(format!("{}/../../{rel}", env!("CARGO_MANIFEST_DIR"))).unwrap()
-}
+use bgfdi_diagnosis::{Diagnoser, ResidualGenerator};
+use common::read;
 
 #[test]
 fn an_undamped_unmeasured_mode_keeps_the_residual_bounded_over_100_s() {

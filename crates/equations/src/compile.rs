@@ -445,16 +445,19 @@ impl Compiled {
     }
 }
 
-/// LU factorization with partial pivoting in place (row-major `m × m`); the pivots, or
-/// `None` when a pivot is zero or not finite.
-fn lu_factor(a: &mut [f64], m: usize) -> Option<Vec<usize>> {
-    let mut piv: Vec<usize> = (0..m).collect();
+/// LU factorization with partial pivoting in place (row-major `m × m`), the row order in
+/// `piv` (length `m`); false when a pivot is zero or not finite. Allocation-free, for
+/// per-sample solves (the DBG's implicit trapezoid uses it too).
+pub fn lu_factor_into(a: &mut [f64], m: usize, piv: &mut [usize]) -> bool {
+    for (i, p) in piv.iter_mut().enumerate().take(m) {
+        *p = i;
+    }
     for k in 0..m {
         let (p, best) = (k..m)
             .map(|r| (r, a[r * m + k].abs()))
             .fold((k, -1.0), |acc, x| if x.1 > acc.1 { x } else { acc });
         if best == 0.0 || !best.is_finite() {
-            return None;
+            return false;
         }
         if p != k {
             for c in 0..m {
@@ -471,13 +474,16 @@ fn lu_factor(a: &mut [f64], m: usize) -> Option<Vec<usize>> {
             }
         }
     }
-    Some(piv)
+    true
 }
 
-/// Solve with a factorization of [`lu_factor`], in place.
-fn lu_apply(lu: &[f64], piv: &[usize], b: &mut [f64], m: usize) {
-    let pb: Vec<f64> = piv.iter().map(|&p| b[p]).collect();
-    b.copy_from_slice(&pb);
+/// Solve with a factorization of [`lu_factor_into`], in place (`tmp`: scratch of length
+/// `m`).
+pub fn lu_apply_into(lu: &[f64], piv: &[usize], b: &mut [f64], tmp: &mut [f64], m: usize) {
+    for r in 0..m {
+        tmp[r] = b[piv[r]];
+    }
+    b[..m].copy_from_slice(&tmp[..m]);
     for r in 0..m {
         for c in 0..r {
             b[r] -= lu[r * m + c] * b[c];
@@ -489,6 +495,18 @@ fn lu_apply(lu: &[f64], piv: &[usize], b: &mut [f64], m: usize) {
         }
         b[r] /= lu[r * m + r];
     }
+}
+
+/// [`lu_factor_into`], the pivots returned.
+fn lu_factor(a: &mut [f64], m: usize) -> Option<Vec<usize>> {
+    let mut piv = vec![0; m];
+    lu_factor_into(a, m, &mut piv).then_some(piv)
+}
+
+/// [`lu_apply_into`] with its own scratch.
+fn lu_apply(lu: &[f64], piv: &[usize], b: &mut [f64], m: usize) {
+    let mut tmp = vec![0.0; m];
+    lu_apply_into(lu, piv, b, &mut tmp, m);
 }
 
 /// Solve `a x = b` (overwrites both); false when singular.

@@ -27,5 +27,7 @@
 mod compile;
 mod derive;
 
-pub use compile::{BlockScratch, Compiled, ImplicitBlock, Workspace};
+pub use compile::{
+    lu_apply_into, lu_factor_into, BlockScratch, Compiled, ImplicitBlock, Workspace,
+};
 pub use derive::*;

@@ -49,3 +49,37 @@ pub fn peak(t: &[f64], r: &[f64], from: f64, to: f64) -> f64 {
 pub fn max_abs(t: &[f64], r: &[f64], from: f64, to: f64) -> f64 {
     peak(t, r, from, to).abs()
 }
+
+/// The first residual of a 100 s fault-free run that grows from the middle of the run
+/// (40–60 s) to its end (90–100 s) by more than a factor 10, above the simulation's own
+/// error level (its rtol, 1e-6, of the largest sensor value): its name and the two peaks.
+pub fn growing_residual(
+    d: &Diagnoser,
+    run: &bgfdi_sim::SimResult,
+    r: &[Vec<f64>],
+) -> Option<String> {
+    let b = d.blanking(0.0);
+    let scale = run
+        .sensors
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, v| m.max(v.abs()))
+        .max(1.0);
+    r.iter().enumerate().find_map(|(k, rk)| {
+        let peak = |from: f64, to: f64| {
+            run.t
+                .iter()
+                .zip(rk)
+                .filter(|(t, _)| **t >= from && **t < to && !b.blanked(**t))
+                .map(|(_, v)| v.abs())
+                .fold(0.0, f64::max)
+        };
+        let (mid, late) = (peak(40.0, 60.0), peak(90.0, 100.1));
+        (late > 10.0 * mid + 1e-6 * scale).then(|| {
+            format!(
+                "{} grows from {mid:e} (40-60 s) to {late:e} (90-100 s)",
+                d.dbg.residuals[k].name
+            )
+        })
+    })
+}
