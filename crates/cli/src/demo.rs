@@ -3,7 +3,7 @@
 use crate::diagnose::{calibrate_thresholds, campaign_tables, residual_figure, run_campaign};
 use crate::files;
 use crate::simulate::sensor_figure;
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 use bgfdi_diagnosis::{
     CalibrationOptions, CampaignOptions, Diagnoser, FaultSignatureMatrix, ResidualSettings,
 };
@@ -176,6 +176,12 @@ fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow])
 /// `bgfdi demo`.
 pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<ExitCode> {
     let started = Instant::now();
+    if runs > crate::diagnose::MAX_CAMPAIGN_RUNS {
+        crate::usage!(
+            "--runs {runs} is more than the {} runs per scenario a campaign allows",
+            crate::diagnose::MAX_CAMPAIGN_RUNS
+        );
+    }
     let index = out.join("index.md");
     let Some((l, d)) = crate::diagnose::diagnoser(model_path, ResidualSettings::default())? else {
         return Ok(ExitCode::from(1));
@@ -200,18 +206,15 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         outputs.push(format!("response_{name}.png"));
         outputs.push(format!("residuals_{name}.png"));
     }
-    if !force {
-        if let Some(existing) = outputs.iter().map(|n| out.join(n)).find(|p| p.exists()) {
-            bail!("`{}` exists; pass --force to replace the report's files (other files in `{}` are kept)", existing.display(), out.display());
-        }
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create `{}`", out.display()))?;
+    // Built in a staging folder and moved into place at the end: an interrupted or failed
+    // run leaves neither a half-built report nor half-replaced files.
+    let staged = files::StagedFolder::new(out, &outputs, force)?;
     let m = &l.model;
     let root = model_path
         .parent()
         .and_then(|p| p.parent())
         .unwrap_or(Path::new("."));
-    let write = |name: &str, data: &[u8]| files::write_atomic(&out.join(name), data, true);
+    let write = |name: &str, data: &[u8]| staged.write(name, data);
     eprintln!("bgfdi demo: {} -> {}", model_path.display(), out.display());
 
     // Drawings.
@@ -439,6 +442,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     );
     write("index.md", md.as_bytes())?;
     write("index.html", markdown_to_html(&md, &m.name).as_bytes())?;
+    staged.commit()?;
     eprintln!(
         "wrote {} ({:.1} s)",
         index.display(),
@@ -447,130 +451,107 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     Ok(ExitCode::SUCCESS)
 }
 
+/// Escape text for HTML element content and double-quoted attribute values.
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&#39;")
 }
 
-fn inline(s: &str) -> String {
-    // images, bold, code
-    let mut out = String::new();
-    let mut rest = s;
-    while let Some(i) = rest.find("![") {
-        out.push_str(&inline_text(&rest[..i]));
-        let after = &rest[i + 2..];
-        if let (Some(a), Some(b)) = (after.find("]("), after.find(')')) {
-            let alt = &after[..a];
-            let src = &after[a + 2..b];
-            out.push_str(&format!("<img alt=\"{}\" src=\"{}\">", esc(alt), esc(src)));
-            rest = &after[b + 1..];
-        } else {
-            out.push_str("![");
-            rest = after;
+/// A link or image target the report may carry: a relative path or an http(s) address.
+/// Anything with another scheme (`javascript:`, `data:`) is dropped.
+fn safe_url(url: &str) -> bool {
+    match url.find(':') {
+        None => true,
+        Some(i) => {
+            let scheme = url[..i].to_ascii_lowercase();
+            url[..i].contains('/') || scheme == "http" || scheme == "https"
         }
     }
-    out.push_str(&inline_text(rest));
-    out
 }
 
-fn inline_text(s: &str) -> String {
-    let e = esc(s);
-    let mut out = String::new();
-    for (i, part) in e.split('`').enumerate() {
-        if i % 2 == 1 {
-            out.push_str(&format!("<code>{part}</code>"));
-        } else {
-            let mut b = String::new();
-            for (j, q) in part.split("**").enumerate() {
-                if j % 2 == 1 {
-                    b.push_str(&format!("<b>{q}</b>"));
-                } else {
-                    b.push_str(q);
-                }
-            }
-            out.push_str(&b);
-        }
-    }
-    out
-}
-
-/// A small Markdown-to-HTML conversion of the report (headings, paragraphs, tables, code
-/// blocks, images, lists), so the report opens in a browser with no tool.
+/// The report's Markdown as a standalone HTML page (pulldown-cmark, CommonMark with
+/// tables), so it opens in a browser with no tool. The report quotes user text (the model's
+/// description, names, paths), so raw HTML in the Markdown is shown as text, never
+/// interpreted, and link and image targets other than relative paths and http(s) are
+/// dropped; pulldown-cmark escapes text and attribute values.
 fn markdown_to_html(md: &str, title: &str) -> String {
+    use pulldown_cmark::{Event, Options, Parser, Tag};
+    let events = Parser::new_ext(md, Options::ENABLE_TABLES).map(|ev| match ev {
+        Event::Html(h) | Event::InlineHtml(h) => Event::Text(h),
+        Event::Start(Tag::Link {
+            link_type,
+            dest_url,
+            title,
+            id,
+        }) if !safe_url(&dest_url) => Event::Start(Tag::Link {
+            link_type,
+            dest_url: "".into(),
+            title,
+            id,
+        }),
+        Event::Start(Tag::Image {
+            link_type,
+            dest_url,
+            title,
+            id,
+        }) if !safe_url(&dest_url) => Event::Start(Tag::Image {
+            link_type,
+            dest_url: "".into(),
+            title,
+            id,
+        }),
+        e => e,
+    });
     let mut h = format!(
         "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>bgfdi report: {}</title><style>body{{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}}table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}}pre{{background:#f6f8fa;padding:1em;overflow-x:auto}}img{{max-width:100%}}code{{background:#f3f3f3}}</style></head><body>\n",
         esc(title)
     );
-    let mut in_code = false;
-    let mut in_table = false;
-    let mut in_list = false;
-    for line in md.lines() {
-        let t = line.trim_start();
-        if t.starts_with("```") {
-            h.push_str(if in_code { "</pre>\n" } else { "<pre>" });
-            in_code = !in_code;
-            continue;
-        }
-        if in_code {
-            h.push_str(&esc(line));
-            h.push('\n');
-            continue;
-        }
-        if t.starts_with('|') {
-            let cells: Vec<&str> = t.trim_matches('|').split('|').map(|c| c.trim()).collect();
-            if cells.iter().all(|c| c.chars().all(|x| x == '-')) {
-                continue;
-            }
-            if !in_table {
-                h.push_str("<table>\n");
-                in_table = true;
-                h.push_str("<tr>");
-                for c in &cells {
-                    h.push_str(&format!("<th>{}</th>", inline(c)));
-                }
-                h.push_str("</tr>\n");
-            } else {
-                h.push_str("<tr>");
-                for c in &cells {
-                    h.push_str(&format!("<td>{}</td>", inline(c)));
-                }
-                h.push_str("</tr>\n");
-            }
-            continue;
-        } else if in_table {
-            h.push_str("</table>\n");
-            in_table = false;
-        }
-        if let Some(item) = t.strip_prefix("- ") {
-            if !in_list {
-                h.push_str("<ul>\n");
-                in_list = true;
-            }
-            h.push_str(&format!("<li>{}</li>\n", inline(item)));
-            continue;
-        } else if in_list && !t.is_empty() && !line.starts_with("  ") {
-            h.push_str("</ul>\n");
-            in_list = false;
-        }
-        if let Some(x) = t.strip_prefix("### ") {
-            h.push_str(&format!("<h3>{}</h3>\n", inline(x)));
-        } else if let Some(x) = t.strip_prefix("## ") {
-            h.push_str(&format!("<h2>{}</h2>\n", inline(x)));
-        } else if let Some(x) = t.strip_prefix("# ") {
-            h.push_str(&format!("<h1>{}</h1>\n", inline(x)));
-        } else if t == "---" {
-            h.push_str("<hr>\n");
-        } else if !t.is_empty() {
-            h.push_str(&format!("<p>{}</p>\n", inline(t)));
-        }
-    }
-    if in_table {
-        h.push_str("</table>\n");
-    }
-    if in_list {
-        h.push_str("</ul>\n");
-    }
+    pulldown_cmark::html::push_html(&mut h, events);
     h.push_str("</body></html>\n");
     h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hostile model description must not become markup: found by the hostile pass
+    /// (`"a" onerror="..."` in an image's alt text, and `![a)](b)`, which panicked the
+    /// hand-written converter).
+    #[test]
+    fn hostile_descriptions_are_text_in_the_html_report() {
+        for desc in [
+            "![a\" onerror=\"alert(1)\" x=\"](x.png)",
+            "![a)](b)",
+            "<script>alert(1)</script>",
+            "<img src=x onerror=alert(1)>",
+            "[click](javascript:alert(1))",
+            "![x](data:text/html,<script>alert(1)</script>)",
+            "**`unclosed",
+            "| a | b |\n|---|\n| <b onmouseover=alert(1)> |",
+        ] {
+            let h = markdown_to_html(&format!("# report\n\n{desc}\n"), desc);
+            let lower = h.to_ascii_lowercase();
+            assert!(!lower.contains("<script"), "{desc}: {h}");
+            assert!(!lower.contains("onerror=\""), "{desc}: {h}");
+            assert!(!lower.contains("<img src=x"), "{desc}: {h}");
+            assert!(!lower.contains("<b onmouseover"), "{desc}: {h}");
+            assert!(!lower.contains("href=\"javascript"), "{desc}: {h}");
+            assert!(!lower.contains("src=\"data:"), "{desc}: {h}");
+        }
+    }
+
+    #[test]
+    fn report_markdown_keeps_its_tables_images_and_code() {
+        let h = markdown_to_html(
+            "# T\n\n| a | b |\n|---|---|\n| 1 | `x` |\n\n![m](model.svg)\n\n```text\nq < 1\n```\n",
+            "T",
+        );
+        assert!(h.contains("<table>") && h.contains("<td>1</td>"), "{h}");
+        assert!(h.contains("<img src=\"model.svg\" alt=\"m\""), "{h}");
+        assert!(h.contains("q &lt; 1"), "{h}");
+    }
 }

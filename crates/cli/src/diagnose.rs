@@ -2,7 +2,7 @@
 
 use crate::files;
 use crate::report::{load, print_diagnostics, Loaded};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use bgfdi_diagnosis::{
     calibrate, campaign, parse_record, CalibrationOptions, CampaignOptions, Decision,
     DecisionSettings, Diagnoser, ResidualSettings, RunOutcome, ScenarioMetrics, Thresholds,
@@ -35,10 +35,10 @@ pub struct ResidualArgs {
 impl ResidualArgs {
     pub fn settings(&self) -> Result<ResidualSettings> {
         if !(self.filter_hz > 0.0 && self.filter_hz.is_finite()) {
-            bail!("--filter-hz must be positive, got {}", self.filter_hz);
+            crate::usage!("--filter-hz must be positive, got {}", self.filter_hz);
         }
         if !(self.observer_tau > 0.0 && self.observer_tau.is_finite()) {
-            bail!("--observer-tau must be positive, got {}", self.observer_tau);
+            crate::usage!("--observer-tau must be positive, got {}", self.observer_tau);
         }
         Ok(ResidualSettings {
             filter_hz: self.filter_hz,
@@ -301,18 +301,8 @@ pub fn numerical_detectability(
 
 fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     let text = files::read_text_of(path, "thresholds files")?;
-    let th: Thresholds = serde_json::from_str(&text).with_context(|| {
-        let old = if text.contains("\"window_s\"") {
-            " (it comes from a version with moving-window residuals, which observer-corrected residuals replaced: run `bgfdi calibrate` again)"
-        } else {
-            ""
-        };
-        format!(
-            "`{}` is not a thresholds file written by `bgfdi calibrate`{old}",
-            path.display()
-        )
-    })?;
-    th.check(d)
+    let th = Thresholds::from_json(&text)
+        .and_then(|th| th.check(d).map(|_| th))
         .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))?;
     Ok(th)
 }
@@ -355,12 +345,14 @@ pub struct CalArgs {
     /// given; `bgfdi calibrate` takes --runs).
     #[arg(long = "cal-runs", id = "cal_runs", default_value_t = 20)]
     pub runs: usize,
-    /// Threshold = margin × largest fault-free excursion.
-    #[arg(long, default_value_t = 1.5)]
-    pub margin: f64,
-    /// A residual must stay above its threshold this long to alarm [s].
-    #[arg(long, default_value_t = 0.002)]
-    pub persistence: f64,
+    /// Threshold = margin × largest fault-free excursion [default: 1.5]. A calibration
+    /// setting: refused with --thresholds, whose file fixes it.
+    #[arg(long)]
+    pub margin: Option<f64>,
+    /// A residual must stay above its threshold this long to alarm [s] [default: 0.002].
+    /// A calibration setting: refused with --thresholds, whose file fixes it.
+    #[arg(long)]
+    pub persistence: Option<f64>,
     /// How each residual's filter cut-off and observer time constant are chosen: `auto`
     /// tries cut-offs f, f/4, f/20 (f = --filter-hz) and time constants τ, τ/4, τ/20 and
     /// keeps, per residual, the fastest design whose weakest expected fault mode reaches 4
@@ -375,6 +367,30 @@ pub struct CalArgs {
     pub residual_design: Vec<String>,
 }
 
+/// Defaults of the calibration settings.
+pub const DEFAULT_MARGIN: f64 = 1.5;
+pub const DEFAULT_PERSISTENCE_S: f64 = 0.002;
+/// The most calibration runs (`--runs`, `--cal-runs`) and campaign runs per scenario.
+pub const MAX_CAL_RUNS: usize = 100_000;
+pub const MAX_CAMPAIGN_RUNS: usize = 1_000_000;
+
+impl CalArgs {
+    /// With a thresholds file, the calibration settings are the file's: an option that
+    /// would change them is refused rather than silently ignored.
+    pub fn refuse_with_thresholds(&self) -> Result<()> {
+        for (flag, given) in [
+            ("--margin", self.margin.is_some()),
+            ("--persistence", self.persistence.is_some()),
+            ("--residual-design", !self.residual_design.is_empty()),
+        ] {
+            if given {
+                crate::usage!("{flag} is a calibration setting, and --thresholds gives a calibrated file that fixes it: drop {flag}, or recalibrate with it (`bgfdi calibrate ... {flag} ...`)");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// How residual designs are chosen at calibration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DesignArg {
@@ -384,22 +400,27 @@ pub enum DesignArg {
 
 fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<CalibrationOptions> {
     if c.runs == 0 {
-        bail!("--runs must be at least 1");
+        crate::usage!("--runs must be at least 1");
     }
-    if !(c.margin >= 1.0 && c.margin.is_finite()) {
-        bail!("--margin must be >= 1, got {}", c.margin);
+    if c.runs > MAX_CAL_RUNS {
+        crate::usage!("--runs {} is more than the {MAX_CAL_RUNS} calibration runs bgfdi allows (the largest excursion converges long before)", c.runs);
     }
-    if !(c.persistence >= 0.0 && c.persistence.is_finite()) {
-        bail!("--persistence must be >= 0, got {}", c.persistence);
+    let margin = c.margin.unwrap_or(DEFAULT_MARGIN);
+    let persistence = c.persistence.unwrap_or(DEFAULT_PERSISTENCE_S);
+    if !(margin >= 1.0 && margin.is_finite()) {
+        crate::usage!("--margin must be >= 1, got {margin}");
+    }
+    if !(persistence >= 0.0 && persistence.is_finite()) {
+        crate::usage!("--persistence must be >= 0, got {persistence}");
     }
     Ok(CalibrationOptions {
         runs: c.runs,
         noise,
         t_end,
         rate,
-        margin: c.margin,
+        margin,
         decision: DecisionSettings {
-            persistence_s: c.persistence,
+            persistence_s: persistence,
         },
         auto_design: c.design == DesignArg::Auto,
         fixed: c
@@ -441,9 +462,19 @@ pub fn calibrate_cmd(
     force: bool,
 ) -> Result<ExitCode> {
     files::check_output(out, force)?;
-    let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
+    files::check_distinct(&[("the model", path), ("--out", out)])?;
+    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
     };
+    crate::check_run_size(
+        "calibration",
+        ca.runs + d.model.faults.len(),
+        t_end,
+        rate,
+        crate::sample_columns(&l.model),
+        1.0,
+        crate::allow_large(),
+    )?;
     let th = calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?;
     files::write_atomic(out, serde_json::to_string_pretty(&th)?.as_bytes(), force)?;
     if th.sensitivity.is_empty() {
@@ -565,6 +596,14 @@ pub fn residuals_cmd(
     for p in std::iter::once(out).chain(plot) {
         files::check_output(p, force)?;
     }
+    let mut paths = vec![
+        ("the model", path),
+        ("--measurements", measurements),
+        ("--out", out),
+    ];
+    paths.extend(plot.map(|p| ("--plot", p)));
+    paths.extend(thresholds.map(|p| ("--thresholds", p)));
+    files::check_distinct(&paths)?;
     if let Some(p) = plot {
         plot_format(p)?;
     }
@@ -575,11 +614,21 @@ pub fn residuals_cmd(
     let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
     let mut d = d;
     if let Some(th) = &th {
+        th.check_rate(1.0 / rec.h)
+            .map_err(|e| anyhow::anyhow!("`{}`: {e}", measurements.display()))?;
         d.adopt(th)?;
     }
     let (r, bands) = d.residuals_and_bands(&rec.t, &rec.y)?;
     let adaptive = adaptive_curves(&d, th.as_ref(), &bands);
     let names: Vec<String> = d.dbg.residuals.iter().map(|x| x.name.clone()).collect();
+    crate::check_finite_table(
+        &format!("the residuals of `{}`", measurements.display()),
+        &rec.t,
+        names
+            .iter()
+            .map(String::as_str)
+            .zip(r.iter().map(Vec::as_slice)),
+    )?;
     files::write_atomic(out, residuals_csv(&rec.t, &names, &r).as_bytes(), force)?;
     eprintln!(
         "wrote {} ({} samples, filter {} Hz, delay {:.1} ms, warm-up {:.1} ms)",
@@ -656,11 +705,18 @@ pub fn diagnose_cmd(
     if let Some(p) = plot {
         files::check_output(p, force)?;
         plot_format(p)?;
+        let mut paths = vec![("the model", path), ("--plot", p)];
+        paths.extend(measurements.map(|m| ("--measurements", m)));
+        paths.extend(thresholds.map(|m| ("--thresholds", m)));
+        files::check_distinct(&paths)?;
     }
     if measurements.is_some() && fault.is_some() {
-        bail!(
+        crate::usage!(
             "--fault simulates a fault; --measurements diagnoses a recorded file: give one of them"
         );
+    }
+    if thresholds.is_some() {
+        ca.refuse_with_thresholds()?;
     }
     let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
@@ -668,7 +724,7 @@ pub fn diagnose_cmd(
     if let Some(f) = fault {
         if d.model.fault(f).is_none() {
             let known: Vec<&str> = d.model.faults.iter().map(|f| f.name.as_str()).collect();
-            bail!(
+            crate::usage!(
                 "unknown fault mode `{f}`; the model's fault modes are: {}",
                 known.join(", ")
             );
@@ -676,6 +732,25 @@ pub fn diagnose_cmd(
     }
     // A recorded file is read (and refused if bad) before any calibration work.
     let record = measurements.map(|p| load_record(p, &d)).transpose()?;
+    if let (Some(rec), Some(p)) = (&record, measurements) {
+        d.check_length(&rec.t)
+            .map_err(|e| anyhow::anyhow!("`{}`: {e}", p.display()))?;
+    }
+    let rate_of_data = record.as_ref().map_or(rate, |rec| 1.0 / rec.h);
+    let runs_held = if thresholds.is_some() {
+        1
+    } else {
+        ca.runs + 1 + d.model.faults.len()
+    };
+    crate::check_run_size(
+        "diagnose",
+        runs_held,
+        t_end,
+        rate,
+        crate::sample_columns(&l.model),
+        1.0,
+        crate::allow_large(),
+    )?;
     let th = match thresholds {
         Some(p) => read_thresholds(p, &d)?,
         None => {
@@ -696,6 +771,17 @@ pub fn diagnose_cmd(
             (run.t, run.sensors, run.fault_time)
         }
     };
+    // Thresholds hold for the sample rate they were calibrated at.
+    th.check_rate(rate_of_data)
+        .map_err(|e| match (measurements, thresholds) {
+            (Some(m), _) => anyhow::anyhow!("`{}`: {e}", m.display()),
+            (None, Some(p)) => anyhow::anyhow!("`{}`: {e}", p.display()),
+            (None, None) => anyhow::anyhow!("{e}"),
+        })?;
+    if measurements.is_none() {
+        d.check_length(&t)
+            .map_err(|e| anyhow::anyhow!("--t-end {t_end}: {e}"))?;
+    }
     warn_if_noisier(&d, &th, &y);
     let mut d = d;
     d.adopt(&th)?;
@@ -795,8 +881,12 @@ fn print_decision(
                 }
                 None => println!("detected at:       never"),
             }
-            if let Some(ti) = dec.isolation_time {
-                println!("isolated at:       {ti:.4} s");
+            match dec.isolation_time {
+                Some(ti) if !dec.candidates.is_empty() => {
+                    println!("isolated at:       {ti:.4} s")
+                }
+                Some(ti) => println!("last alarm at:     {ti:.4} s (not isolated: no candidate)"),
+                None => {}
             }
             if dec.unknown {
                 println!("ranking:           unknown: no single fault fits these alarms");
@@ -973,22 +1063,50 @@ pub fn campaign_cmd(
     force: bool,
 ) -> Result<ExitCode> {
     if runs == 0 {
-        bail!("--runs must be at least 1");
+        crate::usage!("--runs must be at least 1");
     }
-    if let Some(dir) = out {
-        for name in ["campaign.md", "campaign.csv", "runs.csv"] {
-            let p = dir.join(name);
-            if p.exists() && !force {
-                bail!("`{}` exists; pass --force to overwrite it", p.display());
-            }
-        }
+    if runs > MAX_CAMPAIGN_RUNS {
+        crate::usage!("--runs {runs} is more than the {MAX_CAMPAIGN_RUNS} runs per scenario a campaign allows");
     }
-    let Some((_, d)) = diagnoser(path, ra.settings()?)? else {
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(f) = faults.iter().find(|f| !seen.insert(f.as_str())) {
+        crate::usage!("--fault {f} is given twice: each fault mode is one scenario, counted once");
+    }
+    if thresholds.is_some() {
+        ca.refuse_with_thresholds()?;
+    }
+    const OUTPUTS: [&str; 3] = ["campaign.md", "campaign.csv", "runs.csv"];
+    let names: Vec<String> = OUTPUTS.iter().map(|s| s.to_string()).collect();
+    // Staged before any work: refused here if a file exists without --force.
+    let staged = out
+        .map(|dir| files::StagedFolder::new(dir, &names, force))
+        .transpose()?;
+    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
     };
+    // Runs in flight at once (one per worker thread), plus the calibration's.
+    let held = std::thread::available_parallelism().map_or(1, |n| n.get())
+        + if thresholds.is_some() {
+            0
+        } else {
+            ca.runs + d.model.faults.len()
+        };
+    crate::check_run_size(
+        "the campaign",
+        held,
+        t_end,
+        rate,
+        crate::sample_columns(&l.model),
+        1.0,
+        crate::allow_large(),
+    )?;
     for f in faults {
         if d.model.fault(f).is_none() {
-            bail!("unknown fault mode `{f}`");
+            let known: Vec<&str> = d.model.faults.iter().map(|f| f.name.as_str()).collect();
+            crate::usage!(
+                "unknown fault mode `{f}`; the model's fault modes are: {}",
+                known.join(", ")
+            );
         }
     }
     if mismatch && !d.uncertain() {
@@ -1033,16 +1151,11 @@ pub fn campaign_cmd(
         runs * (1 + metrics.len() - 1),
         started.elapsed().as_secs_f64()
     );
-    if let Some(dir) = out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create `{}`", dir.display()))?;
-        files::write_atomic(&dir.join("campaign.md"), md.as_bytes(), force)?;
-        files::write_atomic(&dir.join("campaign.csv"), csv.as_bytes(), force)?;
-        files::write_atomic(
-            &dir.join("runs.csv"),
-            runs_csv(&metrics, &run_rows).as_bytes(),
-            force,
-        )?;
+    if let (Some(dir), Some(staged)) = (out, staged) {
+        staged.write("campaign.md", md.as_bytes())?;
+        staged.write("campaign.csv", csv.as_bytes())?;
+        staged.write("runs.csv", runs_csv(&metrics, &run_rows).as_bytes())?;
+        staged.commit()?;
         eprintln!(
             "wrote {0}/campaign.md, {0}/campaign.csv and {0}/runs.csv (one row per run)",
             dir.display()

@@ -319,9 +319,8 @@ pub fn draw(path: &Path, out: &Path, force: bool, derivative: bool, dbg: bool) -
             out.display()
         ),
     };
-    if out.exists() && !force {
-        bail!("`{}` exists; pass --force to overwrite it", out.display());
-    }
+    files::check_output(out, force)?;
+    files::check_distinct(&[("the model", path), ("--out", out)])?;
     let Some(l) = load(path)? else {
         return Ok(ExitCode::from(1));
     };

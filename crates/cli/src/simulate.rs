@@ -80,10 +80,25 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     for p in std::iter::once(&a.out).chain(a.plot.as_ref()) {
         files::check_output(p, a.force)?;
     }
+    let mut paths: Vec<(&str, &std::path::Path)> = vec![("the model", &a.model), ("--out", &a.out)];
+    if let Some(p) = &a.plot {
+        paths.push(("--plot", p));
+    }
+    files::check_distinct(&paths)?;
     let plot_fmt = a.plot.as_deref().map(plot_format).transpose()?;
     let Some(l) = load(&a.model)? else {
         return Ok(ExitCode::from(1));
     };
+    // The samples and their CSV text are built in memory (about 3× the numbers' size).
+    crate::check_run_size(
+        "simulate",
+        1,
+        a.t_end,
+        a.rate,
+        crate::sample_columns(&l.model),
+        3.0,
+        crate::allow_large(),
+    )?;
     let opts = SimOptions {
         t_end: a.t_end,
         rate: a.rate,
@@ -128,6 +143,13 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
+    let names = run.sensor_names.iter().chain(&run.state_names);
+    let cols = run.sensors.iter().chain(&run.states);
+    crate::check_finite_table(
+        &format!("the simulation of `{}`", a.model.display()),
+        &run.t,
+        names.map(String::as_str).zip(cols.map(Vec::as_slice)),
+    )?;
     files::write_atomic(&a.out, run.to_csv().as_bytes(), a.force)?;
     eprintln!(
         "wrote {} ({} samples, {} steps, {} switching events, {:.1} ms)",

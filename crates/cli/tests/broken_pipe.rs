@@ -8,25 +8,37 @@ use std::process::{Command, Stdio};
 
 #[test]
 fn a_closed_stdout_ends_the_command_quietly() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_bgfdi"))
-        .args(["fsm", "models/ema.bg", "--format", "json"])
-        .current_dir(common::root())
-        .env("NO_COLOR", "1")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("run bgfdi");
-    // Close the read end before the command has derived anything to print.
-    drop(child.stdout.take());
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    let status = child.wait().unwrap();
-    assert!(!err.contains("internal error"), "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert_eq!(status.code(), Some(141), "{err}");
+    // Every command that prints to stdout: `bgfdi equations big.bg | head -n1` and
+    // `fsm`/`dbg --format json | head` panicked as internal errors.
+    for args in [
+        &["fsm", "models/ema.bg", "--format", "json"][..],
+        &["fsm", "models/ema.bg"],
+        &["dbg", "models/ema.bg", "--format", "json"],
+        &["dbg", "models/ema.bg"],
+        &["equations", "models/ema.bg"],
+        &["equations", "models/ema.bg", "--format", "json"],
+        &["check", "models/ema.bg", "--format", "json"],
+    ] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_bgfdi"))
+            .args(args)
+            .current_dir(common::root())
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("run bgfdi");
+        // Close the read end before the command has derived anything to print.
+        drop(child.stdout.take());
+        let mut err = String::new();
+        child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        let status = child.wait().unwrap();
+        assert!(!err.contains("internal error"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert_eq!(status.code(), Some(141), "{args:?}: {err}");
+    }
 }

@@ -65,13 +65,22 @@ fn ok(args: &[&str]) -> String {
     out
 }
 
-/// `args` must fail cleanly (exit status 2, not a crash); returns stderr.
+/// `args` must be refused for its input (exit status 1, not a crash); returns stderr.
 fn refused(args: &[&str]) -> String {
+    refused_with(1, args)
+}
+
+/// `args` must be refused as a command line that cannot run (exit status 2); returns stderr.
+fn refused_usage(args: &[&str]) -> String {
+    refused_with(2, args)
+}
+
+fn refused_with(status: i32, args: &[&str]) -> String {
     let (code, out, err) = run(args);
     assert_eq!(
         code,
-        Some(2),
-        "bgfdi {args:?} should be refused with exit status 2:\nstdout:\n{out}\nstderr:\n{err}"
+        Some(status),
+        "bgfdi {args:?} should be refused with exit status {status}:\nstdout:\n{out}\nstderr:\n{err}"
     );
     assert!(!err.contains("panicked"), "bgfdi {args:?} crashed:\n{err}");
     err
@@ -545,7 +554,7 @@ fn thresholds_of_another_model_or_settings_are_refused() {
     // Not a thresholds file at all.
     let err = refused(&["diagnose", EMA, "--thresholds", EMA]);
     assert!(
-        err.contains("is not a thresholds file written by `bgfdi calibrate`"),
+        err.contains("not a thresholds file written by `bgfdi calibrate`"),
         "{err}"
     );
     let _ = std::fs::remove_dir_all(&dir);

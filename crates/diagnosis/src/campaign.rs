@@ -208,6 +208,15 @@ pub fn calibrate(
     o: &CalibrationOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Thresholds, RunError> {
+    // Runs shorter than the residuals' warm-up would calibrate thresholds from nothing.
+    let w = d.slowest_design().warmup_s();
+    if !(o.t_end >= 2.0 * w) {
+        return Err(RunError::Design(format!(
+            "calibration runs of {} s are too short: the residuals need {w:.4} s of warm-up plus as much again, so give --t-end of at least {:.4} s",
+            o.t_end,
+            2.0 * w
+        )));
+    }
     let sigma = d.noise_sigmas(o.noise, o.t_end, o.rate)?;
     let normal: Result<Vec<bgfdi_sim::SimResult>, RunError> = (0..o.runs)
         .into_par_iter()
@@ -263,6 +272,15 @@ pub fn calibrate(
             ..d.settings
         };
         why[k] = "user".into();
+    }
+    // Designs chosen or fixed above may be slower than the default.
+    let w = designed.slowest_design().warmup_s();
+    if !(o.t_end >= 2.0 * w) {
+        return Err(RunError::Design(format!(
+            "calibration runs of {} s are too short for the residual designs (slowest warm-up {w:.4} s): give --t-end of at least {:.4} s",
+            o.t_end,
+            2.0 * w
+        )));
     }
     let b = designed.blanking(0.0);
     let exc: Result<Vec<Vec<f64>>, RunError> = normal

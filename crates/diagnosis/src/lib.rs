@@ -299,6 +299,25 @@ impl Diagnoser {
         Ok(())
     }
 
+    /// Refuse a record (or a run) too short for its residuals to say anything: one that
+    /// ends within the residuals' warm-up, where alarms are blanked, could never raise an
+    /// alarm, and would silently read as healthy (or calibrate thresholds of 0). At least
+    /// one warm-up of data must follow the warm-up.
+    pub fn check_length(&self, t: &[f64]) -> Result<(), ThresholdMismatch> {
+        let w = self.slowest_design().warmup_s();
+        let span = match (t.first(), t.last()) {
+            (Some(a), Some(b)) => b - a,
+            _ => 0.0,
+        };
+        if !(span >= 2.0 * w) {
+            return Err(ThresholdMismatch(format!(
+                "the record spans {span} s, and the residuals need {w:.4} s of warm-up (filters settling, alarms blanked) plus as much again to see anything: give at least {:.4} s (a longer record or run, or a faster residual filter)",
+                2.0 * w
+            )));
+        }
+        Ok(())
+    }
+
     /// Blanking for a record starting at `t0`.
     pub fn blanking(&self, t0: f64) -> Blanking {
         Blanking::new(&self.slowest_design(), t0, &self.input_events())
@@ -568,16 +587,127 @@ impl std::fmt::Display for ThresholdMismatch {
 
 impl std::error::Error for ThresholdMismatch {}
 
+/// The first `n` characters of `s` (never splits a character).
+fn prefix_chars(s: &str, n: usize) -> &str {
+    match s.char_indices().nth(n) {
+        Some((i, _)) => &s[..i],
+        None => s,
+    }
+}
+
 impl Thresholds {
+    /// Parse a thresholds file (JSON written by `bgfdi calibrate`) and check that it is
+    /// consistent in itself ([`Thresholds::validate`]); whether it fits a model is
+    /// [`Thresholds::check`]. A file from the moving-window version is named as such.
+    ///
+    /// ```
+    /// let err = bgfdi_diagnosis::Thresholds::from_json("{}").unwrap_err();
+    /// assert!(err.to_string().contains("not a thresholds file"));
+    /// ```
+    pub fn from_json(text: &str) -> Result<Thresholds, ThresholdMismatch> {
+        let th: Thresholds = serde_json::from_str(text).map_err(|e| {
+            let old = if text.contains("\"window_s\"") {
+                " (it comes from a version with moving-window residuals, which observer-corrected residuals replaced: run `bgfdi calibrate` again)"
+            } else {
+                ""
+            };
+            ThresholdMismatch(format!(
+                "not a thresholds file written by `bgfdi calibrate`{old}: {e}"
+            ))
+        })?;
+        th.validate()?;
+        Ok(th)
+    }
+
+    /// Refuse a file whose numbers cannot come from a calibration: a threshold that is not
+    /// finite and positive, a negative persistence, a margin, rate or run length that is not
+    /// positive, no calibration runs, a negative or non-finite noise. A hand-edited file
+    /// that passed would silently change every decision.
+    pub fn validate(&self) -> Result<(), ThresholdMismatch> {
+        let bad = |what: String| Err(ThresholdMismatch(what));
+        for r in &self.residuals {
+            if !(r.threshold.is_finite() && r.threshold > 0.0) {
+                return bad(format!(
+                    "the threshold of `{}` is {}: thresholds must be finite and positive (recalibrate instead of editing the file)",
+                    r.name, r.threshold
+                ));
+            }
+            if !(r.max_excursion.is_finite() && r.max_excursion >= 0.0) {
+                return bad(format!(
+                    "the largest calibration excursion of `{}` is {}: it must be finite and not negative",
+                    r.name, r.max_excursion
+                ));
+            }
+        }
+        let p = self.decision.persistence_s;
+        if !(p.is_finite() && p >= 0.0) {
+            return bad(format!(
+                "the persistence is {p} s: it must be finite and not negative"
+            ));
+        }
+        for (what, v) in [
+            ("margin", self.margin),
+            ("sample rate [Hz]", self.rate),
+            ("calibration run length [s]", self.t_end),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("the {what} is {v}: it must be finite and positive"));
+            }
+        }
+        if self.runs == 0 {
+            return bad("the file records 0 calibration runs".into());
+        }
+        if !(self.noise.is_finite() && self.noise >= 0.0) {
+            return bad(format!(
+                "the noise level is {}: it must be finite and not negative",
+                self.noise
+            ));
+        }
+        if let Some(s) = self
+            .sensor_noise
+            .iter()
+            .find(|s| !(s.sigma.is_finite() && s.sigma >= 0.0))
+        {
+            return bad(format!(
+                "the noise of sensor `{}` is {}: it must be finite and not negative",
+                s.sensor, s.sigma
+            ));
+        }
+        let rs = &self.residual_settings;
+        if !(rs.filter_hz.is_finite() && rs.filter_hz > 0.0)
+            || !(rs.observer_tau_s.is_finite() && rs.observer_tau_s > 0.0)
+            || !(rs.damping.is_finite() && rs.damping > 0.0)
+        {
+            return bad(format!(
+                "the residual settings {rs:?} are not usable: filter, damping and observer time constant must be finite and positive"
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuse a record sampled at another rate than the calibration runs: the residual
+    /// filters' and observers' noise floor depends on the sample interval, so thresholds
+    /// calibrated at one rate raise false alarms (or miss faults) at another. `rate` is the
+    /// record's rate [Hz]; 1 % apart is accepted (clock jitter, rounding of the interval).
+    pub fn check_rate(&self, rate: f64) -> Result<(), ThresholdMismatch> {
+        if !((rate - self.rate).abs() <= 0.01 * self.rate) {
+            return Err(ThresholdMismatch(format!(
+                "the record is sampled at {rate} Hz, the thresholds were calibrated at {} Hz: the residuals' noise floor depends on the rate, so recalibrate with `--rate {rate}` (or resample the record)",
+                self.rate
+            )));
+        }
+        Ok(())
+    }
+
     /// Refuse thresholds calibrated for another model or other settings.
     pub fn check(&self, d: &Diagnoser) -> Result<(), ThresholdMismatch> {
         if self.model != d.model.name || self.model_hash != d.model_hash {
             return Err(ThresholdMismatch(format!(
                 "these thresholds were calibrated for model `{}` (hash {}…), not for `{}` (hash {}…): run `bgfdi calibrate` for this model",
                 self.model,
-                &self.model_hash[..12.min(self.model_hash.len())],
+                prefix_chars(&self.model_hash, 12),
                 d.model.name,
-                &d.model_hash[..12]
+                prefix_chars(&d.model_hash, 12)
             )));
         }
         if self.residual_settings != d.settings {
