@@ -403,9 +403,9 @@ fn devices_fifos_and_symlinks_are_never_replaced_even_with_force() {
     let fifo = dir.join("pipe.csv");
     let st = Command::new("mkfifo").arg(&fifo).status().unwrap();
     assert!(st.success());
-    let target = dir.join("target.svg");
+    let target = dir.join("target.csv");
     std::fs::write(&target, "keep me").unwrap();
-    let link = dir.join("link.svg");
+    let link = dir.join("link.csv");
     std::os::unix::fs::symlink(&target, &link).unwrap();
     for (out, kind) in [
         (Path::new("/dev/null"), "a character device"),
@@ -413,7 +413,10 @@ fn devices_fifos_and_symlinks_are_never_replaced_even_with_force() {
         (link.as_path(), "a symbolic link"),
         (dir.as_path(), "a folder"),
     ] {
-        let err = refused_with(1, &["draw", TANKS, "--out", s(out), "--force"]);
+        let err = refused_with(
+            1,
+            &["simulate", TANKS, "--t-end", "0.1", "--out", s(out), "--force"],
+        );
         assert!(err.contains(kind), "{}: {err}", out.display());
         assert!(
             err.contains("only creates or replaces regular files"),
