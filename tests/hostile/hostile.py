@@ -53,7 +53,7 @@ class Pass:
         self.work = tempfile.mkdtemp(prefix="bgfdi-hostile-")
 
     def run(self, category, args, *, cwd=None, force_paths=(), stdin=None, close_stdout=False,
-            kill_after=None, outputs=()):
+            kill_after=None, outputs=(), keep=False):
         """Run one case; check everything; count it."""
         cwd = cwd or self.work
         before = snapshot(cwd)
@@ -142,7 +142,7 @@ class Pass:
         else:
             c["refused"] += 1
         # Keep the work folder small and clean for the next case.
-        for path in after:
+        for path in ([] if keep else after):
             if path not in before and os.path.exists(path) and not os.path.isdir(path):
                 os.remove(path)
         return code, out, text
@@ -252,7 +252,7 @@ class Pass:
 
     def record_cases(self, n):
         rec = os.path.join(self.work, "base.csv")
-        code, _, err = self.run("setup", ["simulate", os.path.join(ROOT, "models/ema.bg"), "--t-end", "0.3", "--out", "base.csv"])
+        code, _, err = self.run("setup", ["simulate", os.path.join(ROOT, "models/ema.bg"), "--t-end", "0.3", "--out", "base.csv"], keep=True)
         if code != 0:
             print("setup failed:", err)
             return
@@ -288,7 +288,7 @@ class Pass:
     def thresholds_cases(self, n):
         tanks = os.path.join(ROOT, "models/two_tank.bg")
         code, _, err = self.run("setup", ["calibrate", tanks, "--runs", "2", "--t-end", "1", "--rate", "2000",
-                                          "--design", "default", "--out", "th.json"])
+                                          "--design", "default", "--out", "th.json"], keep=True)
         if code != 0:
             print("setup failed:", err)
             return

@@ -343,8 +343,9 @@ pub fn calibrate_thresholds(d: &Diagnoser, o: &CalibrationOptions) -> Result<Thr
 pub struct CalArgs {
     /// Number of fault-free noisy runs for the calibration (when no --thresholds file is
     /// given; `bgfdi calibrate` takes --runs).
-    #[arg(long = "cal-runs", id = "cal_runs", default_value_t = 20)]
-    pub runs: usize,
+    /// [default: 20]
+    #[arg(long = "cal-runs", id = "cal_runs")]
+    pub runs: Option<usize>,
     /// Threshold = margin × largest fault-free excursion [default: 1.5]. A calibration
     /// setting: refused with --thresholds, whose file fixes it.
     #[arg(long)]
@@ -359,8 +360,9 @@ pub struct CalArgs {
     /// times the threshold without a fault mode outside its signature reaching a quarter of it
     /// (else the best ratio); it simulates one noise-free run per fault mode. `default`
     /// uses --filter-hz and --observer-tau for every residual.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub design: DesignArg,
+    /// [default: auto]
+    #[arg(long, value_enum)]
+    pub design: Option<DesignArg>,
     /// Fix one residual's design, `NAME=FILTER_HZ:TAU_S`, e.g. `r_i_m=5:1` (repeatable;
     /// not searched).
     #[arg(long = "residual-design", value_name = "NAME=HZ:S")]
@@ -370,11 +372,17 @@ pub struct CalArgs {
 /// Defaults of the calibration settings.
 pub const DEFAULT_MARGIN: f64 = 1.5;
 pub const DEFAULT_PERSISTENCE_S: f64 = 0.002;
+pub const DEFAULT_CAL_RUNS: usize = 20;
 /// The most calibration runs (`--runs`, `--cal-runs`) and campaign runs per scenario.
 pub const MAX_CAL_RUNS: usize = 100_000;
 pub const MAX_CAMPAIGN_RUNS: usize = 1_000_000;
 
 impl CalArgs {
+    /// The number of calibration runs (`--cal-runs`, or `calibrate --runs`; default 20).
+    pub fn runs(&self) -> usize {
+        self.runs.unwrap_or(DEFAULT_CAL_RUNS)
+    }
+
     /// With a thresholds file, the calibration settings are the file's: an option that
     /// would change them is refused rather than silently ignored.
     pub fn refuse_with_thresholds(&self) -> Result<()> {
@@ -382,6 +390,8 @@ impl CalArgs {
             ("--margin", self.margin.is_some()),
             ("--persistence", self.persistence.is_some()),
             ("--residual-design", !self.residual_design.is_empty()),
+            ("--cal-runs", self.runs.is_some()),
+            ("--design", self.design.is_some()),
         ] {
             if given {
                 crate::usage!("{flag} is a calibration setting, and --thresholds gives a calibrated file that fixes it: drop {flag}, or recalibrate with it (`bgfdi calibrate ... {flag} ...`)");
@@ -399,11 +409,12 @@ pub enum DesignArg {
 }
 
 fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<CalibrationOptions> {
-    if c.runs == 0 {
+    let runs = c.runs();
+    if runs == 0 {
         crate::usage!("--runs must be at least 1");
     }
-    if c.runs > MAX_CAL_RUNS {
-        crate::usage!("--runs {} is more than the {MAX_CAL_RUNS} calibration runs bgfdi allows (the largest excursion converges long before)", c.runs);
+    if runs > MAX_CAL_RUNS {
+        crate::usage!("--runs {runs} is more than the {MAX_CAL_RUNS} calibration runs bgfdi allows (the largest excursion converges long before)");
     }
     let margin = c.margin.unwrap_or(DEFAULT_MARGIN);
     let persistence = c.persistence.unwrap_or(DEFAULT_PERSISTENCE_S);
@@ -414,7 +425,7 @@ fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<Calibra
         crate::usage!("--persistence must be >= 0, got {persistence}");
     }
     Ok(CalibrationOptions {
-        runs: c.runs,
+        runs,
         noise,
         t_end,
         rate,
@@ -422,7 +433,7 @@ fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<Calibra
         decision: DecisionSettings {
             persistence_s: persistence,
         },
-        auto_design: c.design == DesignArg::Auto,
+        auto_design: c.design.unwrap_or(DesignArg::Auto) == DesignArg::Auto,
         fixed: c
             .residual_design
             .iter()
@@ -468,7 +479,7 @@ pub fn calibrate_cmd(
     };
     crate::check_run_size(
         "calibration",
-        ca.runs + d.model.faults.len(),
+        ca.runs() + d.model.faults.len(),
         t_end,
         rate,
         crate::sample_columns(&l.model),
@@ -692,10 +703,10 @@ pub fn diagnose_cmd(
     ra: &ResidualArgs,
     ca: &CalArgs,
     fault: Option<&str>,
-    noise: f64,
-    seed: u64,
-    t_end: f64,
-    rate: f64,
+    noise: Option<f64>,
+    seed: Option<u64>,
+    t_end: Option<f64>,
+    rate: Option<f64>,
     thresholds: Option<&Path>,
     measurements: Option<&Path>,
     format: DiagFormat,
@@ -718,6 +729,24 @@ pub fn diagnose_cmd(
     if thresholds.is_some() {
         ca.refuse_with_thresholds()?;
     }
+    // Options that would be silently ignored are refused: a record has its own noise, and
+    // with a thresholds file nothing is simulated at all.
+    if measurements.is_some() {
+        if seed.is_some() {
+            crate::usage!("--seed draws the noise of a simulated run; --measurements diagnoses a recorded file, which has its own: drop --seed");
+        }
+        if thresholds.is_some() {
+            for (flag, given) in [
+                ("--noise", noise.is_some()),
+                ("--t-end", t_end.is_some()),
+                ("--rate", rate.is_some()),
+            ] {
+                if given {
+                    crate::usage!("{flag} sets the simulated and calibration runs, and with --measurements and --thresholds there are none: drop {flag}");
+                }
+            }
+        }
+    }
     let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
         return Ok(ExitCode::from(1));
     };
@@ -736,11 +765,20 @@ pub fn diagnose_cmd(
         d.check_length(&rec.t)
             .map_err(|e| anyhow::anyhow!("`{}`: {e}", p.display()))?;
     }
+    // A record sets the rate and length of the calibration runs unless they are given.
+    let rate = rate.unwrap_or_else(|| record.as_ref().map_or(10_000.0, |rec| 1.0 / rec.h));
+    let t_end = t_end.unwrap_or_else(|| {
+        record
+            .as_ref()
+            .map_or(2.0, |rec| rec.t[rec.t.len() - 1] - rec.t[0])
+    });
+    let noise = noise.unwrap_or(0.01);
+    let seed = seed.unwrap_or(0);
     let rate_of_data = record.as_ref().map_or(rate, |rec| 1.0 / rec.h);
     let runs_held = if thresholds.is_some() {
         1
     } else {
-        ca.runs + 1 + d.model.faults.len()
+        ca.runs() + 1 + d.model.faults.len()
     };
     crate::check_run_size(
         "diagnose",
@@ -756,7 +794,7 @@ pub fn diagnose_cmd(
         None => {
             eprintln!(
                 "no --thresholds given: calibrating from {} fault-free runs at {} noise",
-                ca.runs,
+                ca.runs(),
                 noise.max(0.01)
             );
             calibrate_thresholds(&d, &cal_options(ca, noise.max(0.01), t_end, rate)?)?
@@ -1089,7 +1127,7 @@ pub fn campaign_cmd(
         + if thresholds.is_some() {
             0
         } else {
-            ca.runs + d.model.faults.len()
+            ca.runs() + d.model.faults.len()
         };
     crate::check_run_size(
         "the campaign",

@@ -73,12 +73,40 @@ pub fn install_signal_cleanup() {
 /// pipes and `/dev/stdin` work, `/dev/zero` is refused instead of filling memory.
 pub fn read_text_of(path: &Path, what: &str) -> Result<String> {
     use std::io::Read;
-    let f =
-        std::fs::File::open(path).with_context(|| format!("cannot read `{}`", path.display()))?;
+    use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+    // Opened non-blocking, so that a FIFO nothing writes to does not block the open
+    // forever; reads are blocking again (a pipe's writer is waited for).
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .with_context(|| format!("cannot read `{}`", path.display()))?;
+    let is_fifo = f
+        .metadata()
+        .map(|m| m.file_type().is_fifo())
+        .unwrap_or(false);
+    {
+        use std::os::fd::AsRawFd;
+        let fd = f.as_raw_fd();
+        // SAFETY: fcntl on a file descriptor this function owns; only its status flags
+        // change.
+        unsafe {
+            let flags = libc::fcntl(fd, libc::F_GETFL);
+            if flags >= 0 {
+                libc::fcntl(fd, libc::F_SETFL, flags & !libc::O_NONBLOCK);
+            }
+        }
+    }
     let mut bytes = Vec::new();
     f.take(MAX_INPUT_BYTES + 1)
         .read_to_end(&mut bytes)
         .with_context(|| format!("cannot read `{}`", path.display()))?;
+    if bytes.is_empty() && is_fifo {
+        bail!(
+            "`{}` is a FIFO (named pipe) that nothing writes to: no data to read",
+            path.display()
+        );
+    }
     if bytes.len() as u64 > MAX_INPUT_BYTES {
         bail!(
             "`{}` is longer than {} MiB, the most bgfdi reads from one input file\n  hint: split the record, or check that this is the file you meant",

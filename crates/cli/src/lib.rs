@@ -211,15 +211,23 @@ enum Command {
         /// Fault mode to simulate (normal operation when absent).
         #[arg(long)]
         fault: Option<String>,
-        #[arg(long, default_value_t = 0.01)]
-        noise: f64,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long, default_value_t = 2.0)]
-        t_end: f64,
-        #[arg(long, default_value_t = 10_000.0)]
-        rate: f64,
-        /// Thresholds file (calibrated on the fly from --runs runs when absent).
+        /// Sensor noise of the simulated run and of the calibration, a fraction of each
+        /// sensor's fault-free RMS [default: 0.01]. With --measurements and --thresholds
+        /// there is nothing to simulate, and it is refused.
+        #[arg(long)]
+        noise: Option<f64>,
+        /// Seed of the simulated noise [default: 0]; refused with --measurements.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Length of the simulated run and of the calibration runs [s] [default: 2, or the
+        /// record's length with --measurements].
+        #[arg(long)]
+        t_end: Option<f64>,
+        /// Sample rate of the simulated run and of the calibration runs [Hz] [default:
+        /// 10000, or the record's rate with --measurements].
+        #[arg(long)]
+        rate: Option<f64>,
+        /// Thresholds file (calibrated on the fly from --cal-runs runs when absent).
         #[arg(long)]
         thresholds: Option<PathBuf>,
         /// Diagnose a recorded measurement file instead of a simulation.
@@ -401,7 +409,7 @@ fn run(cli: Cli) -> ExitCode {
             force,
         } => {
             if let Some(r) = runs {
-                cal.runs = r;
+                cal.runs = Some(r);
             }
             diagnose::calibrate_cmd(&model, &residual, &cal, noise, t_end, rate, &out, force)
         }

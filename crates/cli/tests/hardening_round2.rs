@@ -415,7 +415,15 @@ fn devices_fifos_and_symlinks_are_never_replaced_even_with_force() {
     ] {
         let err = refused_with(
             1,
-            &["simulate", TANKS, "--t-end", "0.1", "--out", s(out), "--force"],
+            &[
+                "simulate",
+                TANKS,
+                "--t-end",
+                "0.1",
+                "--out",
+                s(out),
+                "--force",
+            ],
         );
         assert!(err.contains(kind), "{}: {err}", out.display());
         assert!(
@@ -606,4 +614,119 @@ fn usage_errors_exit_2_and_bad_input_exits_1() {
     let err = refused_with(1, &["draw", TANKS, "--out", s(&out)]);
     assert!(err.contains("exists; pass --force"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "mine");
+}
+
+#[test]
+fn a_model_with_no_storage_element_runs_every_command_without_a_panic() {
+    // nalgebra's "Matrix slicing out of bounds" in simulate, calibrate, diagnose, campaign
+    // and demo: a purely resistive circuit has no state.
+    let dir = fresh_dir("no_storage");
+    let model = dir.join("divider.bg");
+    std::fs::write(
+        &model,
+        "model divider \"A source and a resistor: no storage element\"\n\
+         param U = 2 [V]\nparam R0 = 4 [Ohm]\n\
+         signal on = step(0)\n\
+         Se u = U * on\nR r = R0\n1 j\nu -> j\nj -> r\n\
+         Df i on j\n\
+         fault drift at 0.5 { R0 *= 2 }\n",
+    )
+    .unwrap();
+    let m = s(&model);
+    let csv = dir.join("run.csv");
+    let (code, _, err) = run(&[
+        "simulate",
+        m,
+        "--t-end",
+        "1",
+        "--rate",
+        "1000",
+        "--out",
+        s(&csv),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let th = dir.join("th.json");
+    for args in [
+        vec![
+            "calibrate",
+            m,
+            "--runs",
+            "2",
+            "--t-end",
+            "1",
+            "--rate",
+            "2000",
+            "--out",
+            s(&th),
+        ],
+        vec![
+            "diagnose",
+            m,
+            "--fault",
+            "drift",
+            "--t-end",
+            "1",
+            "--rate",
+            "2000",
+            "--thresholds",
+            s(&th),
+        ],
+        vec![
+            "campaign",
+            m,
+            "--runs",
+            "2",
+            "--t-end",
+            "1",
+            "--rate",
+            "2000",
+            "--thresholds",
+            s(&th),
+        ],
+    ] {
+        let (code, out, err) = run(&args);
+        assert_eq!(code, Some(0), "{args:?}:\n{out}\n{err}");
+        if args[0] == "diagnose" {
+            assert!(
+                out.contains("coherence vector:  [1]"),
+                "the drift is detected: {out}"
+            );
+        }
+    }
+    // The model's equation i = U/R0 by hand: 0.5 A before the drift.
+    assert!(text.lines().nth(2).unwrap().contains(",0.5"), "{text:.200}");
+}
+
+#[test]
+fn a_fifo_that_nothing_writes_to_is_refused_not_waited_for_forever() {
+    let dir = fresh_dir("fifo_in");
+    let fifo = dir.join("model.bg");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let started = std::time::Instant::now();
+    let err = refused_with(1, &["check", s(&fifo)]);
+    assert!(
+        err.contains("FIFO (named pipe) that nothing writes to"),
+        "{err}"
+    );
+    assert!(started.elapsed().as_secs() < 20);
+    // A pipe with a writer (`bgfdi check <(cat model.bg)`) is read.
+    let out = Command::new("bash")
+        .arg("-c")
+        .arg(format!(
+            "{} check <(cat models/two_tank.bg)",
+            env!("CARGO_BIN_EXE_bgfdi")
+        ))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
