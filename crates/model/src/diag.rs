@@ -1,8 +1,29 @@
 //! Located problems of a model file, rendered in the style of rustc with `miette`.
 
-use miette::{Diagnostic, LabeledSpan, NamedSource, SourceSpan};
+use miette::{
+    Diagnostic, LabeledSpan, MietteError, MietteSpanContents, NamedSource, SourceCode,
+    SourceSpan, SpanContents,
+};
 use std::fmt;
+use std::ops::Range;
 use std::sync::Arc;
+
+/// A source line longer than this (in bytes) is clipped in the excerpt of a problem: the
+/// excerpt shows [`CLIP_WIDTH`] characters around the position, marked `…` where clipped,
+/// so that an error on a 10 MB line prints a few hundred bytes, not the line.
+pub const MAX_LINE_BYTES: usize = 240;
+/// Characters of a clipped line shown before the first position of interest on it.
+const CLIP_BEFORE: usize = 40;
+/// Characters of a clipped line shown in all.
+pub const CLIP_WIDTH: usize = 120;
+/// A span over more lines than this is shown by its first line only.
+const MAX_SPAN_LINES: usize = 8;
+/// Two places of one problem further apart than this many lines are shown as two excerpts
+/// (not as one excerpt with every line between them).
+const MAX_GAP_LINES: usize = 12;
+/// Longest message, label or help text, in characters (longer ones keep their beginning and
+/// end): a name may be as long as its line.
+pub const MAX_TEXT_CHARS: usize = 600;
 
 /// How bad a problem is. Errors stop the pipeline; warnings are printed and kept.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -26,6 +47,9 @@ pub struct Problem {
     /// Further places involved (e.g. the first definition of a duplicate name).
     pub related: Vec<(std::ops::Range<usize>, String)>,
     src: Option<Arc<NamedSource<String>>>,
+    /// A clipped excerpt of the source, used for rendering instead of `src` when a line
+    /// involved is too long, a span too tall, or the places too far apart.
+    view: Option<Arc<Excerpt>>,
 }
 
 impl Problem {
@@ -44,6 +68,7 @@ impl Problem {
             help: None,
             related: Vec::new(),
             src: None,
+            view: None,
         }
     }
 
@@ -83,18 +108,15 @@ impl Problem {
     }
 }
 
-/// 1-based line and column (in characters) of byte offset `at`.
+/// 1-based line and column (in characters) of byte offset `at`. A line ends at `\n`, at
+/// `\r\n` and at a lone `\r`.
 pub fn line_col(src: &str, at: usize) -> (usize, usize) {
-    let at = at.min(src.len());
-    let before = &src[..floor_char_boundary(src, at)];
-    let line = before.matches('\n').count() + 1;
-    let col = before
-        .rsplit('\n')
-        .next()
-        .map(|l| l.chars().count())
-        .unwrap_or(0)
-        + 1;
-    (line, col)
+    let at = floor_char_boundary(src, at.min(src.len()));
+    let b = src.as_bytes();
+    let breaks = |i: usize| b[i] == b'\n' || (b[i] == b'\r' && b.get(i + 1) != Some(&b'\n'));
+    let line = (0..at).filter(|&i| breaks(i)).count() + 1;
+    let start = (0..at).rev().find(|&i| breaks(i)).map_or(0, |i| i + 1);
+    (line, src[start..at].chars().count() + 1)
 }
 
 fn floor_char_boundary(s: &str, mut i: usize) -> usize {
@@ -128,23 +150,35 @@ impl Diagnostic for Problem {
             .map(|h| Box::new(h) as Box<dyn fmt::Display>)
     }
     fn source_code(&self) -> Option<&dyn miette::SourceCode> {
+        if let Some(v) = &self.view {
+            return Some(v.as_ref() as &dyn miette::SourceCode);
+        }
         self.src
             .as_ref()
             .map(|s| s.as_ref() as &dyn miette::SourceCode)
     }
     fn labels(&self) -> Option<Box<dyn Iterator<Item = LabeledSpan> + '_>> {
+        let (main_span, rest_spans): (Range<usize>, Vec<Range<usize>>) = match &self.view {
+            Some(v) => (v.primary.clone(), v.related.clone()),
+            None => (
+                self.span.clone(),
+                self.related.iter().map(|(s, _)| s.clone()).collect(),
+            ),
+        };
         let main = LabeledSpan::new_primary_with_span(
             if self.label.is_empty() {
                 None
             } else {
                 Some(self.label.clone())
             },
-            SourceSpan::from(self.span.clone()),
+            SourceSpan::from(main_span),
         );
-        let rest = self
+        let rest: Vec<LabeledSpan> = self
             .related
             .iter()
-            .map(|(s, l)| LabeledSpan::new_with_span(Some(l.clone()), SourceSpan::from(s.clone())));
+            .zip(rest_spans)
+            .map(|((_, l), s)| LabeledSpan::new_with_span(Some(l.clone()), SourceSpan::from(s)))
+            .collect();
         Some(Box::new(std::iter::once(main).chain(rest)))
     }
 }
@@ -157,13 +191,43 @@ pub struct Diagnostics {
     source: Arc<NamedSource<String>>,
 }
 
+/// `src` with every lone carriage return (old Mac line ends) made a line feed: the same
+/// length, so byte offsets stay valid, and lines are counted alike by the lexer, by
+/// [`line_col`] and by the renderer. CR LF pairs are kept.
+pub fn normalize_line_ends(src: &str) -> std::borrow::Cow<'_, str> {
+    let b = src.as_bytes();
+    let lone = |i: usize| b[i] == b'\r' && b.get(i + 1) != Some(&b'\n');
+    if !(0..b.len()).any(lone) {
+        return std::borrow::Cow::Borrowed(src);
+    }
+    let mut out = b.to_vec();
+    for (i, c) in out.iter_mut().enumerate() {
+        if *c == b'\r' && b.get(i + 1) != Some(&b'\n') {
+            *c = b'\n';
+        }
+    }
+    // Only ASCII bytes were replaced by ASCII bytes.
+    std::borrow::Cow::Owned(String::from_utf8(out).expect("still UTF-8"))
+}
+
 impl Diagnostics {
     /// Attach `problems` to the source they were found in.
     pub fn new(name: &str, src: &str, mut problems: Vec<Problem>) -> Diagnostics {
+        let src = normalize_line_ends(src);
+        let src: &str = &src;
         let source = Arc::new(NamedSource::new(name, src.to_string()).with_language("bgfdi"));
         problems.sort_by_key(|p| (p.span.start, p.span.end));
+        let mut lines: Option<LineIndex> = None;
         for p in &mut problems {
+            p.message = clip_text(&p.message, MAX_TEXT_CHARS);
+            p.label = clip_text(&p.label, MAX_TEXT_CHARS);
+            p.help = p.help.as_deref().map(|h| clip_text(h, MAX_TEXT_CHARS));
+            for (_, l) in &mut p.related {
+                *l = clip_text(l, MAX_TEXT_CHARS);
+            }
             p.src = Some(source.clone());
+            let idx = lines.get_or_insert_with(|| LineIndex::new(src));
+            p.view = Excerpt::build(name, src, idx, p).map(Arc::new);
         }
         Diagnostics { problems, source }
     }
@@ -209,9 +273,10 @@ impl Diagnostics {
     /// One line per problem: `file:line:col: severity[code]: message` (grep-friendly).
     pub fn render_short(&self) -> String {
         let src = self.source.inner();
+        let idx = LineIndex::new(src);
         let mut out = String::new();
         for p in &self.problems {
-            let (l, c) = p.line_col(src);
+            let (l, c) = idx.line_col(src, p.span.start);
             let sev = match p.severity {
                 Severity::Error => "error",
                 Severity::Warning => "warning",
@@ -242,3 +307,267 @@ impl fmt::Display for Diagnostics {
 }
 
 impl std::error::Error for Diagnostics {}
+
+/// `s` itself when it has at most `max` characters, else its beginning and its end around
+/// ` … `.
+fn clip_text(s: &str, max: usize) -> String {
+    if s.len() <= max || s.chars().count() <= max {
+        return s.to_string();
+    }
+    let head: String = s.chars().take(max * 2 / 3).collect();
+    let tail_n = max / 3;
+    let n = s.chars().count();
+    let tail: String = s.chars().skip(n - tail_n).collect();
+    format!("{head} … {tail}")
+}
+
+/// Byte offsets of the starts of the lines of a source.
+struct LineIndex {
+    starts: Vec<usize>,
+}
+
+impl LineIndex {
+    fn new(src: &str) -> LineIndex {
+        let mut starts = vec![0];
+        starts.extend(src.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i + 1));
+        LineIndex { starts }
+    }
+    fn n_lines(&self) -> usize {
+        self.starts.len()
+    }
+    /// 0-based line of byte offset `at`.
+    fn line_of(&self, at: usize) -> usize {
+        self.starts.partition_point(|&s| s <= at).saturating_sub(1)
+    }
+    /// Start and end (without the line end, `\n` or `\r\n`) of line `l`.
+    fn bounds(&self, src: &str, l: usize) -> (usize, usize) {
+        let a = self.starts[l];
+        let mut b = self.starts.get(l + 1).map_or(src.len(), |&s| s - 1);
+        if b > a && src.as_bytes()[b - 1] == b'\r' {
+            b -= 1;
+        }
+        (a, b.max(a))
+    }
+    /// 1-based line and column (in characters), as [`line_col`].
+    fn line_col(&self, src: &str, at: usize) -> (usize, usize) {
+        let at = floor_char_boundary(src, at.min(src.len()));
+        let l = self.line_of(at);
+        (l + 1, src[self.starts[l]..at].chars().count() + 1)
+    }
+}
+
+/// One line of an excerpt: real line `line`, whose bytes `real` are shown at synthetic
+/// offset `at` (after a `…` when clipped on the left).
+#[derive(Debug)]
+struct ExLine {
+    line: usize,
+    real: Range<usize>,
+    /// Start of the line in the synthetic text (its `…` if clipped on the left).
+    start: usize,
+    /// Where the shown bytes begin in the synthetic text.
+    at: usize,
+    /// End of the line in the synthetic text (after its `…` if clipped on the right, before
+    /// the line feed).
+    end: usize,
+}
+
+/// A clipped excerpt of a source for one problem: the lines around its places, each at
+/// most [`CLIP_WIDTH`] characters, grouped into segments of consecutive lines; a
+/// [`SourceCode`] that reports the real file name, line numbers and columns.
+#[derive(Debug)]
+struct Excerpt {
+    name: String,
+    text: String,
+    lines: Vec<ExLine>,
+    /// Ranges of `lines` that are consecutive real lines.
+    segments: Vec<Range<usize>>,
+    /// Real 0-based column (in characters) of each mapped synthetic span start, by span.
+    columns: Vec<(usize, usize)>,
+    primary: Range<usize>,
+    related: Vec<Range<usize>>,
+}
+
+impl Excerpt {
+    /// The excerpt of problem `p`, or `None` where the whole source renders within bounds.
+    fn build(name: &str, src: &str, idx: &LineIndex, p: &Problem) -> Option<Excerpt> {
+        let clamp = |r: &Range<usize>| {
+            let a = floor_char_boundary(src, r.start.min(src.len()));
+            let b = floor_char_boundary(src, r.end.min(src.len())).max(a);
+            a..b
+        };
+        let mut spans: Vec<Range<usize>> = std::iter::once(&p.span)
+            .chain(p.related.iter().map(|(s, _)| s))
+            .map(clamp)
+            .collect();
+        let mut needed = false;
+        let mut ranges: Vec<(usize, usize)> = Vec::new();
+        for s in &mut spans {
+            let l0 = idx.line_of(s.start);
+            let mut l1 = idx.line_of(if s.end > s.start { s.end - 1 } else { s.start });
+            if l1 - l0 > MAX_SPAN_LINES {
+                needed = true;
+                s.end = idx.bounds(src, l0).1.max(s.start);
+                l1 = l0;
+            }
+            ranges.push((l0.saturating_sub(1), (l1 + 1).min(idx.n_lines() - 1)));
+        }
+        ranges.sort_unstable();
+        let mut merged: Vec<(usize, usize)> = Vec::new();
+        for (a, b) in ranges {
+            match merged.last_mut() {
+                Some(last) if a <= last.1 + 1 => last.1 = last.1.max(b),
+                _ => merged.push((a, b)),
+            }
+        }
+        needed |= merged.windows(2).any(|w| w[1].0 - w[0].1 > MAX_GAP_LINES);
+        needed |= merged.iter().any(|&(a, b)| {
+            (a..=b).any(|l| {
+                let (s, e) = idx.bounds(src, l);
+                e - s > MAX_LINE_BYTES
+            })
+        });
+        if !needed {
+            return None;
+        }
+        let mut text = String::new();
+        let mut lines = Vec::new();
+        let mut segments = Vec::new();
+        for &(a, b) in &merged {
+            let first = lines.len();
+            for l in a..=b {
+                if !text.is_empty() {
+                    text.push('\n');
+                }
+                let (ls, le) = idx.bounds(src, l);
+                let (ws, we) = if le - ls <= MAX_LINE_BYTES {
+                    (ls, le)
+                } else {
+                    // The first place of interest on this line, else its start.
+                    let focus = spans
+                        .iter()
+                        .flat_map(|s| [s.start, s.end])
+                        .filter(|&o| o >= ls && o <= le)
+                        .min()
+                        .unwrap_or(ls);
+                    let ws = src[ls..focus]
+                        .char_indices()
+                        .rev()
+                        .nth(CLIP_BEFORE - 1)
+                        .map_or(ls, |(i, _)| ls + i);
+                    let we = src[ws..le]
+                        .char_indices()
+                        .nth(CLIP_WIDTH)
+                        .map_or(le, |(i, _)| ws + i);
+                    (ws, we)
+                };
+                let start = text.len();
+                if ws > ls {
+                    text.push('…');
+                }
+                let at = text.len();
+                text.push_str(&src[ws..we]);
+                if we < le {
+                    text.push('…');
+                }
+                lines.push(ExLine {
+                    line: l,
+                    real: ws..we,
+                    start,
+                    at,
+                    end: text.len(),
+                });
+            }
+            segments.push(first..lines.len());
+        }
+        let map = |o: usize| -> usize {
+            let l = idx.line_of(o);
+            match lines.iter().find(|x| x.line == l) {
+                Some(x) if o < x.real.start => x.start,
+                Some(x) if o > x.real.end => x.end,
+                Some(x) => x.at + (o - x.real.start),
+                // Not shown (cannot happen: every span's lines are in the excerpt).
+                None => text.len(),
+            }
+        };
+        let mut columns = Vec::new();
+        let mapped: Vec<Range<usize>> = spans
+            .iter()
+            .map(|s| {
+                let a = map(s.start);
+                let b = map(s.end).max(a);
+                let (_, col) = idx.line_col(src, s.start);
+                columns.push((a, col - 1));
+                a..b
+            })
+            .collect();
+        Some(Excerpt {
+            name: name.to_string(),
+            text,
+            lines,
+            segments,
+            columns,
+            primary: mapped[0].clone(),
+            related: mapped[1..].to_vec(),
+        })
+    }
+
+    /// Index into `lines` of the line holding synthetic offset `o`.
+    fn line_at(&self, o: usize) -> Option<usize> {
+        self.lines
+            .iter()
+            .position(|x| o >= x.start && o <= x.end)
+    }
+}
+
+impl SourceCode for Excerpt {
+    fn read_span<'a>(
+        &'a self,
+        span: &SourceSpan,
+        before: usize,
+        after: usize,
+    ) -> Result<Box<dyn SpanContents<'a> + 'a>, MietteError> {
+        let a = span.offset();
+        let b = a + span.len();
+        let i0 = self.line_at(a).ok_or(MietteError::OutOfBounds)?;
+        let i1 = self
+            .line_at(if b > a { b - 1 } else { a })
+            .ok_or(MietteError::OutOfBounds)?;
+        let seg = self
+            .segments
+            .iter()
+            .find(|s| s.contains(&i0))
+            .ok_or(MietteError::OutOfBounds)?;
+        // Places in two segments (far apart in the file) are never shown as one.
+        if !seg.contains(&i1) {
+            return Err(MietteError::OutOfBounds);
+        }
+        let first = i0.saturating_sub(before).max(seg.start);
+        let last = (i1 + after).min(seg.end - 1);
+        let start = self.lines[first].start;
+        let end = if last + 1 < self.lines.len() {
+            self.lines[last].end + 1
+        } else {
+            self.lines[last].end
+        };
+        let column = if before == 0 {
+            self.columns
+                .iter()
+                .find(|(o, _)| *o == a)
+                .map(|c| c.1)
+                .unwrap_or(a - self.lines[i0].start)
+        } else {
+            0
+        };
+        Ok(Box::new(
+            MietteSpanContents::new_named(
+                self.name.clone(),
+                &self.text.as_bytes()[start..end],
+                SourceSpan::from(start..end),
+                self.lines[first].line,
+                column,
+                last - first + 1,
+            )
+            .with_language("bgfdi"),
+        ))
+    }
+}

@@ -67,6 +67,9 @@ struct Cx<'a> {
     /// Storage elements by qualified state name (several when a name is used twice), filled
     /// as elements are declared (complete when laws and moduli are converted).
     state_index: HashMap<String, Vec<ElementId>>,
+    /// Where each qualified state name was declared (its `state NAME`, else the element's
+    /// name) and what it is, for clashes with later declarations.
+    state_decls: HashMap<String, (Range<usize>, String)>,
     /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
     tainted: HashSet<ElementId>,
     /// A bond named an unknown node: an unconnected element is then most likely the one
@@ -135,6 +138,7 @@ pub fn elaborate(
         pending_modulus: Vec::new(),
         pending_init: Vec::new(),
         state_index: HashMap::new(),
+        state_decls: HashMap::new(),
         tainted: HashSet::new(),
         dropped_bond: false,
     };
@@ -479,6 +483,92 @@ impl<'a> Cx<'a> {
         }
         seen.insert(name.text.clone(), name.span.clone());
         true
+    }
+
+    /// The top-level parameter, let or signal named `name`: what it is and where.
+    fn global_decl(&self, name: &str) -> Option<(String, Range<usize>)> {
+        if let Some(&i) = self.param_index.get(name) {
+            return Some(("a parameter".into(), self.params[i].span.clone()));
+        }
+        if let Some(&i) = self.let_index.get(name) {
+            return Some(("a let".into(), self.lets[i].span.clone()));
+        }
+        if let Some(&i) = self.signal_index.get(name) {
+            return Some(("a signal".into(), self.signals[i].span.clone()));
+        }
+        None
+    }
+
+    /// Report that `name` is declared twice in the namespace that expressions read and
+    /// that names output columns: `a` is the new declaration, `b` the earlier one (each as
+    /// what it is and where); the message points at the later of the two in the file and
+    /// shows the other.
+    fn clash(&mut self, name: &str, a: (String, Range<usize>), b: (String, Range<usize>)) {
+        let (first, second) = if b.1.start <= a.1.start { (b, a) } else { (a, b) };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::duplicate",
+                second.1.clone(),
+                format!(
+                    "`{name}` is declared twice: as {} and as {}",
+                    first.0, second.0
+                ),
+            )
+            .label(format!("declared again here, as {}", second.0))
+            .also(first.1.clone(), format!("first declared here, as {}", first.0))
+            .help("parameters, lets, signals, sensors and states share one namespace: laws read them by name, and sensors and states also name the columns of the simulation output and the rows of the fault tables; rename one of them"),
+        );
+    }
+
+    /// A reserved name (`t`, `pi`, a built-in function) used for a sensor or a state.
+    fn reserved_name(&mut self, name: &Name, what: &str) -> bool {
+        let builtin = Func::from_name(&name.text).is_some();
+        if !RESERVED.contains(&name.text.as_str()) && !builtin {
+            return false;
+        }
+        let why = match name.text.as_str() {
+            "t" => "`t` is time: laws read it, and it is the first column of every simulation output".to_string(),
+            "pi" => "`pi` is the constant".to_string(),
+            other => format!("`{other}` is a built-in function"),
+        };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::reserved",
+                name.span.clone(),
+                format!("`{}` is a reserved name and cannot name a {what}", name.text),
+            )
+            .label("reserved")
+            .help(format!("{why}; choose another name")),
+        );
+        true
+    }
+
+    /// Checks of a storage element's state name `qualified` (declared at `span`, written
+    /// `local` when given with `state NAME`): not reserved, not a second state of that
+    /// name, not also a parameter, let or signal. Records it.
+    fn declare_state(
+        &mut self,
+        qualified: &str,
+        local: Option<&Name>,
+        span: Range<usize>,
+        element: &str,
+    ) {
+        let what = format!("the state of `{element}`");
+        if let Some(l) = local {
+            if self.reserved_name(l, "state") {
+                return;
+            }
+            if let Some(g) = self.global_decl(&l.text) {
+                let t = l.text.clone();
+                self.clash(&t, (what.clone(), span.clone()), g);
+            }
+        }
+        if let Some(first) = self.state_decls.get(qualified).cloned() {
+            self.clash(qualified, (what, span), (first.1, first.0));
+            return;
+        }
+        self.state_decls
+            .insert(qualified.to_string(), (span, what));
     }
 
     /// Value of a constant expression: numbers, `pi`, arithmetic and functions.
@@ -1392,6 +1482,13 @@ impl<'a> Cx<'a> {
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
                     };
+                    if let Some(st) = el.state.clone() {
+                        let span = state.as_ref().map_or(name.span.clone(), |s| s.span.clone());
+                        // A field port's state (`NAME.q_a`) is named by the parser.
+                        let local = state.as_ref().filter(|_| field.is_none());
+                        let ename = el.name.clone();
+                        self.declare_state(&st, local, span, &ename);
+                    }
                     let Some(id) = self.add_node(&mut scope, prefix, name, el) else {
                         continue;
                     };
@@ -1716,15 +1813,28 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
-                    if self.sensor_index.contains_key(&qualified) {
+                    if let Some(&first) = self.sensor_index.get(&qualified) {
+                        let first = self.sensors[first].span.clone();
                         self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{qualified}` is declared twice"))
                                 .label("second declaration")
+                                .also(first, "first declared here")
                                 .help("every sensor needs its own name: it names the measured signal and its residual"),
                         );
                         continue;
                     }
                     scope.sensors.insert(name.text.clone(), name.span.clone());
+                    // The sensor's name is read by laws (feedback) and names an output
+                    // column and a row of the fault tables: it may be nothing else.
+                    if !self.reserved_name(name, "sensor") {
+                        let what = "a sensor".to_string();
+                        if let Some(g) = self.global_decl(&name.text) {
+                            self.clash(&name.text, (what.clone(), name.span.clone()), g);
+                        }
+                        if let Some((sp, w)) = self.state_decls.get(&qualified).cloned() {
+                            self.clash(&qualified, (what, name.span.clone()), (w, sp));
+                        }
+                    }
                     let sk = if kind.text == "De" {
                         SensorKind::De
                     } else {
@@ -2263,6 +2373,18 @@ impl<'a> Cx<'a> {
             return None;
         }
         names.insert(name.text.clone(), name.span.clone());
+        if name.text == "normal" {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::reserved",
+                    name.span.clone(),
+                    "`normal` is a reserved name and cannot name a fault mode",
+                )
+                .label("reserved")
+                .help("`normal` is normal operation in the results of `diagnose`, `campaign` and `demo`, beside the fault modes; choose another name"),
+            );
+            return None;
+        }
         let t = self.const_value(time, "a fault time")?;
         if !t.is_finite() || t < 0.0 {
             self.problems.push(

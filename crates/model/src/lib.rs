@@ -35,12 +35,15 @@ mod parser;
 
 pub mod ast;
 
-pub use diag::{Diagnostics, Problem, Severity};
+pub use diag::{line_col, normalize_line_ends, Diagnostics, Problem, Severity};
 pub use model::*;
 
 /// Parse, elaborate and validate a model file. `name` is used in messages (normally the
 /// path as the user typed it).
 pub fn parse_model(name: &str, src: &str) -> Result<Model, Diagnostics> {
+    // A lone carriage return (old Mac line ends) is a line break, as `\n` and `\r\n`.
+    let src = diag::normalize_line_ends(src);
+    let src: &str = &src;
     let (file, mut problems) = parser::parse(src);
     // A file with syntax errors is not elaborated: its names and bonds are incomplete, and
     // every semantic message would be a follow-on of the syntax error.
@@ -60,6 +63,8 @@ pub fn parse_model(name: &str, src: &str) -> Result<Model, Diagnostics> {
 
 /// Parse one expression (for tests, tools and documentation): names are kept as text.
 pub fn parse_expression(src: &str) -> Result<ast::Expr, Diagnostics> {
+    let src = diag::normalize_line_ends(src);
+    let src: &str = &src;
     let (e, problems) = parser::parse_expr_only(src);
     let diags = Diagnostics::new("<expression>", src, problems);
     match e {
