@@ -156,6 +156,7 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
             );
         }
     }
+    out.extend(zero_slope_problems(model, c));
     for l in &c.report.algebraic_loops {
         let names: Vec<String> = l
             .elements
@@ -176,6 +177,173 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
         out.push(p);
     }
     out
+}
+
+/// R elements whose law this causality uses inverted (`e = R f` solved for `f` in
+/// conductance causality, `f = G e` for `e` in resistance causality) while the law's
+/// slope is zero — at the nominal parameter values, or at a fault mode's — so that the
+/// inverse divides by zero. Only affine laws are checked: their slope is one number. The
+/// problem names the element (and the fault mode), at the fault's edit when one causes it.
+fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
+    let mut out = Vec::new();
+    let mut pool: Option<Pool> = None;
+    // Parameter and let values of every scenario: the nominal model, then each fault mode.
+    let mut values: Option<Vec<(Vec<f64>, Vec<f64>)>> = None;
+    for (id, el) in model.elements.iter().enumerate() {
+        if el.kind != Kind::R || el.bonds.len() != 1 {
+            continue;
+        }
+        let Some(law) = &el.law else { continue };
+        let b = el.bonds[0];
+        if b >= c.effort_receiver.len() {
+            continue;
+        }
+        let conductance = c.receives_effort(id, b);
+        // The input of a law this causality uses inverted.
+        let inverted_input = |l: &bgfdi_model::Law| match l.output {
+            PortVar::Effort if conductance => Some(PortVar::Flow),
+            PortVar::Flow if !conductance => Some(PortVar::Effort),
+            _ => None,
+        };
+        let replaced = model.faults.iter().flat_map(|f| &f.changes).any(|ch| {
+            matches!(ch, bgfdi_model::FaultChange::ReplaceLaw { element, .. } if *element == id)
+        });
+        if inverted_input(law).is_none() && !replaced {
+            continue;
+        }
+        let pool = pool.get_or_insert_with(|| model.pool.clone());
+        let values = values.get_or_insert_with(|| {
+            let nominal = model.nominal_values();
+            std::iter::once(nominal.clone())
+                .chain(model.faults.iter().map(|f| {
+                    let mut theta = nominal.clone();
+                    model.apply_fault_params(f, &mut theta);
+                    theta
+                }))
+                .map(|theta| {
+                    let lets = let_values(model, pool, &theta);
+                    (theta, lets)
+                })
+                .collect()
+        });
+        // Every scenario (the nominal model, then each fault mode: its parameter values, and
+        // its law if it replaces this one).
+        let mut scenarios: Vec<(Option<usize>, &bgfdi_model::Law)> = vec![(None, law)];
+        for (k, f) in model.faults.iter().enumerate() {
+            let l = f
+                .changes
+                .iter()
+                .find_map(|ch| match ch {
+                    bgfdi_model::FaultChange::ReplaceLaw { element, law } if *element == id => {
+                        Some(law)
+                    }
+                    _ => None,
+                })
+                .unwrap_or(law);
+            scenarios.push((Some(k), l));
+        }
+        for (k, (fault, l)) in scenarios.into_iter().enumerate() {
+            let Some(input) = inverted_input(l) else {
+                continue;
+            };
+            let Some(v) = model.sym_var(Sym::Local(input)) else {
+                continue;
+            };
+            let (theta, lets) = &values[k];
+            if !pool.vars(l.expr).contains(&v) || !pool.is_affine_in(l.expr, v) {
+                continue;
+            }
+            let d = pool.diff(l.expr, v);
+            let Some(slope) = constant_value(model, pool, d, theta, lets) else {
+                continue;
+            };
+            if slope != 0.0 {
+                continue;
+            }
+            let (causality, given, wanted, coef) = match l.output {
+                PortVar::Effort => ("conductance", "e", "f", "resistance"),
+                _ => ("resistance", "f", "e", "conductance"),
+            };
+            let base = format!(
+                "`{}` is in {causality} causality: its law `{given} = ...` is solved for `{wanted}`, which divides by its {coef}",
+                el.name
+            );
+            let p = match fault {
+                None => Problem::error(
+                    "bgfdi::bad-value",
+                    l.span.clone(),
+                    format!("the {coef} of `{}` is 0, and {base}", el.name),
+                )
+                .label(format!("{coef} 0"))
+                .help(format!("give `{}` a non-zero {coef}, or remove it and join its junction to the rest directly", el.name)),
+                Some(k) => {
+                    let f = &model.faults[k];
+                    // The edit that zeroes it: the last change of a parameter the slope reads.
+                    let reads: Vec<usize> = pool
+                        .vars(d)
+                        .into_iter()
+                        .filter_map(|v| match model.syms.get(v as usize) {
+                            Some(Sym::Param(i)) => Some(*i),
+                            _ => None,
+                        })
+                        .collect();
+                    let at = f
+                        .changes
+                        .iter()
+                        .zip(&f.change_spans)
+                        .filter(|(ch, _)| match ch {
+                            bgfdi_model::FaultChange::SetParam { param, .. }
+                            | bgfdi_model::FaultChange::ScaleParam { param, .. } => {
+                                reads.contains(param)
+                            }
+                            bgfdi_model::FaultChange::ReplaceLaw { element, .. } => *element == id,
+                            _ => false,
+                        })
+                        .map(|(_, sp)| sp.clone())
+                        .last()
+                        .unwrap_or(f.span.clone());
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        at,
+                        format!("fault `{}` makes the {coef} of `{}` 0, and {base}", f.name, el.name),
+                    )
+                    .label(format!("{coef} 0 from here"))
+                    .also(el.span.clone(), format!("`{}`", el.name))
+                    .help(format!("model the fault with a small non-zero {coef} (e.g. `R *= 1e-6` for a short circuit), not 0"))
+                }
+            };
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// Values of the model's lets at parameter values `theta` (NaN where one cannot be formed).
+fn let_values(model: &Model, pool: &Pool, theta: &[f64]) -> Vec<f64> {
+    let mut lets: Vec<f64> = Vec::with_capacity(model.lets.len());
+    for l in &model.lets {
+        let v = constant_value(model, pool, l.expr, theta, &lets).unwrap_or(f64::NAN);
+        lets.push(v);
+    }
+    lets
+}
+
+/// Value of `id` (of parameters, lets and `pi` only) at parameter values `theta` and let
+/// values `lets`; `None` where it reads anything else.
+fn constant_value(model: &Model, pool: &Pool, id: Id, theta: &[f64], lets: &[f64]) -> Option<f64> {
+    for v in pool.vars(id) {
+        match model.syms.get(v as usize)? {
+            Sym::Param(_) | Sym::Pi => {}
+            Sym::Let(i) if *i < lets.len() => {}
+            _ => return None,
+        }
+    }
+    Some(pool.eval(id, &|v| match model.syms[v as usize] {
+        Sym::Param(i) => theta[i],
+        Sym::Let(i) => lets[i],
+        Sym::Pi => std::f64::consts::PI,
+        _ => f64::NAN,
+    }))
 }
 
 /// Derive equations for a given causality (integral preference; no causal conflict).

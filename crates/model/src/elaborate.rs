@@ -21,6 +21,53 @@ const GRAPH_READ_HELP: &str = "the graph's own variables (states by name, `effor
 /// Deepest submodel nesting accepted (instantiation recurses once per level).
 const MAX_NESTING: usize = 200;
 
+/// What a value of an element must be where it is a number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Need {
+    /// A C or I coefficient: positive and finite.
+    Positive,
+    /// A resistance: non-negative and finite.
+    NonNegative,
+    /// A two-port modulus: finite and non-zero.
+    NonZero,
+}
+
+impl Need {
+    fn holds(self, v: f64) -> bool {
+        v.is_finite()
+            && match self {
+                Need::Positive => v > 0.0,
+                Need::NonNegative => v >= 0.0,
+                Need::NonZero => v != 0.0,
+            }
+    }
+    fn text(self) -> &'static str {
+        match self {
+            Need::Positive => "positive and finite",
+            Need::NonNegative => "non-negative and finite",
+            Need::NonZero => "finite and non-zero",
+        }
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Need::Positive => "a storage element with a zero or negative coefficient has no meaningful energy; check the parameter's value",
+            Need::NonNegative => "a negative resistance would create energy; check the parameter's value",
+            Need::NonZero => "a zero modulus disconnects the two ports and cannot be inverted",
+        }
+    }
+}
+
+/// A value checked at the nominal parameters, checked again with each fault's parameters.
+#[derive(Clone, Debug)]
+struct ValueCheck {
+    element: ElementId,
+    /// The coefficient or modulus expression.
+    expr: Id,
+    /// `resistance`, `capacitance`, `inertance`, `modulus`.
+    what: &'static str,
+    need: Need,
+}
+
 struct Pending<'a> {
     element: ElementId,
     law: &'a LawAst,
@@ -70,6 +117,8 @@ struct Cx<'a> {
     /// Where each qualified state name was declared (its `state NAME`, else the element's
     /// name) and what it is, for clashes with later declarations.
     state_decls: HashMap<String, (Range<usize>, String)>,
+    /// The coefficients and moduli of the elements, checked again for each fault.
+    value_checks: Vec<ValueCheck>,
     /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
     tainted: HashSet<ElementId>,
     /// A bond named an unknown node: an unconnected element is then most likely the one
@@ -139,6 +188,7 @@ pub fn elaborate(
         pending_init: Vec::new(),
         state_index: HashMap::new(),
         state_decls: HashMap::new(),
+        value_checks: Vec::new(),
         tainted: HashSet::new(),
         dropped_bond: false,
     };
@@ -239,6 +289,23 @@ pub fn elaborate(
                     .convert(expr, &ctx)
                     .unwrap_or_else(|| cx.pool.num(f64::NAN));
                 let value = cx.nominal(id).unwrap_or(f64::NAN);
+                // Every let has a finite value at the nominal parameters, as every
+                // parameter does (one that reads a parameter already reported is silent).
+                if !value.is_finite() && !cx.uses_bad_param(id) && !cx.uses_bad_let(id) {
+                    cx.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-value",
+                            expr.span(),
+                            format!(
+                                "let `{}` is {} at the nominal parameter values",
+                                name.text,
+                                describe_nonfinite(value)
+                            ),
+                        )
+                        .label("not a finite number")
+                        .help("a let is a derived quantity of the parameters: check for a division by zero, or a function outside its domain (sqrt or log of a negative number)"),
+                    );
+                }
                 let lid = cx.lets.len();
                 cx.let_index.insert(name.text.clone(), lid);
                 cx.let_values.push(value);
@@ -1180,6 +1247,14 @@ impl<'a> Cx<'a> {
         }
     }
 
+    /// Whether `id` reads a let whose value is not finite (reported, or following from a
+    /// reported parameter).
+    fn uses_bad_let(&self, id: Id) -> bool {
+        self.pool.vars(id).into_iter().any(|v| {
+            matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i].is_finite())
+        })
+    }
+
     /// Whether `id` reads (through lets) a parameter whose value is not finite (reported).
     fn uses_bad_param(&self, id: Id) -> bool {
         let mut stack = vec![id];
@@ -2081,17 +2156,17 @@ impl<'a> Cx<'a> {
         let expr = if law.output.is_none() {
             match kind {
                 Kind::R => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "resistance", false);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "resistance", false);
                     let f = self.sym(Sym::Local(PortVar::Flow));
                     self.pool.mul(rhs, f)
                 }
                 Kind::C => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "capacitance", true);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "capacitance", true);
                     let q = self.sym(Sym::Local(PortVar::State));
                     self.pool.div(q, rhs)
                 }
                 Kind::I => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "inertance", true);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "inertance", true);
                     let p = self.sym(Sym::Local(PortVar::State));
                     self.pool.div(p, rhs)
                 }
@@ -2111,19 +2186,33 @@ impl<'a> Cx<'a> {
         Some(l)
     }
 
-    fn check_coefficient(&mut self, id: Id, e: &ast::Expr, ename: &str, what: &str, strict: bool) {
+    fn check_coefficient(
+        &mut self,
+        el: ElementId,
+        id: Id,
+        e: &ast::Expr,
+        ename: &str,
+        what: &'static str,
+        strict: bool,
+    ) {
+        let need = if strict {
+            Need::Positive
+        } else {
+            Need::NonNegative
+        };
+        self.value_checks.push(ValueCheck {
+            element: el,
+            expr: id,
+            what,
+            need,
+        });
         if let Some(v) = self.nominal(id) {
-            let bad = v.is_nan() || v.is_infinite() || (strict && v <= 0.0) || (!strict && v < 0.0);
-            if bad {
-                let need = if strict { "positive" } else { "non-negative" };
+            if !need.holds(v) {
+                let need_text = if strict { "positive" } else { "non-negative" };
                 self.problems.push(
-                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need} and finite"))
+                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need_text} and finite"))
                         .label(format!("evaluates to {v}"))
-                        .help(if strict {
-                            "a storage element with a zero or negative coefficient has no meaningful energy; check the parameter's value"
-                        } else {
-                            "a negative resistance would create energy; check the parameter's value"
-                        }),
+                        .help(need.help()),
                 );
             }
         }
@@ -2147,6 +2236,12 @@ impl<'a> Cx<'a> {
         let Some(id) = self.convert(expr, &ctx) else {
             return;
         };
+        self.value_checks.push(ValueCheck {
+            element: el,
+            expr: id,
+            what: "modulus",
+            need: Need::NonZero,
+        });
         if let Some(v) = self.nominal(id) {
             if !v.is_finite() || v == 0.0 {
                 self.problems.push(
@@ -2399,6 +2494,20 @@ impl<'a> Cx<'a> {
             return None;
         }
         let mut out = Vec::new();
+        let mut spans: Vec<Range<usize>> = Vec::new();
+        let mut law_checks: Vec<ValueCheck> = Vec::new();
+        let span_of = |c: &FaultStmt| -> Range<usize> {
+            match c {
+                FaultStmt::Set { param, value } => param.span.start..value.span().end,
+                FaultStmt::Scale { param, factor } => param.span.start..factor.span().end,
+                FaultStmt::Law { element, law } => element.span.start..law.span.end,
+                FaultStmt::Sensor {
+                    sensor,
+                    kind,
+                    value,
+                } => sensor.span.start..value.as_ref().map_or(kind.span.end, |v| v.span().end),
+            }
+        };
         for c in changes {
             match c {
                 FaultStmt::Set { param, value }
@@ -2433,6 +2542,7 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
+                    spans.push(span_of(c));
                     out.push(if scale {
                         FaultChange::ScaleParam {
                             param: pid,
@@ -2467,8 +2577,12 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
-                    if let Some(l) = self.convert_law(el, law, None, "", true) {
-                        out.push(FaultChange::ReplaceLaw {
+                    let before = self.value_checks.len();
+                    let converted = self.convert_law(el, law, None, "", true);
+                    law_checks.extend(self.value_checks.drain(before..));
+                    if let Some(l) = converted {
+                        spans.push(span_of(c));
+                    out.push(FaultChange::ReplaceLaw {
                             element: el,
                             law: l,
                         });
@@ -2560,7 +2674,8 @@ impl<'a> Cx<'a> {
                         }
                     };
                     if let Some(f) = f {
-                        out.push(FaultChange::Sensor {
+                        spans.push(span_of(c));
+                    out.push(FaultChange::Sensor {
                             sensor: sid,
                             fault: f,
                         });
@@ -2592,14 +2707,161 @@ impl<'a> Cx<'a> {
                 return None;
             }
         };
+        self.check_fault_values(&name.text, &out, &spans, &law_checks);
         Some(Fault {
             name: name.text.clone(),
             time: t,
             description: description.clone(),
             changes: out,
+            change_spans: spans,
             keep,
             span: name.span.clone(),
         })
+    }
+
+    /// The checks of the nominal values, applied to a fault's: every parameter it changes
+    /// stays finite, and every coefficient and modulus that reads one (through lets) — and
+    /// those of the laws it replaces — keeps the sign it needs. Each problem is located at
+    /// the fault's edit and names the element.
+    fn check_fault_values(
+        &mut self,
+        fault: &str,
+        changes: &[FaultChange],
+        spans: &[Range<usize>],
+        law_checks: &[ValueCheck],
+    ) {
+        let mut values: Vec<f64> = self.params.iter().map(|p| p.value).collect();
+        // Parameters already reported as not finite give no second message.
+        if values.iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        let mut edited: BTreeMap<ParamId, Range<usize>> = BTreeMap::new();
+        let mut replaced: HashSet<ElementId> = HashSet::new();
+        for (c, sp) in changes.iter().zip(spans) {
+            match c {
+                FaultChange::SetParam { param, value } => {
+                    values[*param] = *value;
+                    edited.insert(*param, sp.clone());
+                }
+                FaultChange::ScaleParam { param, factor } => {
+                    values[*param] *= *factor;
+                    edited.insert(*param, sp.clone());
+                }
+                FaultChange::ReplaceLaw { element, .. } => {
+                    replaced.insert(*element);
+                }
+                FaultChange::Sensor { .. } => {}
+            }
+        }
+        let mut bad_param = false;
+        for (&p, sp) in &edited {
+            let v = values[p];
+            if !v.is_finite() {
+                bad_param = true;
+                let nominal = self.params[p].value;
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        sp.clone(),
+                        format!(
+                            "fault `{fault}` makes parameter `{}` {} (nominal {nominal})",
+                            self.params[p].name,
+                            describe_nonfinite(v)
+                        ),
+                    )
+                    .label("the value after this change is not a finite number")
+                    .also(self.params[p].span.clone(), "the parameter")
+                    .help("give a factor or a value that keeps the parameter a finite number (a floating-point number overflows past about 1.8e308)"),
+                );
+            }
+        }
+        if bad_param || (edited.is_empty() && law_checks.is_empty()) {
+            return;
+        }
+        // Lets at the fault's parameter values (a let reads earlier lets only).
+        let mut lets: Vec<f64> = Vec::with_capacity(self.lets.len());
+        for l in &self.lets {
+            let v = self.value_at(l.expr, &values, &lets).unwrap_or(f64::NAN);
+            lets.push(v);
+        }
+        let nominal_checks = self
+            .value_checks
+            .iter()
+            .filter(|c| !(replaced.contains(&c.element) && c.what != "modulus"));
+        let checks: Vec<(ValueCheck, bool)> = nominal_checks
+            .map(|c| (c.clone(), false))
+            .chain(law_checks.iter().map(|c| (c.clone(), true)))
+            .collect();
+        for (c, from_law) in checks {
+            let deps = self.param_deps(c.expr);
+            let edit = deps.iter().filter_map(|p| edited.get(p).map(|s| (*p, s))).last();
+            // Unchanged by this fault: checked with the nominal values already.
+            if edit.is_none() && !from_law {
+                continue;
+            }
+            // A replaced law's own check at the nominal values was made at the law.
+            let Some((p, sp)) = edit else { continue };
+            let Some(v) = self.value_at(c.expr, &values, &lets) else {
+                continue;
+            };
+            if c.need.holds(v) {
+                continue;
+            }
+            let el = &self.elements[c.element];
+            let (pname, pval) = (self.params[p].name.clone(), values[p]);
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::bad-value",
+                    sp.clone(),
+                    format!(
+                        "fault `{fault}` makes the {} of `{}` {v}, it must be {}",
+                        c.what,
+                        el.name,
+                        c.need.text()
+                    ),
+                )
+                .label(format!("`{pname}` becomes {pval}"))
+                .also(el.span.clone(), format!("`{}` uses `{pname}`", el.name))
+                .help(c.need.help()),
+            );
+        }
+    }
+
+    /// The parameters `id` reads, directly or through lets.
+    fn param_deps(&self, id: Id) -> Vec<ParamId> {
+        let mut out = Vec::new();
+        let mut stack = vec![id];
+        let mut seen = HashSet::new();
+        while let Some(e) = stack.pop() {
+            for v in self.pool.vars(e) {
+                match self.syms[v as usize] {
+                    Sym::Param(i) => out.push(i),
+                    Sym::Let(i) if seen.insert(i) => stack.push(self.lets[i].expr),
+                    _ => {}
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Value of a constant expression at parameter values `params` and let values `lets`
+    /// (`None` where it reads anything else: a signal, time, a state).
+    fn value_at(&self, id: Id, params: &[f64], lets: &[f64]) -> Option<f64> {
+        for v in self.pool.vars(id) {
+            match self.syms[v as usize] {
+                Sym::Param(_) | Sym::Pi => {}
+                Sym::Let(i) if i < lets.len() => {}
+                _ => return None,
+            }
+        }
+        Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
+            Sym::Param(i) => params[i],
+            Sym::Let(i) => lets[i],
+            Sym::Pi => std::f64::consts::PI,
+            _ => f64::NAN,
+        }))
     }
 
     fn warn_unused(&mut self, faults: &[Fault]) {

@@ -396,6 +396,8 @@ pub struct Fault {
     pub time: f64,
     pub description: Option<String>,
     pub changes: Vec<FaultChange>,
+    /// Where each change is written (byte ranges, in the order of `changes`).
+    pub change_spans: Vec<Range<usize>>,
     /// What storage elements whose law the fault changes keep continuous at `time`.
     pub keep: Keep,
     pub span: Range<usize>,
