@@ -21,6 +21,13 @@ const GRAPH_READ_HELP: &str = "the graph's own variables (states by name, `effor
 /// Deepest submodel nesting accepted (instantiation recurses once per level).
 const MAX_NESTING: usize = 200;
 
+/// Most elements, junctions, bonds and sensors a model may have once its submodel
+/// instances are expanded (documented in docs/model-format.md). The expansion is counted
+/// before anything is instantiated: a few lines of submodels that each use the previous
+/// one twice would otherwise expand to millions of elements (gigabytes) before any other
+/// check.
+pub const MAX_ELEMENTS: u64 = 1_000_000;
+
 /// What a value of an element must be where it is a number.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Need {
@@ -357,6 +364,11 @@ pub fn elaborate(
         }
     }
 
+    // The size of the expansion, before instantiating anything.
+    if !cx.within_budget(&body) {
+        return None;
+    }
+
     // Pass 2: the top-level bond graph, instantiating submodels.
     let mut stack = Vec::new();
     let body_owned: Vec<Stmt> = Vec::new();
@@ -550,6 +562,129 @@ impl<'a> Cx<'a> {
         }
         seen.insert(name.text.clone(), name.span.clone());
         true
+    }
+
+    /// Number of elements, junctions, bonds and sensors `body` expands to (saturating),
+    /// with the submodel sizes memoized; a recursive or unknown submodel counts 0 (it is
+    /// reported when instantiated).
+    fn expansion_size(
+        &self,
+        body: &[&Stmt],
+        memo: &mut HashMap<String, u64>,
+        stack: &mut Vec<String>,
+    ) -> u64 {
+        let mut n: u64 = 0;
+        for s in body {
+            n = n.saturating_add(match s {
+                Stmt::Element { .. } | Stmt::Junction { .. } | Stmt::Sensor { .. } => 1,
+                Stmt::Bonds { to, .. } => to.len() as u64,
+                Stmt::Use { submodel, .. } => self.submodel_size(&submodel.text, memo, stack),
+                _ => 0,
+            });
+        }
+        n
+    }
+
+    fn submodel_size(
+        &self,
+        name: &str,
+        memo: &mut HashMap<String, u64>,
+        stack: &mut Vec<String>,
+    ) -> u64 {
+        if let Some(&n) = memo.get(name) {
+            return n;
+        }
+        let Some(Stmt::Submodel { body, .. }) = self.submodels.get(name).copied() else {
+            return 0;
+        };
+        if stack.iter().any(|s| s == name) || stack.len() >= MAX_NESTING {
+            return 0;
+        }
+        stack.push(name.to_string());
+        let refs: Vec<&Stmt> = body.iter().collect();
+        let n = self.expansion_size(&refs, memo, stack);
+        stack.pop();
+        memo.insert(name.to_string(), n);
+        n
+    }
+
+    /// Refuse a model that expands past [`MAX_ELEMENTS`], at the top-level instance that
+    /// contributes most, naming the chain of instantiations that makes it so large.
+    fn within_budget(&mut self, body: &[&'a Stmt]) -> bool {
+        let mut memo = HashMap::new();
+        let total = self.expansion_size(body, &mut memo, &mut Vec::new());
+        if total <= MAX_ELEMENTS {
+            return true;
+        }
+        // The biggest contributor at each level, and how many times it is used there.
+        let biggest = |stmts: &[Stmt], memo: &HashMap<String, u64>| -> Option<(String, u64, u64)> {
+            let mut uses: BTreeMap<&str, u64> = BTreeMap::new();
+            for s in stmts {
+                if let Stmt::Use { submodel, .. } = s {
+                    *uses.entry(submodel.text.as_str()).or_default() += 1;
+                }
+            }
+            uses.into_iter()
+                .map(|(n, k)| (n.to_string(), k, memo.get(n).copied().unwrap_or(0)))
+                .max_by_key(|(_, k, each)| k.saturating_mul(*each))
+        };
+        let top = body
+            .iter()
+            .filter_map(|s| match s {
+                Stmt::Use { name, submodel, .. } => Some((
+                    name,
+                    submodel,
+                    memo.get(&submodel.text).copied().unwrap_or(0),
+                )),
+                _ => None,
+            })
+            .max_by_key(|x| x.2);
+        let (span, mut chain) = match top {
+            Some((inst, sub, each)) => (
+                inst.span.clone(),
+                vec![format!("`use {} = {}` ({each})", inst.text, sub.text)],
+            ),
+            None => (0..0, vec![]),
+        };
+        let mut cur = top.map(|t| t.1.text.clone());
+        let mut seen = HashSet::new();
+        while let Some(name) = cur.take() {
+            if !seen.insert(name.clone()) {
+                break;
+            }
+            let Some(Stmt::Submodel { body, .. }) = self.submodels.get(&name).copied() else {
+                break;
+            };
+            if let Some((child, k, each)) = biggest(body, &memo) {
+                let times = match k {
+                    1 => "once".to_string(),
+                    2 => "twice".to_string(),
+                    k => format!("{k} times"),
+                };
+                chain.push(format!("{name} uses {child} {times} ({each} each)"));
+                cur = Some(child);
+            }
+        }
+        let chain = if chain.is_empty() {
+            "the file itself".to_string()
+        } else {
+            chain.join(" -> ")
+        };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::too-large",
+                span,
+                format!(
+                    "the model expands to {} elements, junctions, bonds and sensors, more than the {MAX_ELEMENTS} allowed",
+                    if total == u64::MAX { "more than 18446744073709551615".to_string() } else { total.to_string() }
+                ),
+            )
+            .label("this instance expands to most of them")
+            .help(format!(
+                "instantiation chain: {chain}; each submodel that uses the previous one several times multiplies the size: a model this large is most likely generated by mistake (the limit is in docs/model-format.md)"
+            )),
+        );
+        false
     }
 
     /// The top-level parameter, let or signal named `name`: what it is and where.
@@ -750,7 +885,7 @@ impl<'a> Cx<'a> {
             ast::Expr::Call(name, args, span) => {
                 let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
                 let Some(f) = Func::from_name(&name.text) else {
-                    let signal_shape = ["step", "ramp", "sine", "table", "csv", "constant"]
+                    let signal_shape = ["step", "ramp", "sine", "table", "constant"]
                         .contains(&name.text.as_str());
                     let help = if signal_shape {
                         format!("`{}` is a signal shape: declare `signal s = {}(...)` at top level and use `s` here", name.text, name.text)
@@ -1312,7 +1447,6 @@ impl<'a> Cx<'a> {
                 "ramp" => "ramp(t0, slope)",
                 "sine" => "sine(amplitude, freq_hz) or sine(amplitude, freq_hz, phase) or sine(amplitude, freq_hz, phase, offset)",
                 "table" => "table(t0: v0, t1: v1, ...) with increasing times",
-                "csv" => "csv(\"file.csv\", \"column\")",
                 _ => "",
             }
         };
@@ -1373,17 +1507,26 @@ impl<'a> Cx<'a> {
                 }
                 Some(SignalKind::Table(pairs.iter().map(|p| p.0).collect()))
             }
-            "csv" if nums.is_empty() && pairs.is_empty() && strs.len() == 2 => {
-                Some(SignalKind::Csv {
-                    path: strs[0].0.clone(),
-                    column: strs[1].0.clone(),
-                })
+            // Recorded inputs need the file, which the model layer does not read, and the
+            // simulator has no interpolating reader for them: refused where written rather
+            // than accepted by `check` and failing (or giving NaN residuals) later.
+            "csv" => {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::unsupported",
+                        kind.span.start..span.end.max(kind.span.end),
+                        "recorded inputs via csv() are not supported",
+                    )
+                    .label("a CSV signal")
+                    .help("write the recorded input as a piecewise-linear `table(t0: v0, t1: v1, ...)` signal; to diagnose recorded measurements, give them to `bgfdi residuals` or `bgfdi diagnose --measurements`"),
+                );
+                None
             }
-            "constant" | "step" | "ramp" | "sine" | "table" | "csv" => wrong(self),
+            "constant" | "step" | "ramp" | "sine" | "table" => wrong(self),
             other => {
                 let sug = suggest(
                     other,
-                    ["constant", "step", "ramp", "sine", "table", "csv"].into_iter(),
+                    ["constant", "step", "ramp", "sine", "table"].into_iter(),
                 );
                 self.problems.push(
                     Problem::error(
@@ -1394,9 +1537,9 @@ impl<'a> Cx<'a> {
                     .label("not a signal shape")
                     .help(match sug {
                         Some(s) => format!(
-                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table, csv"
+                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table"
                         ),
-                        None => "shapes: constant, step, ramp, sine, table, csv".into(),
+                        None => "shapes: constant, step, ramp, sine, table".into(),
                     }),
                 );
                 None
