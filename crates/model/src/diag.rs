@@ -21,6 +21,9 @@ const MAX_SPAN_LINES: usize = 8;
 /// Two places of one problem further apart than this many lines are shown as two excerpts
 /// (not as one excerpt with every line between them).
 const MAX_GAP_LINES: usize = 12;
+/// Most problems kept for one file: the rest are summed up in one last problem (a line of
+/// 100,000 unknown names would otherwise print 100,000 reports).
+pub const MAX_PROBLEMS: usize = 1000;
 /// Longest message, label or help text, in characters (longer ones keep their beginning and
 /// end): a name may be as long as its line.
 pub const MAX_TEXT_CHARS: usize = 600;
@@ -217,8 +220,36 @@ impl Diagnostics {
         let src: &str = &src;
         let source = Arc::new(NamedSource::new(name, src.to_string()).with_language("bgfdi"));
         problems.sort_by_key(|p| (p.span.start, p.span.end));
+        if problems.len() > MAX_PROBLEMS {
+            let rest = problems.split_off(MAX_PROBLEMS - 1);
+            let errors = rest.iter().filter(|p| p.severity == Severity::Error).count();
+            let at = rest[0].span.clone();
+            let msg = format!(
+                "{} more problem(s) ({errors} error(s)) from here on are not shown",
+                rest.len()
+            );
+            let p = if errors > 0 {
+                Problem::error("bgfdi::too-many-problems", at, msg)
+            } else {
+                Problem::warning("bgfdi::too-many-problems", at, msg)
+            };
+            problems.push(p.label("the next problem").help(format!(
+                "at most {MAX_PROBLEMS} problems are reported for one file: fix these and check again"
+            )));
+        }
         let mut lines: Option<LineIndex> = None;
+        // A span past the end, inside a character or reversed (made by any caller) is
+        // brought inside the source: the renderer panics or fails on such spans.
+        let fix = |r: &Range<usize>| {
+            let a = floor_char_boundary(src, r.start.min(src.len()));
+            let b = floor_char_boundary(src, r.end.min(src.len())).max(a);
+            a..b
+        };
         for p in &mut problems {
+            p.span = fix(&p.span);
+            for (r, _) in &mut p.related {
+                *r = fix(r);
+            }
             p.message = clip_text(&p.message, MAX_TEXT_CHARS);
             p.label = clip_text(&p.label, MAX_TEXT_CHARS);
             p.help = p.help.as_deref().map(|h| clip_text(h, MAX_TEXT_CHARS));
@@ -324,13 +355,19 @@ fn clip_text(s: &str, max: usize) -> String {
 /// Byte offsets of the starts of the lines of a source.
 struct LineIndex {
     starts: Vec<usize>,
+    /// The last column computed: (line, byte offset, 0-based column), so that columns of
+    /// increasing offsets on one long line cost the characters between them only.
+    last: std::cell::Cell<(usize, usize, usize)>,
 }
 
 impl LineIndex {
     fn new(src: &str) -> LineIndex {
         let mut starts = vec![0];
         starts.extend(src.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i + 1));
-        LineIndex { starts }
+        LineIndex {
+            starts,
+            last: std::cell::Cell::new((0, 0, 0)),
+        }
     }
     fn n_lines(&self) -> usize {
         self.starts.len()
@@ -352,7 +389,14 @@ impl LineIndex {
     fn line_col(&self, src: &str, at: usize) -> (usize, usize) {
         let at = floor_char_boundary(src, at.min(src.len()));
         let l = self.line_of(at);
-        (l + 1, src[self.starts[l]..at].chars().count() + 1)
+        let (ll, lo, lc) = self.last.get();
+        let col = if ll == l && lo <= at && lo >= self.starts[l] {
+            lc + src[lo..at].chars().count()
+        } else {
+            src[self.starts[l]..at].chars().count()
+        };
+        self.last.set((l, at, col));
+        (l + 1, col + 1)
     }
 }
 

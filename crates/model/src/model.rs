@@ -257,6 +257,10 @@ impl SignalKind {
     /// Value at time `t` (CSV signals are evaluated by the simulation layer, which reads
     /// the file; here they give NaN).
     pub fn value(&self, t: f64) -> f64 {
+        // A value at an undefined time is undefined (never a panic, never a number).
+        if t.is_nan() && !matches!(self, SignalKind::Constant(_)) {
+            return f64::NAN;
+        }
         match self {
             SignalKind::Constant(v) => *v,
             SignalKind::Step {
@@ -293,8 +297,12 @@ impl SignalKind {
     }
 }
 
-/// Piecewise-linear interpolation through sorted points, constant outside.
+/// Piecewise-linear interpolation through sorted points, constant outside (NaN at a NaN
+/// time).
 pub fn table_value(pts: &[(f64, f64)], t: f64) -> f64 {
+    if t.is_nan() {
+        return f64::NAN;
+    }
     match pts {
         [] => 0.0,
         [(_, v)] => *v,
@@ -306,7 +314,8 @@ pub fn table_value(pts: &[(f64, f64)], t: f64) -> f64 {
             if t >= last.0 {
                 return last.1;
             }
-            let k = pts.partition_point(|p| p.0 <= t);
+            // 1 <= k <= len - 1 here: pts[0].0 < t < last.0.
+            let k = pts.partition_point(|p| p.0 <= t).clamp(1, pts.len() - 1);
             let (t0, v0) = pts[k - 1];
             let (t1, v1) = pts[k];
             v0 + (v1 - v0) * (t - t0) / (t1 - t0)

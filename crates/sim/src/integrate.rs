@@ -292,6 +292,11 @@ pub(crate) fn run(
     let mut x = x0.to_vec();
     let mut y = vec![0.0; n_out];
     let mut u = vec![0.0; prep.signals.len()];
+    // What is left of a segment after a located switch may be a sliver shorter than the
+    // solver can step (it refuses a stop time at its current time): skipped, as events
+    // that close are merged (`EVENT_MERGE_TOL`).
+    let sliver = crate::EVENT_MERGE_TOL * opts.t_end.abs();
+    let mut fault_applied = false;
     for w in bounds.windows(2) {
         let (a, b) = (w[0], w[1]);
         if b <= a {
@@ -302,8 +307,13 @@ pub(crate) fn run(
             _ => (&prep.nominal, switch_nominal.as_ref()),
         };
         if let Some((tf, p, fault)) = &prep.faulty {
-            if a == *tf && fault.keep == bgfdi_model::Keep::Coenergy && n > 0 {
-                x = keep_coenergy(prep, p, *tf, &x, &names)?;
+            // The first segment of the faulty phase (its start may be a merged event just
+            // after the fault time).
+            if a >= *tf && !fault_applied {
+                fault_applied = true;
+                if fault.keep == bgfdi_model::Keep::Coenergy && n > 0 {
+                    x = keep_coenergy(prep, p, *tf, &x, &names)?;
+                }
             }
         }
         stats.segments += 1;
@@ -317,6 +327,9 @@ pub(crate) fn run(
         }
         let mut t = a;
         while t < b {
+            if t > a && b - t <= sliver {
+                break;
+            }
             let (t_new, x_new) = segment(
                 phase,
                 sw,

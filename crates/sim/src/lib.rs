@@ -287,9 +287,7 @@ fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
     if let Some((tf, _, _)) = &faulty {
         events.push(*tf);
     }
-    events.retain(|t| *t > 0.0 && *t < opts.t_end);
-    events.sort_by(|a, b| a.total_cmp(b));
-    events.dedup();
+    let events = merge_events(events, opts.t_end);
     Ok(Prepared {
         eqs,
         nominal,
@@ -297,6 +295,34 @@ fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
         signals: model.signals.iter().map(|s| s.kind.clone()).collect(),
         events,
     })
+}
+
+/// Events closer together than this fraction of the run length are one event (the
+/// integration restarts once, at the last of them), and events this close to the start or
+/// the end of the run are none: a segment between two events one floating-point step
+/// apart (`step(0.1 * 3)` and a fault `at 0.3`) is shorter than the solver can step.
+/// See docs/numerics.md.
+pub const EVENT_MERGE_TOL: f64 = 1e-9;
+
+/// The restart times of a run of `t_end` seconds: `times` sorted, those within
+/// [`EVENT_MERGE_TOL`]` × t_end` of the first of a cluster merged into the cluster's last,
+/// and none within that of 0 or `t_end`.
+pub fn merge_events(mut times: Vec<f64>, t_end: f64) -> Vec<f64> {
+    let tol = EVENT_MERGE_TOL * t_end.abs();
+    times.retain(|t| t.is_finite() && *t > tol && *t < t_end - tol);
+    times.sort_by(|a, b| a.total_cmp(b));
+    let mut out: Vec<f64> = Vec::with_capacity(times.len());
+    let mut first = f64::NEG_INFINITY;
+    for t in times {
+        match out.last_mut() {
+            Some(last) if t - first <= tol => *last = t,
+            _ => {
+                first = t;
+                out.push(t);
+            }
+        }
+    }
+    out
 }
 
 /// RMS of each column.
