@@ -1483,8 +1483,20 @@ impl Equations {
         self.pool.display(id, &|v| self.names[v as usize].clone())
     }
 
-    /// `d<state>/dt = ...` for state `i`.
+    /// `d<state>/dt = ...` for state `i` (self-contained: with a `where` clause when it
+    /// shares large subexpressions, see [`bgfdi_expr::Pool::display`]).
     pub fn state_equation_text(&self, i: usize) -> String {
+        let mut roots = vec![self.rates[i]];
+        if let Some((m, rhs)) = self.mass.get(i).copied().flatten() {
+            roots = vec![m, rhs];
+        }
+        let shared = self.pool.share(&roots, &|v| self.names[v as usize].clone());
+        let mut s = self.state_equation_with(i, &shared);
+        self.push_where(&mut s, &shared);
+        s
+    }
+
+    fn state_equation_with(&self, i: usize, shared: &bgfdi_expr::Shared) -> String {
         let n = &self.states[i].name;
         let lhs = if n.contains('.') {
             format!("d({n})/dt")
@@ -1492,12 +1504,16 @@ impl Equations {
             format!("d{n}/dt")
         };
         match self.mass.get(i).copied().flatten() {
-            Some((m, rhs)) => format!("({}) * {lhs} = {}", self.display(m), self.display(rhs)),
-            None => format!("{lhs} = {}", self.display(self.rates[i])),
+            Some((m, rhs)) => format!(
+                "({}) * {lhs} = {}",
+                self.display_with(m, shared),
+                self.display_with(rhs, shared)
+            ),
+            None => format!("{lhs} = {}", self.display_with(self.rates[i], shared)),
         }
     }
 
-    /// `<sensor> = ...` for output `k`.
+    /// `<sensor> = ...` for output `k` (self-contained, as [`Equations::state_equation_text`]).
     pub fn output_equation_text(&self, k: usize) -> String {
         format!(
             "{} = {}",
@@ -1506,7 +1522,29 @@ impl Equations {
         )
     }
 
-    /// The whole system as text: lets, state equations, outputs.
+    fn display_with(&self, id: Id, shared: &bgfdi_expr::Shared) -> String {
+        self.pool
+            .display_shared(id, &|v| self.names[v as usize].clone(), shared)
+    }
+
+    fn push_where(&self, s: &mut String, shared: &bgfdi_expr::Shared) {
+        if shared.is_empty() {
+            return;
+        }
+        s.push_str(" where ");
+        let defs = shared.definitions(&self.pool, &|v| self.names[v as usize].clone());
+        for (k, (n, d)) in defs.into_iter().enumerate() {
+            if k > 0 {
+                s.push_str("; ");
+            }
+            s.push_str(&format!("{n} = {d}"));
+        }
+    }
+
+    /// The whole system as text: lets, shared subexpressions, state equations, unknowns,
+    /// outputs, initial values. Subexpressions that the equations share and that are large
+    /// are printed once, under a name (`_s1 = ...`), and used by name, so that the text
+    /// stays linear in the size of the equations' DAG (see [`bgfdi_expr::Pool::share`]).
     pub fn to_text(&self) -> String {
         let mut s = String::new();
         if !self.lets.is_empty() {
@@ -1516,9 +1554,29 @@ impl Equations {
             }
             s.push('\n');
         }
+        let mut roots: Vec<Id> = Vec::new();
+        for i in 0..self.states.len() {
+            match self.mass.get(i).copied().flatten() {
+                Some((m, rhs)) => roots.extend([m, rhs]),
+                None => roots.push(self.rates[i]),
+            }
+        }
+        roots.extend(self.unknowns.iter().map(|u| u.residual));
+        roots.extend(self.outputs.iter().map(|o| o.expr));
+        let shared = self.pool.share(&roots, &|v| self.names[v as usize].clone());
+        if !shared.is_empty() {
+            s.push_str(&format!(
+                "shared subexpressions ({}), each printed once\n",
+                shared.len()
+            ));
+            for (n, d) in shared.definitions(&self.pool, &|v| self.names[v as usize].clone()) {
+                s.push_str(&format!("  {n} = {d}\n"));
+            }
+            s.push('\n');
+        }
         s.push_str(&format!("state equations ({})\n", self.states.len()));
         for i in 0..self.states.len() {
-            s.push_str(&format!("  {}\n", self.state_equation_text(i)));
+            s.push_str(&format!("  {}\n", self.state_equation_with(i, &shared)));
         }
         if !self.unknowns.is_empty() {
             s.push_str(&format!(
@@ -1528,15 +1586,19 @@ impl Equations {
             for u in &self.unknowns {
                 s.push_str(&format!(
                     "  0 = {}    ({})\n",
-                    self.display(u.residual),
+                    self.display_with(u.residual, &shared),
                     u.name
                 ));
             }
         }
         if !self.outputs.is_empty() {
             s.push_str(&format!("\noutputs ({})\n", self.outputs.len()));
-            for k in 0..self.outputs.len() {
-                s.push_str(&format!("  {}\n", self.output_equation_text(k)));
+            for o in &self.outputs {
+                s.push_str(&format!(
+                    "  {} = {}\n",
+                    o.name,
+                    self.display_with(o.expr, &shared)
+                ));
             }
         }
         // Initial values written as expressions (plain numbers are not repeated here).

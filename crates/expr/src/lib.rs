@@ -35,5 +35,5 @@ mod solve;
 mod tape;
 
 pub use func::Func;
-pub use pool::{fmt_num, CmpOp, Id, Node, Pool};
+pub use pool::{fmt_num, CmpOp, Id, Node, Pool, Shared, SHARE_ABOVE_NODES, SHARE_MIN_NODES};
 pub use tape::Tape;

@@ -632,9 +632,115 @@ impl Pool {
 
     /// Readable infix form with minimal parentheses; `name` prints a variable.
     /// The text parses back with the model language's expression grammar.
+    ///
+    /// A DAG that shares large subexpressions (see [`Pool::share`]) would print as a tree
+    /// exponentially larger than itself: those are printed once, under a name, after the
+    /// expression: `_s2 * _s2 + _s2 where _s1 = ...; _s2 = ... _s1 ...` (definitions in
+    /// dependency order). An expression that shares nothing that large prints as before,
+    /// with no `where`.
     pub fn display(&self, root: Id, name: &dyn Fn(u32) -> String) -> String {
+        let shared = self.share(&[root], name);
+        let mut s = self.display_shared(root, name, &shared);
+        if !shared.is_empty() {
+            s.push_str(" where ");
+            for (k, (n, d)) in shared.definitions(self, name).into_iter().enumerate() {
+                if k > 0 {
+                    s.push_str("; ");
+                }
+                s.push_str(&n);
+                s.push_str(" = ");
+                s.push_str(&d);
+            }
+        }
+        s
+    }
+
+    /// The subexpressions worth printing once, under a name, when `roots` are printed
+    /// together. None when the roots printed as trees have at most [`SHARE_ABOVE_NODES`]
+    /// nodes in all (the usual case: the text is as it always was); otherwise the nodes
+    /// used more than once (every use in the DAG reachable from `roots` counts, and each
+    /// root once) whose printed size — counting the nodes already named as one — is at
+    /// least [`SHARE_MIN_NODES`]. The printed size of every expression is
+    /// then at most linear in the size of the DAG, where the tree form may be exponential
+    /// (`y_k = y_{k-1} * y_{k-1} + y_{k-1}` over twenty stages). Names are `_s1`, `_s2`, ...
+    /// in dependency order (with more leading `_` where a variable's name is of that form).
+    pub fn share(&self, roots: &[Id], name: &dyn Fn(u32) -> String) -> Shared {
+        let order = self.reachable(roots);
+        let pos: HashMap<Id, usize> = order.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+        let mut uses = vec![0u32; order.len()];
+        for &r in roots {
+            uses[pos[&r]] = uses[pos[&r]].saturating_add(1);
+        }
+        for &id in &order {
+            for c in self.node(id).children() {
+                let k = pos[&c];
+                uses[k] = uses[k].saturating_add(1);
+            }
+        }
+        // Printed as trees when those stay small: the text is then exactly as before.
+        let mut tree = vec![0u64; order.len()];
+        for (i, &id) in order.iter().enumerate() {
+            tree[i] = self
+                .node(id)
+                .children()
+                .fold(1u64, |a, c| a.saturating_add(tree[pos[&c]]));
+        }
+        let total = roots
+            .iter()
+            .fold(0u64, |a, r| a.saturating_add(tree[pos[r]]));
+        if total <= SHARE_ABOVE_NODES {
+            return Shared::default();
+        }
+        let mut size = vec![0usize; order.len()];
+        let mut named = vec![false; order.len()];
+        let mut picked = Vec::new();
+        for (i, &id) in order.iter().enumerate() {
+            let n = self.node(id);
+            let mut sz = 1usize;
+            for c in n.children() {
+                let k = pos[&c];
+                sz = sz.saturating_add(if named[k] { 1 } else { size[k] });
+            }
+            size[i] = sz;
+            if uses[i] >= 2 && sz >= SHARE_MIN_NODES && !matches!(n, Node::Num(_) | Node::Var(_))
+            {
+                named[i] = true;
+                picked.push(id);
+            }
+        }
+        if picked.is_empty() {
+            return Shared::default();
+        }
+        // A prefix no variable's name could be confused with.
+        let var_names: std::collections::HashSet<String> = order
+            .iter()
+            .filter_map(|&id| match self.node(id) {
+                Node::Var(v) => Some(name(v)),
+                _ => None,
+            })
+            .collect();
+        let mut prefix = "_s".to_string();
+        while var_names.iter().any(|n| {
+            n.strip_prefix(prefix.as_str())
+                .is_some_and(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
+        }) {
+            prefix.insert(0, '_');
+        }
+        let names = picked
+            .iter()
+            .enumerate()
+            .map(|(k, &id)| (id, format!("{prefix}{}", k + 1)))
+            .collect();
+        Shared {
+            order: picked,
+            names,
+        }
+    }
+
+    /// Print `root` with the nodes of `shared` (other than `root` itself) as their names.
+    pub fn display_shared(&self, root: Id, name: &dyn Fn(u32) -> String, shared: &Shared) -> String {
         let mut s = String::new();
-        self.fmt(root, 0, name, &mut s);
+        self.fmt(root, 0, name, Some((root, shared)), &mut s);
         s
     }
 
@@ -653,7 +759,14 @@ impl Pool {
     /// Writes `id` with an explicit work stack rather than recursion: an expression is as
     /// deep as the causal path it came from (a chain of `n` transformers gives `n` levels),
     /// and printing must not overflow the stack where derivation and compilation cope.
-    fn fmt(&self, id: Id, min: u8, name: &dyn Fn(u32) -> String, s: &mut String) {
+    fn fmt(
+        &self,
+        id: Id,
+        min: u8,
+        name: &dyn Fn(u32) -> String,
+        shared: Option<(Id, &Shared)>,
+        s: &mut String,
+    ) {
         enum Work {
             Expr(Id, u8),
             Text(&'static str),
@@ -672,6 +785,14 @@ impl Pool {
                 }
                 Work::Expr(id, min) => (id, min),
             };
+            if let Some((root, sh)) = shared {
+                if id != root {
+                    if let Some(n) = sh.names.get(&id) {
+                        s.push_str(n);
+                        continue;
+                    }
+                }
+            }
             let paren = self.prec(id) < min;
             if paren {
                 s.push('(');
@@ -744,6 +865,47 @@ impl Pool {
             val.insert(id, v);
         }
         val[&root]
+    }
+}
+
+/// Expressions that print as trees of at most this many nodes in all print as trees (see
+/// [`Pool::share`]): the equations of ordinary models read as they always did.
+pub const SHARE_ABOVE_NODES: u64 = 20_000;
+
+/// Smallest printed size (in nodes) of a shared subexpression printed once under a name,
+/// where expressions are too large to print as trees (see [`Pool::share`]).
+pub const SHARE_MIN_NODES: usize = 12;
+
+/// Subexpressions printed once under a name: see [`Pool::share`].
+#[derive(Clone, Debug, Default)]
+pub struct Shared {
+    /// The named nodes in dependency order (each one's definition uses earlier names only).
+    order: Vec<Id>,
+    names: HashMap<Id, String>,
+}
+
+impl Shared {
+    /// True when nothing is shared enough to be named.
+    pub fn is_empty(&self) -> bool {
+        self.order.is_empty()
+    }
+
+    /// Number of named subexpressions.
+    pub fn len(&self) -> usize {
+        self.order.len()
+    }
+
+    /// The name of node `id`, if it is named.
+    pub fn name_of(&self, id: Id) -> Option<&str> {
+        self.names.get(&id).map(String::as_str)
+    }
+
+    /// `(name, definition)` of each named subexpression, in dependency order.
+    pub fn definitions(&self, pool: &Pool, name: &dyn Fn(u32) -> String) -> Vec<(String, String)> {
+        self.order
+            .iter()
+            .map(|&id| (self.names[&id].clone(), pool.display_shared(id, name, self)))
+            .collect()
     }
 }
 
