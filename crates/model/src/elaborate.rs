@@ -800,11 +800,14 @@ impl<'a> Cx<'a> {
             if n.text != "pi" {
                 ok = false;
                 let help = if n.text == "t" {
-                    "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source"
+                    "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source".to_string()
+                } else if ctx.what == "a parameter value" && self.let_index.contains_key(&n.text) {
+                    // The name is a let already: the hint is about this declaration.
+                    format!("`{}` is a `let`: a parameter is a number (a component faults may change), so a quantity derived from `{}` is not a parameter; declare this one with `let` instead of `param` (or give it a number)", n.text, n.text)
                 } else if ctx.what == "a parameter value" {
-                    "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`"
+                    "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`".to_string()
                 } else {
-                    "write a number here (arithmetic and `pi` are allowed)"
+                    "write a number here (arithmetic and `pi` are allowed)".to_string()
                 };
                 self.problems.push(
                     Problem::error(

@@ -227,7 +227,9 @@ pub enum SignalKind {
     },
     /// Piecewise-linear through `(t, value)` points, held constant outside.
     Table(Vec<(f64, f64)>),
-    /// A column of a CSV file (path relative to the model file), linearly interpolated.
+    /// A column of a CSV file (path relative to the model file). Model files cannot
+    /// declare it (`csv(...)` is refused where written: recorded inputs are not
+    /// supported); kept for tools that build models, which the simulator refuses.
     Csv {
         path: String,
         column: String,

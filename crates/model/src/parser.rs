@@ -25,6 +25,8 @@ struct Parser<'s> {
     problems: Vec<Problem>,
     depth: usize,
     expr_depth: usize,
+    /// Inside the expression of a `let` (hints about splitting into lets differ there).
+    in_let: bool,
 }
 
 /// Parse a whole file.
@@ -38,6 +40,7 @@ pub fn parse(src: &str) -> (File, Vec<Problem>) {
         problems,
         depth: 0,
         expr_depth: 0,
+        in_let: false,
     };
     let stmts = p.block(false);
     (File { stmts }, p.problems)
@@ -54,6 +57,7 @@ pub fn parse_expr_only(src: &str) -> (Option<Expr>, Vec<Problem>) {
         problems,
         depth: 0,
         expr_depth: 0,
+        in_let: false,
     };
     let e = p.expr().ok();
     if e.is_some() && p.peek() != Tok::Eof {
@@ -377,7 +381,10 @@ impl<'s> Parser<'s> {
         self.bump();
         let name = self.ident("a name")?;
         self.expect(Tok::Eq, "`=`")?;
-        let expr = self.expr()?;
+        self.in_let = true;
+        let expr = self.expr();
+        self.in_let = false;
+        let expr = expr?;
         self.end_of_stmt()?;
         Ok(Stmt::Let { name, expr })
     }
@@ -943,7 +950,7 @@ impl<'s> Parser<'s> {
             self.problems.push(
                 Problem::error("bgfdi::syntax", t.span(), "expression nested too deeply")
                     .label(format!("more than {MAX_DEPTH} levels of nesting"))
-                    .help("split the expression with `let` definitions"),
+                    .help(self.split_hint()),
             );
             self.depth -= 1;
             return Err(());
@@ -983,11 +990,20 @@ impl<'s> Parser<'s> {
                 .label(format!(
                     "more than {MAX_EXPR_DEPTH} levels of terms and nesting"
                 ))
-                .help("split the expression into named parts with `let` definitions"),
+                .help(self.split_hint()),
             );
             return Err(());
         }
         Ok(())
+    }
+
+    /// How to shorten an expression past the nesting limits.
+    fn split_hint(&self) -> &'static str {
+        if self.in_let {
+            "split this `let` into several, each using the one before (`let a1 = ...`, `let a2 = a1 * ...`)"
+        } else {
+            "split the expression: parts that use only parameters into `let` definitions, the rest into fewer levels (a law that reads signals, time or states cannot move those into a `let`)"
+        }
     }
 
     fn add_expr(&mut self) -> PResult<Expr> {
