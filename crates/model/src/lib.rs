@@ -35,7 +35,11 @@ mod parser;
 
 pub mod ast;
 
-pub use diag::{line_col, normalize_line_ends, Diagnostics, Problem, Severity};
+pub use diag::{
+    line_col, normalize_line_ends, Diagnostics, Problem, Severity, CLIP_WIDTH, MAX_LINE_BYTES,
+    MAX_PROBLEMS, MAX_TEXT_CHARS,
+};
+pub use elaborate::MAX_ELEMENTS;
 pub use model::*;
 
 /// Parse, elaborate and validate a model file. `name` is used in messages (normally the
