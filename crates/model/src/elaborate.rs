@@ -124,6 +124,8 @@ struct Cx<'a> {
     /// Where each qualified state name was declared (its `state NAME`, else the element's
     /// name) and what it is, for clashes with later declarations.
     state_decls: HashMap<String, (Range<usize>, String)>,
+    /// Qualified state names already refused as a clash: reads of them are follow-ons.
+    clashed_states: HashSet<String>,
     /// The coefficients and moduli of the elements, checked again for each fault.
     value_checks: Vec<ValueCheck>,
     /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
@@ -195,6 +197,7 @@ pub fn elaborate(
         pending_init: Vec::new(),
         state_index: HashMap::new(),
         state_decls: HashMap::new(),
+        clashed_states: HashSet::new(),
         value_checks: Vec::new(),
         tainted: HashSet::new(),
         dropped_bond: false,
@@ -763,10 +766,12 @@ impl<'a> Cx<'a> {
             if let Some(g) = self.global_decl(&l.text) {
                 let t = l.text.clone();
                 self.clash(&t, (what.clone(), span.clone()), g);
+                self.clashed_states.insert(qualified.to_string());
             }
         }
         if let Some(first) = self.state_decls.get(qualified).cloned() {
             self.clash(qualified, (what, span), (first.1, first.0));
+            self.clashed_states.insert(qualified.to_string());
             return;
         }
         self.state_decls
@@ -964,6 +969,12 @@ impl<'a> Cx<'a> {
             .get(&qualified)
             .or_else(|| self.state_index.get(text))
             .cloned();
+        // A state name refused where it was declared (a clash): its reads are follow-ons.
+        if state_els.is_some()
+            && (self.clashed_states.contains(&qualified) || self.clashed_states.contains(text))
+        {
+            return None;
+        }
         if let (true, Some(els)) = (ctx.graph, &state_els) {
             // Where a state could be read, a state name that is also something else is
             // ambiguous: refused rather than silently one of the two.
@@ -1357,8 +1368,8 @@ impl<'a> Cx<'a> {
             return;
         }
         self.elements[el].initial_expr = Some(id);
-        // A parameter already reported as not finite gives no second message here.
-        if self.uses_bad_param(id) {
+        // A parameter or let already reported as not finite gives no second message here.
+        if self.uses_bad_param(id) || self.uses_bad_let(id) {
             return;
         }
         let v = self.pool.eval(id, &|v| match self.syms[v as usize] {
@@ -2054,6 +2065,7 @@ impl<'a> Cx<'a> {
                         }
                         if let Some((sp, w)) = self.state_decls.get(&qualified).cloned() {
                             self.clash(&qualified, (what, name.span.clone()), (w, sp));
+                            self.clashed_states.insert(qualified.clone());
                         }
                     }
                     let sk = if kind.text == "De" {

@@ -327,23 +327,28 @@ n -> c, inst.a
 
 #[test]
 fn ambiguous_state_names_are_refused_where_states_are_read() {
-    // A state named like a parameter.
+    // A state named like a parameter: refused where the state is declared (parameters,
+    // lets, signals, sensors and states share one namespace), with both places; the read
+    // is not reported again.
     let src = base("r * J", "0").replace("state theta", "state J");
     let p = only_error(&src);
-    assert_eq!(p.code, "bgfdi::ambiguous-name");
+    assert_eq!(p.code, "bgfdi::duplicate");
     assert_eq!(
         p.message,
-        "`J` in the modulus of `crank` is both a parameter and the state of `angle`"
+        "`J` is declared twice: as a parameter and as the state of `angle`"
     );
+    assert_eq!(p.related.len(), 1);
     // Two elements with one state name.
     let src = base("r * cos(theta)", "0").replace("C spring = 1", "C spring = 1 state theta");
     let p = only_error(&src);
-    assert_eq!(p.code, "bgfdi::ambiguous-name");
+    assert_eq!(p.code, "bgfdi::duplicate");
     assert_eq!(
         p.message,
-        "state name `theta` in the modulus of `crank` names several elements"
+        "`theta` is declared twice: as the state of `spring` and as the state of `angle`"
     );
-    assert_eq!(p.related.len(), 2);
-    // Where no state is read, a state named like a parameter is not an error.
-    ok(&base("r", "0").replace("state theta", "state J"));
+    assert_eq!(p.related.len(), 1);
+    // Where no state is read, a state named like a parameter is refused all the same (it
+    // was accepted before: the names of states are also output columns).
+    let p = only_error(&base("r", "0").replace("state theta", "state J"));
+    assert_eq!(p.code, "bgfdi::duplicate");
 }

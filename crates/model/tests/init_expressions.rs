@@ -164,11 +164,16 @@ fn init_refuses_signals_time_sensors_states_and_locals() {
 
 #[test]
 fn non_finite_init_is_a_located_error_naming_the_element() {
-    let src = "param C_1 = 1\nlet z = 1 / (C_1 - 1)\nSf s = 1\nC a = C_1 init 3 * z\n0 j\ns -> j\nj -> a\n";
+    let src = "param C_1 = 1\nSf s = 1\nC a = C_1 init 3 / (C_1 - 1) * C_1\n0 j\ns -> j\nj -> a\n";
     let p = only_error(src);
     assert_eq!(p.code, "bgfdi::bad-value");
     assert_eq!(p.message, "initial value of `a` is infinite");
-    assert_eq!(under(src, &p), "3 * z");
+    assert_eq!(under(src, &p), "3 / (C_1 - 1) * C_1");
+    // Through a let that is not finite, the let is the error (once, at the let).
+    let src = "param C_1 = 1\nlet z = 2 / (C_1 - 1) * C_1\nSf s = 1\nC a = C_1 init 3 * z\n0 j\ns -> j\nj -> a\n";
+    let p = only_error(src);
+    assert_eq!(p.message, "let `z` is infinite at the nominal parameter values");
+    assert_eq!(under(src, &p), "2 / (C_1 - 1) * C_1");
     let src = "param C_1 = 1\nSf s = 1\nC a = C_1 init sqrt(0 - C_1)\n0 j\ns -> j\nj -> a\n";
     let p = only_error(src);
     assert_eq!(p.message, "initial value of `a` is NaN");
