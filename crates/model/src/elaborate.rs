@@ -21,6 +21,60 @@ const GRAPH_READ_HELP: &str = "the graph's own variables (states by name, `effor
 /// Deepest submodel nesting accepted (instantiation recurses once per level).
 const MAX_NESTING: usize = 200;
 
+/// Most elements, junctions, bonds and sensors a model may have once its submodel
+/// instances are expanded (documented in docs/model-format.md). The expansion is counted
+/// before anything is instantiated: a few lines of submodels that each use the previous
+/// one twice would otherwise expand to millions of elements (gigabytes) before any other
+/// check.
+pub const MAX_ELEMENTS: u64 = 1_000_000;
+
+/// What a value of an element must be where it is a number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Need {
+    /// A C or I coefficient: positive and finite.
+    Positive,
+    /// A resistance: non-negative and finite.
+    NonNegative,
+    /// A two-port modulus: finite and non-zero.
+    NonZero,
+}
+
+impl Need {
+    fn holds(self, v: f64) -> bool {
+        v.is_finite()
+            && match self {
+                Need::Positive => v > 0.0,
+                Need::NonNegative => v >= 0.0,
+                Need::NonZero => v != 0.0,
+            }
+    }
+    fn text(self) -> &'static str {
+        match self {
+            Need::Positive => "positive and finite",
+            Need::NonNegative => "non-negative and finite",
+            Need::NonZero => "finite and non-zero",
+        }
+    }
+    fn help(self) -> &'static str {
+        match self {
+            Need::Positive => "a storage element with a zero or negative coefficient has no meaningful energy; check the parameter's value",
+            Need::NonNegative => "a negative resistance would create energy; check the parameter's value",
+            Need::NonZero => "a zero modulus disconnects the two ports and cannot be inverted",
+        }
+    }
+}
+
+/// A value checked at the nominal parameters, checked again with each fault's parameters.
+#[derive(Clone, Debug)]
+struct ValueCheck {
+    element: ElementId,
+    /// The coefficient or modulus expression.
+    expr: Id,
+    /// `resistance`, `capacitance`, `inertance`, `modulus`.
+    what: &'static str,
+    need: Need,
+}
+
 struct Pending<'a> {
     element: ElementId,
     law: &'a LawAst,
@@ -67,6 +121,13 @@ struct Cx<'a> {
     /// Storage elements by qualified state name (several when a name is used twice), filled
     /// as elements are declared (complete when laws and moduli are converted).
     state_index: HashMap<String, Vec<ElementId>>,
+    /// Where each qualified state name was declared (its `state NAME`, else the element's
+    /// name) and what it is, for clashes with later declarations.
+    state_decls: HashMap<String, (Range<usize>, String)>,
+    /// Qualified state names already refused as a clash: reads of them are follow-ons.
+    clashed_states: HashSet<String>,
+    /// The coefficients and moduli of the elements, checked again for each fault.
+    value_checks: Vec<ValueCheck>,
     /// Elements that lost a bond to an earlier error: no "not connected" follow-on.
     tainted: HashSet<ElementId>,
     /// A bond named an unknown node: an unconnected element is then most likely the one
@@ -135,6 +196,9 @@ pub fn elaborate(
         pending_modulus: Vec::new(),
         pending_init: Vec::new(),
         state_index: HashMap::new(),
+        state_decls: HashMap::new(),
+        clashed_states: HashSet::new(),
+        value_checks: Vec::new(),
         tainted: HashSet::new(),
         dropped_bond: false,
     };
@@ -235,6 +299,23 @@ pub fn elaborate(
                     .convert(expr, &ctx)
                     .unwrap_or_else(|| cx.pool.num(f64::NAN));
                 let value = cx.nominal(id).unwrap_or(f64::NAN);
+                // Every let has a finite value at the nominal parameters, as every
+                // parameter does (one that reads a parameter already reported is silent).
+                if !value.is_finite() && !cx.uses_bad_param(id) && !cx.uses_bad_let(id) {
+                    cx.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-value",
+                            expr.span(),
+                            format!(
+                                "let `{}` is {} at the nominal parameter values",
+                                name.text,
+                                describe_nonfinite(value)
+                            ),
+                        )
+                        .label("not a finite number")
+                        .help("a let is a derived quantity of the parameters: check for a division by zero, or a function outside its domain (sqrt or log of a negative number)"),
+                    );
+                }
                 let lid = cx.lets.len();
                 cx.let_index.insert(name.text.clone(), lid);
                 cx.let_values.push(value);
@@ -284,6 +365,11 @@ pub fn elaborate(
             Stmt::Fault { .. } => faults.push(s),
             other => body.push(other),
         }
+    }
+
+    // The size of the expansion, before instantiating anything.
+    if !cx.within_budget(&body) {
+        return None;
     }
 
     // Pass 2: the top-level bond graph, instantiating submodels.
@@ -481,6 +567,217 @@ impl<'a> Cx<'a> {
         true
     }
 
+    /// Number of elements, junctions, bonds and sensors `body` expands to (saturating),
+    /// with the submodel sizes memoized; a recursive or unknown submodel counts 0 (it is
+    /// reported when instantiated).
+    fn expansion_size(
+        &self,
+        body: &[&Stmt],
+        memo: &mut HashMap<String, u64>,
+        stack: &mut Vec<String>,
+    ) -> u64 {
+        let mut n: u64 = 0;
+        for s in body {
+            n = n.saturating_add(match s {
+                Stmt::Element { .. } | Stmt::Junction { .. } | Stmt::Sensor { .. } => 1,
+                Stmt::Bonds { to, .. } => to.len() as u64,
+                Stmt::Use { submodel, .. } => self.submodel_size(&submodel.text, memo, stack),
+                _ => 0,
+            });
+        }
+        n
+    }
+
+    fn submodel_size(
+        &self,
+        name: &str,
+        memo: &mut HashMap<String, u64>,
+        stack: &mut Vec<String>,
+    ) -> u64 {
+        if let Some(&n) = memo.get(name) {
+            return n;
+        }
+        let Some(Stmt::Submodel { body, .. }) = self.submodels.get(name).copied() else {
+            return 0;
+        };
+        if stack.iter().any(|s| s == name) || stack.len() >= MAX_NESTING {
+            return 0;
+        }
+        stack.push(name.to_string());
+        let refs: Vec<&Stmt> = body.iter().collect();
+        let n = self.expansion_size(&refs, memo, stack);
+        stack.pop();
+        memo.insert(name.to_string(), n);
+        n
+    }
+
+    /// Refuse a model that expands past [`MAX_ELEMENTS`], at the top-level instance that
+    /// contributes most, naming the chain of instantiations that makes it so large.
+    fn within_budget(&mut self, body: &[&'a Stmt]) -> bool {
+        let mut memo = HashMap::new();
+        let total = self.expansion_size(body, &mut memo, &mut Vec::new());
+        if total <= MAX_ELEMENTS {
+            return true;
+        }
+        // The biggest contributor at each level, and how many times it is used there.
+        let biggest = |stmts: &[Stmt], memo: &HashMap<String, u64>| -> Option<(String, u64, u64)> {
+            let mut uses: BTreeMap<&str, u64> = BTreeMap::new();
+            for s in stmts {
+                if let Stmt::Use { submodel, .. } = s {
+                    *uses.entry(submodel.text.as_str()).or_default() += 1;
+                }
+            }
+            uses.into_iter()
+                .map(|(n, k)| (n.to_string(), k, memo.get(n).copied().unwrap_or(0)))
+                .max_by_key(|(_, k, each)| k.saturating_mul(*each))
+        };
+        let top = body
+            .iter()
+            .filter_map(|s| match s {
+                Stmt::Use { name, submodel, .. } => Some((
+                    name,
+                    submodel,
+                    memo.get(&submodel.text).copied().unwrap_or(0),
+                )),
+                _ => None,
+            })
+            .max_by_key(|x| x.2);
+        let (span, mut chain) = match top {
+            Some((inst, sub, each)) => (
+                inst.span.clone(),
+                vec![format!("`use {} = {}` ({each})", inst.text, sub.text)],
+            ),
+            None => (0..0, vec![]),
+        };
+        let mut cur = top.map(|t| t.1.text.clone());
+        let mut seen = HashSet::new();
+        while let Some(name) = cur.take() {
+            if !seen.insert(name.clone()) {
+                break;
+            }
+            let Some(Stmt::Submodel { body, .. }) = self.submodels.get(&name).copied() else {
+                break;
+            };
+            if let Some((child, k, each)) = biggest(body, &memo) {
+                let times = match k {
+                    1 => "once".to_string(),
+                    2 => "twice".to_string(),
+                    k => format!("{k} times"),
+                };
+                chain.push(format!("{name} uses {child} {times} ({each} each)"));
+                cur = Some(child);
+            }
+        }
+        let chain = if chain.is_empty() {
+            "the file itself".to_string()
+        } else {
+            chain.join(" -> ")
+        };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::too-large",
+                span,
+                format!(
+                    "the model expands to {} elements, junctions, bonds and sensors, more than the {MAX_ELEMENTS} allowed",
+                    if total == u64::MAX { "more than 18446744073709551615".to_string() } else { total.to_string() }
+                ),
+            )
+            .label("this instance expands to most of them")
+            .help(format!(
+                "instantiation chain: {chain}; each submodel that uses the previous one several times multiplies the size: a model this large is most likely generated by mistake (the limit is in docs/model-format.md)"
+            )),
+        );
+        false
+    }
+
+    /// The top-level parameter, let or signal named `name`: what it is and where.
+    fn global_decl(&self, name: &str) -> Option<(String, Range<usize>)> {
+        if let Some(&i) = self.param_index.get(name) {
+            return Some(("a parameter".into(), self.params[i].span.clone()));
+        }
+        if let Some(&i) = self.let_index.get(name) {
+            return Some(("a let".into(), self.lets[i].span.clone()));
+        }
+        if let Some(&i) = self.signal_index.get(name) {
+            return Some(("a signal".into(), self.signals[i].span.clone()));
+        }
+        None
+    }
+
+    /// Report that `name` is declared twice in the namespace that expressions read and
+    /// that names output columns: `a` is the new declaration, `b` the earlier one (each as
+    /// what it is and where); the message points at the later of the two in the file and
+    /// shows the other.
+    fn clash(&mut self, name: &str, a: (String, Range<usize>), b: (String, Range<usize>)) {
+        let (first, second) = if b.1.start <= a.1.start { (b, a) } else { (a, b) };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::duplicate",
+                second.1.clone(),
+                format!(
+                    "`{name}` is declared twice: as {} and as {}",
+                    first.0, second.0
+                ),
+            )
+            .label(format!("declared again here, as {}", second.0))
+            .also(first.1.clone(), format!("first declared here, as {}", first.0))
+            .help("parameters, lets, signals, sensors and states share one namespace: laws read them by name, and sensors and states also name the columns of the simulation output and the rows of the fault tables; rename one of them"),
+        );
+    }
+
+    /// A reserved name (`t`, `pi`, a built-in function) used for a sensor or a state.
+    fn reserved_name(&mut self, name: &Name, what: &str) -> bool {
+        let builtin = Func::from_name(&name.text).is_some();
+        if !RESERVED.contains(&name.text.as_str()) && !builtin {
+            return false;
+        }
+        let why = match name.text.as_str() {
+            "t" => "`t` is time: laws read it, and it is the first column of every simulation output".to_string(),
+            "pi" => "`pi` is the constant".to_string(),
+            other => format!("`{other}` is a built-in function"),
+        };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::reserved",
+                name.span.clone(),
+                format!("`{}` is a reserved name and cannot name a {what}", name.text),
+            )
+            .label("reserved")
+            .help(format!("{why}; choose another name")),
+        );
+        true
+    }
+
+    /// Checks of a storage element's state name `qualified` (declared at `span`, written
+    /// `local` when given with `state NAME`): not reserved, not a second state of that
+    /// name, not also a parameter, let or signal. Records it.
+    fn declare_state(
+        &mut self,
+        qualified: &str,
+        local: Option<&Name>,
+        span: Range<usize>,
+        element: &str,
+    ) {
+        let what = format!("the state of `{element}`");
+        if let Some(l) = local {
+            if self.reserved_name(l, "state") {
+                return;
+            }
+            if let Some(g) = self.global_decl(&l.text) {
+                let t = l.text.clone();
+                self.clash(&t, (what.clone(), span.clone()), g);
+                self.clashed_states.insert(qualified.to_string());
+            }
+        }
+        if let Some(first) = self.state_decls.get(qualified).cloned() {
+            self.clash(qualified, (what, span), (first.1, first.0));
+            self.clashed_states.insert(qualified.to_string());
+            return;
+        }
+        self.state_decls
+            .insert(qualified.to_string(), (span, what));
+    }
+
     /// Value of a constant expression: numbers, `pi`, arithmetic and functions.
     fn const_value(&mut self, e: &ast::Expr, what: &str) -> Option<f64> {
         let ctx = Ctx {
@@ -508,11 +805,14 @@ impl<'a> Cx<'a> {
             if n.text != "pi" {
                 ok = false;
                 let help = if n.text == "t" {
-                    "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source"
+                    "write a number here; a time-varying input is a signal (`signal s = ramp(0, 1)`) that drives a source".to_string()
+                } else if ctx.what == "a parameter value" && self.let_index.contains_key(&n.text) {
+                    // The name is a let already: the hint is about this declaration.
+                    format!("`{}` is a `let`: a parameter is a number (a component faults may change), so a quantity derived from `{}` is not a parameter; declare this one with `let` instead of `param` (or give it a number)", n.text, n.text)
                 } else if ctx.what == "a parameter value" {
-                    "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`"
+                    "write a number here (arithmetic and `pi` are allowed); quantities derived from parameters go in `let NAME = EXPR`".to_string()
                 } else {
-                    "write a number here (arithmetic and `pi` are allowed)"
+                    "write a number here (arithmetic and `pi` are allowed)".to_string()
                 };
                 self.problems.push(
                     Problem::error(
@@ -593,7 +893,7 @@ impl<'a> Cx<'a> {
             ast::Expr::Call(name, args, span) => {
                 let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
                 let Some(f) = Func::from_name(&name.text) else {
-                    let signal_shape = ["step", "ramp", "sine", "table", "csv", "constant"]
+                    let signal_shape = ["step", "ramp", "sine", "table", "constant"]
                         .contains(&name.text.as_str());
                     let help = if signal_shape {
                         format!("`{}` is a signal shape: declare `signal s = {}(...)` at top level and use `s` here", name.text, name.text)
@@ -669,6 +969,12 @@ impl<'a> Cx<'a> {
             .get(&qualified)
             .or_else(|| self.state_index.get(text))
             .cloned();
+        // A state name refused where it was declared (a clash): its reads are follow-ons.
+        if state_els.is_some()
+            && (self.clashed_states.contains(&qualified) || self.clashed_states.contains(text))
+        {
+            return None;
+        }
         if let (true, Some(els)) = (ctx.graph, &state_els) {
             // Where a state could be read, a state name that is also something else is
             // ambiguous: refused rather than silently one of the two.
@@ -1062,8 +1368,8 @@ impl<'a> Cx<'a> {
             return;
         }
         self.elements[el].initial_expr = Some(id);
-        // A parameter already reported as not finite gives no second message here.
-        if self.uses_bad_param(id) {
+        // A parameter or let already reported as not finite gives no second message here.
+        if self.uses_bad_param(id) || self.uses_bad_let(id) {
             return;
         }
         let v = self.pool.eval(id, &|v| match self.syms[v as usize] {
@@ -1088,6 +1394,14 @@ impl<'a> Cx<'a> {
                 .label("not a finite number at the nominal parameter values"),
             );
         }
+    }
+
+    /// Whether `id` reads a let whose value is not finite (reported, or following from a
+    /// reported parameter).
+    fn uses_bad_let(&self, id: Id) -> bool {
+        self.pool.vars(id).into_iter().any(|v| {
+            matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i].is_finite())
+        })
     }
 
     /// Whether `id` reads (through lets) a parameter whose value is not finite (reported).
@@ -1147,7 +1461,6 @@ impl<'a> Cx<'a> {
                 "ramp" => "ramp(t0, slope)",
                 "sine" => "sine(amplitude, freq_hz) or sine(amplitude, freq_hz, phase) or sine(amplitude, freq_hz, phase, offset)",
                 "table" => "table(t0: v0, t1: v1, ...) with increasing times",
-                "csv" => "csv(\"file.csv\", \"column\")",
                 _ => "",
             }
         };
@@ -1208,17 +1521,26 @@ impl<'a> Cx<'a> {
                 }
                 Some(SignalKind::Table(pairs.iter().map(|p| p.0).collect()))
             }
-            "csv" if nums.is_empty() && pairs.is_empty() && strs.len() == 2 => {
-                Some(SignalKind::Csv {
-                    path: strs[0].0.clone(),
-                    column: strs[1].0.clone(),
-                })
+            // Recorded inputs need the file, which the model layer does not read, and the
+            // simulator has no interpolating reader for them: refused where written rather
+            // than accepted by `check` and failing (or giving NaN residuals) later.
+            "csv" => {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::unsupported",
+                        kind.span.start..span.end.max(kind.span.end),
+                        "recorded inputs via csv() are not supported",
+                    )
+                    .label("a CSV signal")
+                    .help("write the recorded input as a piecewise-linear `table(t0: v0, t1: v1, ...)` signal; to diagnose recorded measurements, give them to `bgfdi residuals` or `bgfdi diagnose --measurements`"),
+                );
+                None
             }
-            "constant" | "step" | "ramp" | "sine" | "table" | "csv" => wrong(self),
+            "constant" | "step" | "ramp" | "sine" | "table" => wrong(self),
             other => {
                 let sug = suggest(
                     other,
-                    ["constant", "step", "ramp", "sine", "table", "csv"].into_iter(),
+                    ["constant", "step", "ramp", "sine", "table"].into_iter(),
                 );
                 self.problems.push(
                     Problem::error(
@@ -1229,9 +1551,9 @@ impl<'a> Cx<'a> {
                     .label("not a signal shape")
                     .help(match sug {
                         Some(s) => format!(
-                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table, csv"
+                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table"
                         ),
-                        None => "shapes: constant, step, ramp, sine, table, csv".into(),
+                        None => "shapes: constant, step, ramp, sine, table".into(),
                     }),
                 );
                 None
@@ -1392,6 +1714,13 @@ impl<'a> Cx<'a> {
                         subsystem: subsystem.clone(),
                         span: name.span.clone(),
                     };
+                    if let Some(st) = el.state.clone() {
+                        let span = state.as_ref().map_or(name.span.clone(), |s| s.span.clone());
+                        // A field port's state (`NAME.q_a`) is named by the parser.
+                        let local = state.as_ref().filter(|_| field.is_none());
+                        let ename = el.name.clone();
+                        self.declare_state(&st, local, span, &ename);
+                    }
                     let Some(id) = self.add_node(&mut scope, prefix, name, el) else {
                         continue;
                     };
@@ -1716,15 +2045,29 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
-                    if self.sensor_index.contains_key(&qualified) {
+                    if let Some(&first) = self.sensor_index.get(&qualified) {
+                        let first = self.sensors[first].span.clone();
                         self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{qualified}` is declared twice"))
                                 .label("second declaration")
+                                .also(first, "first declared here")
                                 .help("every sensor needs its own name: it names the measured signal and its residual"),
                         );
                         continue;
                     }
                     scope.sensors.insert(name.text.clone(), name.span.clone());
+                    // The sensor's name is read by laws (feedback) and names an output
+                    // column and a row of the fault tables: it may be nothing else.
+                    if !self.reserved_name(name, "sensor") {
+                        let what = "a sensor".to_string();
+                        if let Some(g) = self.global_decl(&name.text) {
+                            self.clash(&name.text, (what.clone(), name.span.clone()), g);
+                        }
+                        if let Some((sp, w)) = self.state_decls.get(&qualified).cloned() {
+                            self.clash(&qualified, (what, name.span.clone()), (w, sp));
+                            self.clashed_states.insert(qualified.clone());
+                        }
+                    }
                     let sk = if kind.text == "De" {
                         SensorKind::De
                     } else {
@@ -1971,17 +2314,17 @@ impl<'a> Cx<'a> {
         let expr = if law.output.is_none() {
             match kind {
                 Kind::R => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "resistance", false);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "resistance", false);
                     let f = self.sym(Sym::Local(PortVar::Flow));
                     self.pool.mul(rhs, f)
                 }
                 Kind::C => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "capacitance", true);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "capacitance", true);
                     let q = self.sym(Sym::Local(PortVar::State));
                     self.pool.div(q, rhs)
                 }
                 Kind::I => {
-                    self.check_coefficient(rhs, &law.expr, &ename, "inertance", true);
+                    self.check_coefficient(el, rhs, &law.expr, &ename, "inertance", true);
                     let p = self.sym(Sym::Local(PortVar::State));
                     self.pool.div(p, rhs)
                 }
@@ -2001,19 +2344,33 @@ impl<'a> Cx<'a> {
         Some(l)
     }
 
-    fn check_coefficient(&mut self, id: Id, e: &ast::Expr, ename: &str, what: &str, strict: bool) {
+    fn check_coefficient(
+        &mut self,
+        el: ElementId,
+        id: Id,
+        e: &ast::Expr,
+        ename: &str,
+        what: &'static str,
+        strict: bool,
+    ) {
+        let need = if strict {
+            Need::Positive
+        } else {
+            Need::NonNegative
+        };
+        self.value_checks.push(ValueCheck {
+            element: el,
+            expr: id,
+            what,
+            need,
+        });
         if let Some(v) = self.nominal(id) {
-            let bad = v.is_nan() || v.is_infinite() || (strict && v <= 0.0) || (!strict && v < 0.0);
-            if bad {
-                let need = if strict { "positive" } else { "non-negative" };
+            if !need.holds(v) {
+                let need_text = if strict { "positive" } else { "non-negative" };
                 self.problems.push(
-                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need} and finite"))
+                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need_text} and finite"))
                         .label(format!("evaluates to {v}"))
-                        .help(if strict {
-                            "a storage element with a zero or negative coefficient has no meaningful energy; check the parameter's value"
-                        } else {
-                            "a negative resistance would create energy; check the parameter's value"
-                        }),
+                        .help(need.help()),
                 );
             }
         }
@@ -2037,6 +2394,12 @@ impl<'a> Cx<'a> {
         let Some(id) = self.convert(expr, &ctx) else {
             return;
         };
+        self.value_checks.push(ValueCheck {
+            element: el,
+            expr: id,
+            what: "modulus",
+            need: Need::NonZero,
+        });
         if let Some(v) = self.nominal(id) {
             if !v.is_finite() || v == 0.0 {
                 self.problems.push(
@@ -2263,6 +2626,18 @@ impl<'a> Cx<'a> {
             return None;
         }
         names.insert(name.text.clone(), name.span.clone());
+        if name.text == "normal" {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::reserved",
+                    name.span.clone(),
+                    "`normal` is a reserved name and cannot name a fault mode",
+                )
+                .label("reserved")
+                .help("`normal` is normal operation in the results of `diagnose`, `campaign` and `demo`, beside the fault modes; choose another name"),
+            );
+            return None;
+        }
         let t = self.const_value(time, "a fault time")?;
         if !t.is_finite() || t < 0.0 {
             self.problems.push(
@@ -2277,6 +2652,20 @@ impl<'a> Cx<'a> {
             return None;
         }
         let mut out = Vec::new();
+        let mut spans: Vec<Range<usize>> = Vec::new();
+        let mut law_checks: Vec<ValueCheck> = Vec::new();
+        let span_of = |c: &FaultStmt| -> Range<usize> {
+            match c {
+                FaultStmt::Set { param, value } => param.span.start..value.span().end,
+                FaultStmt::Scale { param, factor } => param.span.start..factor.span().end,
+                FaultStmt::Law { element, law } => element.span.start..law.span.end,
+                FaultStmt::Sensor {
+                    sensor,
+                    kind,
+                    value,
+                } => sensor.span.start..value.as_ref().map_or(kind.span.end, |v| v.span().end),
+            }
+        };
         for c in changes {
             match c {
                 FaultStmt::Set { param, value }
@@ -2311,6 +2700,7 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
+                    spans.push(span_of(c));
                     out.push(if scale {
                         FaultChange::ScaleParam {
                             param: pid,
@@ -2345,8 +2735,12 @@ impl<'a> Cx<'a> {
                         );
                         continue;
                     }
-                    if let Some(l) = self.convert_law(el, law, None, "", true) {
-                        out.push(FaultChange::ReplaceLaw {
+                    let before = self.value_checks.len();
+                    let converted = self.convert_law(el, law, None, "", true);
+                    law_checks.extend(self.value_checks.drain(before..));
+                    if let Some(l) = converted {
+                        spans.push(span_of(c));
+                    out.push(FaultChange::ReplaceLaw {
                             element: el,
                             law: l,
                         });
@@ -2438,7 +2832,8 @@ impl<'a> Cx<'a> {
                         }
                     };
                     if let Some(f) = f {
-                        out.push(FaultChange::Sensor {
+                        spans.push(span_of(c));
+                    out.push(FaultChange::Sensor {
                             sensor: sid,
                             fault: f,
                         });
@@ -2470,14 +2865,161 @@ impl<'a> Cx<'a> {
                 return None;
             }
         };
+        self.check_fault_values(&name.text, &out, &spans, &law_checks);
         Some(Fault {
             name: name.text.clone(),
             time: t,
             description: description.clone(),
             changes: out,
+            change_spans: spans,
             keep,
             span: name.span.clone(),
         })
+    }
+
+    /// The checks of the nominal values, applied to a fault's: every parameter it changes
+    /// stays finite, and every coefficient and modulus that reads one (through lets) — and
+    /// those of the laws it replaces — keeps the sign it needs. Each problem is located at
+    /// the fault's edit and names the element.
+    fn check_fault_values(
+        &mut self,
+        fault: &str,
+        changes: &[FaultChange],
+        spans: &[Range<usize>],
+        law_checks: &[ValueCheck],
+    ) {
+        let mut values: Vec<f64> = self.params.iter().map(|p| p.value).collect();
+        // Parameters already reported as not finite give no second message.
+        if values.iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        let mut edited: BTreeMap<ParamId, Range<usize>> = BTreeMap::new();
+        let mut replaced: HashSet<ElementId> = HashSet::new();
+        for (c, sp) in changes.iter().zip(spans) {
+            match c {
+                FaultChange::SetParam { param, value } => {
+                    values[*param] = *value;
+                    edited.insert(*param, sp.clone());
+                }
+                FaultChange::ScaleParam { param, factor } => {
+                    values[*param] *= *factor;
+                    edited.insert(*param, sp.clone());
+                }
+                FaultChange::ReplaceLaw { element, .. } => {
+                    replaced.insert(*element);
+                }
+                FaultChange::Sensor { .. } => {}
+            }
+        }
+        let mut bad_param = false;
+        for (&p, sp) in &edited {
+            let v = values[p];
+            if !v.is_finite() {
+                bad_param = true;
+                let nominal = self.params[p].value;
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        sp.clone(),
+                        format!(
+                            "fault `{fault}` makes parameter `{}` {} (nominal {nominal})",
+                            self.params[p].name,
+                            describe_nonfinite(v)
+                        ),
+                    )
+                    .label("the value after this change is not a finite number")
+                    .also(self.params[p].span.clone(), "the parameter")
+                    .help("give a factor or a value that keeps the parameter a finite number (a floating-point number overflows past about 1.8e308)"),
+                );
+            }
+        }
+        if bad_param || (edited.is_empty() && law_checks.is_empty()) {
+            return;
+        }
+        // Lets at the fault's parameter values (a let reads earlier lets only).
+        let mut lets: Vec<f64> = Vec::with_capacity(self.lets.len());
+        for l in &self.lets {
+            let v = self.value_at(l.expr, &values, &lets).unwrap_or(f64::NAN);
+            lets.push(v);
+        }
+        let nominal_checks = self
+            .value_checks
+            .iter()
+            .filter(|c| !(replaced.contains(&c.element) && c.what != "modulus"));
+        let checks: Vec<(ValueCheck, bool)> = nominal_checks
+            .map(|c| (c.clone(), false))
+            .chain(law_checks.iter().map(|c| (c.clone(), true)))
+            .collect();
+        for (c, from_law) in checks {
+            let deps = self.param_deps(c.expr);
+            let edit = deps.iter().filter_map(|p| edited.get(p).map(|s| (*p, s))).last();
+            // Unchanged by this fault: checked with the nominal values already.
+            if edit.is_none() && !from_law {
+                continue;
+            }
+            // A replaced law's own check at the nominal values was made at the law.
+            let Some((p, sp)) = edit else { continue };
+            let Some(v) = self.value_at(c.expr, &values, &lets) else {
+                continue;
+            };
+            if c.need.holds(v) {
+                continue;
+            }
+            let el = &self.elements[c.element];
+            let (pname, pval) = (self.params[p].name.clone(), values[p]);
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::bad-value",
+                    sp.clone(),
+                    format!(
+                        "fault `{fault}` makes the {} of `{}` {v}, it must be {}",
+                        c.what,
+                        el.name,
+                        c.need.text()
+                    ),
+                )
+                .label(format!("`{pname}` becomes {pval}"))
+                .also(el.span.clone(), format!("`{}` uses `{pname}`", el.name))
+                .help(c.need.help()),
+            );
+        }
+    }
+
+    /// The parameters `id` reads, directly or through lets.
+    fn param_deps(&self, id: Id) -> Vec<ParamId> {
+        let mut out = Vec::new();
+        let mut stack = vec![id];
+        let mut seen = HashSet::new();
+        while let Some(e) = stack.pop() {
+            for v in self.pool.vars(e) {
+                match self.syms[v as usize] {
+                    Sym::Param(i) => out.push(i),
+                    Sym::Let(i) if seen.insert(i) => stack.push(self.lets[i].expr),
+                    _ => {}
+                }
+            }
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Value of a constant expression at parameter values `params` and let values `lets`
+    /// (`None` where it reads anything else: a signal, time, a state).
+    fn value_at(&self, id: Id, params: &[f64], lets: &[f64]) -> Option<f64> {
+        for v in self.pool.vars(id) {
+            match self.syms[v as usize] {
+                Sym::Param(_) | Sym::Pi => {}
+                Sym::Let(i) if i < lets.len() => {}
+                _ => return None,
+            }
+        }
+        Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
+            Sym::Param(i) => params[i],
+            Sym::Let(i) => lets[i],
+            Sym::Pi => std::f64::consts::PI,
+            _ => f64::NAN,
+        }))
     }
 
     fn warn_unused(&mut self, faults: &[Fault]) {

@@ -227,7 +227,9 @@ pub enum SignalKind {
     },
     /// Piecewise-linear through `(t, value)` points, held constant outside.
     Table(Vec<(f64, f64)>),
-    /// A column of a CSV file (path relative to the model file), linearly interpolated.
+    /// A column of a CSV file (path relative to the model file). Model files cannot
+    /// declare it (`csv(...)` is refused where written: recorded inputs are not
+    /// supported); kept for tools that build models, which the simulator refuses.
     Csv {
         path: String,
         column: String,
@@ -257,6 +259,10 @@ impl SignalKind {
     /// Value at time `t` (CSV signals are evaluated by the simulation layer, which reads
     /// the file; here they give NaN).
     pub fn value(&self, t: f64) -> f64 {
+        // A value at an undefined time is undefined (never a panic, never a number).
+        if t.is_nan() && !matches!(self, SignalKind::Constant(_)) {
+            return f64::NAN;
+        }
         match self {
             SignalKind::Constant(v) => *v,
             SignalKind::Step {
@@ -293,8 +299,12 @@ impl SignalKind {
     }
 }
 
-/// Piecewise-linear interpolation through sorted points, constant outside.
+/// Piecewise-linear interpolation through sorted points, constant outside (NaN at a NaN
+/// time).
 pub fn table_value(pts: &[(f64, f64)], t: f64) -> f64 {
+    if t.is_nan() {
+        return f64::NAN;
+    }
     match pts {
         [] => 0.0,
         [(_, v)] => *v,
@@ -306,7 +316,8 @@ pub fn table_value(pts: &[(f64, f64)], t: f64) -> f64 {
             if t >= last.0 {
                 return last.1;
             }
-            let k = pts.partition_point(|p| p.0 <= t);
+            // 1 <= k <= len - 1 here: pts[0].0 < t < last.0.
+            let k = pts.partition_point(|p| p.0 <= t).clamp(1, pts.len() - 1);
             let (t0, v0) = pts[k - 1];
             let (t1, v1) = pts[k];
             v0 + (v1 - v0) * (t - t0) / (t1 - t0)
@@ -396,6 +407,8 @@ pub struct Fault {
     pub time: f64,
     pub description: Option<String>,
     pub changes: Vec<FaultChange>,
+    /// Where each change is written (byte ranges, in the order of `changes`).
+    pub change_spans: Vec<Range<usize>>,
     /// What storage elements whose law the fault changes keep continuous at `time`.
     pub keep: Keep,
     pub span: Range<usize>,
