@@ -231,10 +231,10 @@ class Pass:
                       "  port p = j", "}"]
         chain += ["Se u = 1", "1 top", "use x = s20", "u -> top", "top -> x.p"]
         cases["submodels doubling 20 deep"] = "\n".join(chain) + "\n"
-        ff = ["model ff", "param k = 1", "Se s0 = 1", "0 j0", "s0 -> j0", "Df y0 on j0"]
+        ff = ["model ff", "param k = 1", "Se s0 = sin(t)", "0 j0", "R r0 = k", "s0 -> j0", "j0 -> r0", "De y0 on j0"]
         for k in range(1, 21):
             ff += [f"MSe s{k} = y{k-1}*y{k-1} + y{k-1}", f"0 j{k}", f"s{k} -> j{k}", f"R r{k} = k", f"j{k} -> r{k}",
-                   f"Df y{k} on j{k}"]
+                   f"De y{k} on j{k}"]
         cases["shared DAG 20 stages"] = "\n".join(ff) + "\n"
         for name, src in cases.items():
             path = os.path.join(self.work, "g.bg")

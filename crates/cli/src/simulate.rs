@@ -140,6 +140,14 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: simulation of {} failed: {e}", a.model.display());
+            if matches!(e, bgfdi_sim::SimError::Solver { .. }) {
+                // The library's hint names no option; these are `simulate`'s (calibrate,
+                // diagnose and campaign use the defaults and have none).
+                eprintln!(
+                    "  hint: `bgfdi simulate` chooses the method with --method (esdirk34, trbdf2, bdf; now {}) and the tolerances with --rtol/--atol (now {:e}/{:e})",
+                    a.method, a.rtol, a.atol
+                );
+            }
             return Ok(ExitCode::from(1));
         }
     };

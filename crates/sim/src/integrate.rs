@@ -682,9 +682,9 @@ fn solver_error(t: f64, x: &[f64], names: &[String], msg: &str) -> SimError {
     let hint = if m.contains("nonlinear") || m.contains("newton") {
         "Newton's method did not converge within a step: a law may have a jump or an infinite slope here (sign, abs, sqrt near 0), or a parameter makes the system very stiff; smooth the law, or check the fault's values"
     } else if m.contains("step") {
-        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try another --method, looser --rtol/--atol, or check the parameters of the fault"
+        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try another integration method or looser tolerances, or check the parameters of the fault"
     } else {
-        "check the model's parameters and the tolerances (--rtol, --atol)"
+        "check the model's parameters and the solver tolerances"
     };
     SimError::Solver {
         time: t,
