@@ -1021,6 +1021,39 @@ mod tests {
     }
 
     #[test]
+    fn shared_subexpressions_print_once_when_the_tree_is_large() {
+        // y_k = y_{k-1} * y_{k-1} + y_{k-1}: the tree has 3^k leaves, the DAG 2k nodes.
+        let mut p = Pool::new();
+        let mut y = p.var(0);
+        for _ in 0..40 {
+            let sq = p.mul(y, y);
+            y = p.add(sq, y);
+        }
+        let text = p.display(y, &names);
+        assert!(text.len() < 2_000, "{} bytes", text.len());
+        let (body, defs) = text.split_once(" where ").expect("shared");
+        assert!(body.starts_with("_s") && defs.starts_with("_s1 = "), "{text}");
+        // Small trees print as before, even when shared.
+        let x = p.var(0);
+        let sq = p.mul(x, x);
+        let e = p.add(sq, x);
+        assert_eq!(p.display(e, &names), "x * x + x");
+        assert!(p.share(&[e], &names).is_empty());
+    }
+
+    #[test]
+    fn shared_names_avoid_the_variables_names() {
+        let mut p = Pool::new();
+        let mut y = p.var(0);
+        for _ in 0..40 {
+            let sq = p.mul(y, y);
+            y = p.add(sq, y);
+        }
+        let text = p.display(y, &|_| "_s1".to_string());
+        assert!(text.contains("__s1 = "), "{}", &text[..200.min(text.len())]);
+    }
+
+    #[test]
     fn deep_chains_do_not_overflow() {
         let mut p = Pool::new();
         let x = p.var(0);
