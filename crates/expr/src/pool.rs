@@ -1032,7 +1032,8 @@ mod tests {
         let text = p.display(y, &names);
         assert!(text.len() < 2_000, "{} bytes", text.len());
         let (body, defs) = text.split_once(" where ").expect("shared");
-        assert!(body.starts_with("_s") && defs.starts_with("_s1 = "), "{text}");
+        assert_eq!(body, "(_s19 * _s19 + _s19) * (_s19 * _s19 + _s19) + (_s19 * _s19 + _s19)");
+        assert!(defs.starts_with("_s1 = (x * x + x) * (x * x + x) + (x * x + x); _s2 = "), "{text}");
         // Small trees print as before, even when shared.
         let x = p.var(0);
         let sq = p.mul(x, x);
