@@ -70,11 +70,6 @@ fn refused(args: &[&str]) -> String {
     refused_with(1, args)
 }
 
-/// `args` must be refused as a command line that cannot run (exit status 2); returns stderr.
-fn refused_usage(args: &[&str]) -> String {
-    refused_with(2, args)
-}
-
 fn refused_with(status: i32, args: &[&str]) -> String {
     let (code, out, err) = run(args);
     assert_eq!(

@@ -131,7 +131,8 @@ fn a_thresholds_hash_with_a_multibyte_character_is_refused_not_a_panic() {
 #[test]
 fn zero_negative_or_non_finite_numbers_in_a_thresholds_file_are_refused() {
     let dir = fresh_dir("numbers");
-    let cases: Vec<(&str, Box<dyn FnOnce(&mut Value)>, &str)> = vec![
+    type Edit = Box<dyn FnOnce(&mut Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "zero threshold",
             Box::new(|v: &mut Value| v["residuals"][0]["threshold"] = Value::from(0.0)),

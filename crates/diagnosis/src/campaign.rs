@@ -210,7 +210,7 @@ pub fn calibrate(
 ) -> Result<Thresholds, RunError> {
     // Runs shorter than the residuals' warm-up would calibrate thresholds from nothing.
     let w = d.slowest_design().warmup_s();
-    if !(o.t_end >= 2.0 * w) {
+    if o.t_end.is_nan() || o.t_end < 2.0 * w {
         return Err(RunError::Design(format!(
             "calibration runs of {} s are too short: the residuals need {w:.4} s of warm-up plus as much again, so give --t-end of at least {:.4} s",
             o.t_end,
@@ -275,7 +275,7 @@ pub fn calibrate(
     }
     // Designs chosen or fixed above may be slower than the default.
     let w = designed.slowest_design().warmup_s();
-    if !(o.t_end >= 2.0 * w) {
+    if o.t_end.is_nan() || o.t_end < 2.0 * w {
         return Err(RunError::Design(format!(
             "calibration runs of {} s are too short for the residual designs (slowest warm-up {w:.4} s): give --t-end of at least {:.4} s",
             o.t_end,

@@ -309,7 +309,7 @@ impl Diagnoser {
             (Some(a), Some(b)) => b - a,
             _ => 0.0,
         };
-        if !(span >= 2.0 * w) {
+        if span.is_nan() || span < 2.0 * w {
             return Err(ThresholdMismatch(format!(
                 "the record spans {span} s, and the residuals need {w:.4} s of warm-up (filters settling, alarms blanked) plus as much again to see anything: give at least {:.4} s (a longer record or run, or a faster residual filter)",
                 2.0 * w
@@ -674,10 +674,8 @@ impl Thresholds {
             ));
         }
         let rs = &self.residual_settings;
-        if !(rs.filter_hz.is_finite() && rs.filter_hz > 0.0)
-            || !(rs.observer_tau_s.is_finite() && rs.observer_tau_s > 0.0)
-            || !(rs.damping.is_finite() && rs.damping > 0.0)
-        {
+        let usable = |v: f64| v.is_finite() && v > 0.0;
+        if !(usable(rs.filter_hz) && usable(rs.observer_tau_s) && usable(rs.damping)) {
             return bad(format!(
                 "the residual settings {rs:?} are not usable: filter, damping and observer time constant must be finite and positive"
             ));
@@ -690,7 +688,8 @@ impl Thresholds {
     /// calibrated at one rate raise false alarms (or miss faults) at another. `rate` is the
     /// record's rate [Hz]; 1 % apart is accepted (clock jitter, rounding of the interval).
     pub fn check_rate(&self, rate: f64) -> Result<(), ThresholdMismatch> {
-        if !((rate - self.rate).abs() <= 0.01 * self.rate) {
+        let off = (rate - self.rate).abs();
+        if off.is_nan() || off > 0.01 * self.rate {
             return Err(ThresholdMismatch(format!(
                 "the record is sampled at {rate} Hz, the thresholds were calibrated at {} Hz: the residuals' noise floor depends on the rate, so recalibrate with `--rate {rate}` (or resample the record)",
                 self.rate

@@ -300,7 +300,7 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
                             _ => false,
                         })
                         .map(|(_, sp)| sp.clone())
-                        .last()
+                        .next_back()
                         .unwrap_or(f.span.clone());
                     Problem::error(
                         "bgfdi::bad-value",

@@ -2970,7 +2970,7 @@ impl<'a> Cx<'a> {
             let edit = deps
                 .iter()
                 .filter_map(|p| edited.get(p).map(|s| (*p, s)))
-                .last();
+                .next_back();
             // Unchanged by this fault: checked with the nominal values already.
             if edit.is_none() && !from_law {
                 continue;

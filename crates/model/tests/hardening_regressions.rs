@@ -437,6 +437,7 @@ fn bug_error_past_column_65535_panics_in_the_renderer() {
 }
 
 #[test]
+#[allow(clippy::reversed_empty_ranges)] // a reversed span on purpose
 fn bug_out_of_range_spans_panic_in_the_renderer() {
     // Spans past the end or reversed, as a caller may build them.
     let src = "Se U = 1\n";
