@@ -295,13 +295,19 @@ pub fn elaborate(
                     graph: false,
                     what: "a `let` definition",
                 };
-                let id = cx
-                    .convert(expr, &ctx)
-                    .unwrap_or_else(|| cx.pool.num(f64::NAN));
+                let before = cx.problems.len();
+                let converted = cx.convert(expr, &ctx);
+                let reported = cx.problems.len() > before;
+                let id = converted.unwrap_or_else(|| cx.pool.num(f64::NAN));
                 let value = cx.nominal(id).unwrap_or(f64::NAN);
                 // Every let has a finite value at the nominal parameters, as every
-                // parameter does (one that reads a parameter already reported is silent).
-                if !value.is_finite() && !cx.uses_bad_param(id) && !cx.uses_bad_let(id) {
+                // parameter does (one whose expression was refused, or that reads a
+                // parameter or let already reported, is silent).
+                if !value.is_finite()
+                    && !reported
+                    && !cx.uses_bad_param(id)
+                    && !cx.uses_bad_let(id)
+                {
                     cx.problems.push(
                         Problem::error(
                             "bgfdi::bad-value",
