@@ -24,6 +24,9 @@ const MAX_GAP_LINES: usize = 12;
 /// Most problems kept for one file: the rest are summed up in one last problem (a line of
 /// 100,000 unknown names would otherwise print 100,000 reports).
 pub const MAX_PROBLEMS: usize = 1000;
+/// Most secondary places shown for one problem (a junction with 100,000 bonds would list
+/// them all); the help says how many more there are.
+pub const MAX_RELATED: usize = 16;
 /// Longest message, label or help text, in characters (longer ones keep their beginning and
 /// end): a name may be as long as its line.
 pub const MAX_TEXT_CHARS: usize = 600;
@@ -246,6 +249,15 @@ impl Diagnostics {
             a..b
         };
         for p in &mut problems {
+            if p.related.len() > MAX_RELATED {
+                let more = p.related.len() - MAX_RELATED;
+                p.related.truncate(MAX_RELATED);
+                let note = format!("({more} more place(s) not shown)");
+                p.help = Some(match p.help.take() {
+                    Some(h) => format!("{h} {note}"),
+                    None => note,
+                });
+            }
             p.span = fix(&p.span);
             for (r, _) in &mut p.related {
                 *r = fix(r);

@@ -366,6 +366,7 @@ pub fn elaborate(
                     );
                 } else {
                     cx.submodels.insert(name.text.clone(), s);
+                    cx.check_formals(s);
                 }
             }
             Stmt::Fault { .. } => faults.push(s),
@@ -694,6 +695,30 @@ impl<'a> Cx<'a> {
             )),
         );
         false
+    }
+
+    /// A submodel's argument named like one of its own sensors or states: inside, a law
+    /// reading the name would read the argument.
+    fn check_formals(&mut self, def: &Stmt) {
+        let Stmt::Submodel { formals, body, .. } = def else {
+            return;
+        };
+        for s in body {
+            let (what, n) = match s {
+                Stmt::Sensor { name, .. } => ("a sensor".to_string(), name),
+                Stmt::Element {
+                    name,
+                    state: Some(st),
+                    field: None,
+                    ..
+                } => (format!("the state of `{}`", name.text), st),
+                _ => continue,
+            };
+            if let Some(f) = formals.iter().find(|f| f.text == n.text) {
+                let t = n.text.clone();
+                self.clash(&t, (what, n.span.clone()), ("an argument of the submodel".into(), f.span.clone()));
+            }
+        }
     }
 
     /// The top-level parameter, let or signal named `name`: what it is and where.

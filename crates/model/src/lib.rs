@@ -37,7 +37,7 @@ pub mod ast;
 
 pub use diag::{
     line_col, normalize_line_ends, Diagnostics, Problem, Severity, CLIP_WIDTH, MAX_LINE_BYTES,
-    MAX_PROBLEMS, MAX_TEXT_CHARS,
+    MAX_PROBLEMS, MAX_RELATED, MAX_TEXT_CHARS,
 };
 pub use elaborate::MAX_ELEMENTS;
 pub use model::*;
