@@ -10,7 +10,10 @@ use std::time::{Duration, Instant};
 
 /// A fresh folder for one test's files.
 fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("bgfdi-model-hardening-{}-{name}", std::process::id()));
+    let d = std::env::temp_dir().join(format!(
+        "bgfdi-model-hardening-{}-{name}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -37,7 +40,10 @@ fn bgfdi(d: &PathBuf, src: &str, cmd: &str, rest: &[&str]) -> (i32, String, Stri
         String::from_utf8_lossy(&o.stdout).into_owned(),
         String::from_utf8_lossy(&o.stderr).into_owned(),
     );
-    assert!(!err.contains("panicked") && code != 101, "bgfdi {cmd} panicked:\n{err}");
+    assert!(
+        !err.contains("panicked") && code != 101,
+        "bgfdi {cmd} panicked:\n{err}"
+    );
     (code, out, err)
 }
 
@@ -97,7 +103,8 @@ fault f at 0.5 { sensor y bias 1 }
 
 #[test]
 fn bug_duplicate_state_names_give_a_csv_header_x_x() {
-    let src = RC.replace("C C1 = C state q", "C C1 = C state x\nC C2 = C state x")
+    let src = RC
+        .replace("C C1 = C state q", "C C1 = C state x\nC C2 = C state x")
         .replace("loop -> R1, C1", "loop -> R1, C1, C2");
     let err = refused(
         "states-x-x",
@@ -132,7 +139,10 @@ fn bug_sensor_or_state_named_t_gives_a_second_t_column() {
     refused(
         "state-t",
         &RC.replace("state q", "state t"),
-        &["× `t` is a reserved name and cannot name a state", "[m.bg:6:16]"],
+        &[
+            "× `t` is a reserved name and cannot name a state",
+            "[m.bg:6:16]",
+        ],
     );
 }
 
@@ -191,9 +201,19 @@ fault z at 0.5 { R = 0 }
     );
     // simulate names the element and the fault, not "Step size is too small".
     let d = dir("r-zero-sim");
-    let (code, _, err) = bgfdi(&d, src, "simulate", &["--fault", "z", "--t-end", "1", "--rate", "10", "--out", "run.csv"]);
+    let (code, _, err) = bgfdi(
+        &d,
+        src,
+        "simulate",
+        &[
+            "--fault", "z", "--t-end", "1", "--rate", "10", "--out", "run.csv",
+        ],
+    );
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("fault `z` makes the resistance of `R1` 0"), "{err}");
+    assert!(
+        err.contains("fault `z` makes the resistance of `R1` 0"),
+        "{err}"
+    );
     assert!(!err.contains("Step size is too small"), "{err}");
 }
 
@@ -231,7 +251,11 @@ fn bug_submodels_doubling_twenty_levels_deep_take_4_gb_in_check() {
             "-> L1 uses L0 twice (5 each)",
         ],
     );
-    assert!(started.elapsed() < Duration::from_secs(10), "{:?}", started.elapsed());
+    assert!(
+        started.elapsed() < Duration::from_secs(10),
+        "{:?}",
+        started.elapsed()
+    );
     assert!(err.len() < 3_000, "{err}");
 }
 
@@ -260,19 +284,32 @@ fn bug_equations_of_a_feed_forward_chain_use_3_5_gb() {
     let (code, out, err) = bgfdi(&d, &src, "equations", &[]);
     assert_eq!(code, 0, "{err}");
     assert!(out.len() < 10_000, "{} bytes", out.len());
-    assert!(out.contains("shared subexpressions (10), each printed once\n  _s1 = "), "{out}");
-    assert!(out.contains("\n  y_20 = (_s10 * _s10 + _s10) / R\n"), "{out}");
+    assert!(
+        out.contains("shared subexpressions (10), each printed once\n  _s1 = "),
+        "{out}"
+    );
+    assert!(
+        out.contains("\n  y_20 = (_s10 * _s10 + _s10) / R\n"),
+        "{out}"
+    );
     let (code, json, err) = bgfdi(&d, &src, "equations", &["--format", "json"]);
     assert_eq!(code, 0, "{err}");
     assert!(json.len() < 300_000, "{} bytes", json.len());
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let y20 = v["outputs"][20]["expr"].as_str().unwrap();
-    assert!(y20.starts_with("(_s10 * _s10 + _s10) / R where _s1 = "), "{y20}");
+    assert!(
+        y20.starts_with("(_s10 * _s10 + _s10) / R where _s1 = "),
+        "{y20}"
+    );
     // The DBG printer shares the same way.
     let (code, dbg, err) = bgfdi(&d, &src, "dbg", &[]);
     assert_eq!(code, 0, "{err}");
     assert!(dbg.len() < 100_000, "{} bytes", dbg.len());
-    assert!(started.elapsed() < Duration::from_secs(30), "{:?}", started.elapsed());
+    assert!(
+        started.elapsed() < Duration::from_secs(30),
+        "{:?}",
+        started.elapsed()
+    );
 }
 
 // ---- 5. Panics ----
@@ -292,19 +329,64 @@ fault f at 0.5 { R *= 2 }
 fn bug_model_without_storage_panics_in_simulate_calibrate_diagnose_campaign() {
     // "Matrix slicing out of bounds" (nalgebra) in every command that simulates.
     let d = dir("no-storage");
-    let (code, _, err) = bgfdi(&d, NO_STORAGE, "simulate", &["--t-end", "1", "--rate", "10", "--noise", "0.01", "--fault", "f", "--out", "run.csv"]);
+    let (code, _, err) = bgfdi(
+        &d,
+        NO_STORAGE,
+        "simulate",
+        &[
+            "--t-end", "1", "--rate", "10", "--noise", "0.01", "--fault", "f", "--out", "run.csv",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     let csv = std::fs::read_to_string(d.join("run.csv")).unwrap();
     assert!(csv.starts_with("t,i\n0,"), "{csv}");
     assert_eq!(csv.lines().count(), 12);
-    let (code, _, err) = bgfdi(&d, NO_STORAGE, "calibrate", &["--runs", "2", "--t-end", "1", "--rate", "100", "--out", "th.json"]);
+    let (code, _, err) = bgfdi(
+        &d,
+        NO_STORAGE,
+        "calibrate",
+        &[
+            "--runs", "2", "--t-end", "1", "--rate", "100", "--out", "th.json",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
-    let (code, out, err) = bgfdi(&d, NO_STORAGE, "diagnose", &["--fault", "f", "--thresholds", "th.json", "--t-end", "1", "--rate", "100"]);
+    let (code, out, err) = bgfdi(
+        &d,
+        NO_STORAGE,
+        "diagnose",
+        &[
+            "--fault",
+            "f",
+            "--thresholds",
+            "th.json",
+            "--t-end",
+            "1",
+            "--rate",
+            "100",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("scenario:          f"), "{out}");
-    let (code, out, err) = bgfdi(&d, NO_STORAGE, "campaign", &["--runs", "2", "--thresholds", "th.json", "--t-end", "1", "--rate", "100"]);
+    let (code, out, err) = bgfdi(
+        &d,
+        NO_STORAGE,
+        "campaign",
+        &[
+            "--runs",
+            "2",
+            "--thresholds",
+            "th.json",
+            "--t-end",
+            "1",
+            "--rate",
+            "100",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("| normal | 2 |") && out.contains("| f | 2 |"), "{out}");
+    assert!(
+        out.contains("| normal | 2 |") && out.contains("| f | 2 |"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -313,7 +395,11 @@ fn bug_error_past_column_65535_panics_in_the_renderer() {
     let err = refused(
         "column-65535",
         &src,
-        &["× unknown name `zz` in the law of `r`", "[m.bg:2:70011]", " 2 │ …"],
+        &[
+            "× unknown name `zz` in the law of `r`",
+            "[m.bg:2:70011]",
+            " 2 │ …",
+        ],
     );
     assert!(err.len() < 3_000, "{} bytes", err.len());
 }
@@ -324,9 +410,19 @@ fn bug_error_past_column_65535_panics_in_the_renderer() {
 fn bug_events_one_floating_point_step_apart_stop_the_solver() {
     let src = RC.replace("step(0)", "step(0.1*3)") + "Df i on loop\nfault f at 0.3 { R *= 2 }\n";
     let d = dir("events");
-    let (code, _, err) = bgfdi(&d, &src, "simulate", &["--fault", "f", "--t-end", "1", "--rate", "100", "--out", "run.csv"]);
+    let (code, _, err) = bgfdi(
+        &d,
+        &src,
+        "simulate",
+        &[
+            "--fault", "f", "--t-end", "1", "--rate", "100", "--out", "run.csv",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
-    assert!(!err.contains("Stop time is at the current state time"), "{err}");
+    assert!(
+        !err.contains("Stop time is at the current state time"),
+        "{err}"
+    );
     assert!(err.starts_with("wrote run.csv (101 samples"), "{err}");
 }
 
@@ -354,24 +450,51 @@ fn bug_use_let_hint_when_a_let_was_used() {
     let err = refused(
         "let-hint",
         "let a = 2\nparam b = a * 3\nSe U = b\nR r = 1\nU -> r\n",
-        &["× A parameter value must be a number, but it uses `a`", "[m.bg:2:11]", "`a` is a `let`"],
+        &[
+            "× A parameter value must be a number, but it uses `a`",
+            "[m.bg:2:11]",
+            "`a` is a `let`",
+        ],
     );
-    assert!(!err.contains("quantities derived from parameters go in"), "{err}");
+    assert!(
+        !err.contains("quantities derived from parameters go in"),
+        "{err}"
+    );
 }
 
 #[test]
 fn bug_cr_only_line_ends_reported_as_no_elements_at_line_0() {
     let d = dir("cr");
-    let (code, out, err) = bgfdi(&d, "# rc\rparam R = 1\rSe U = 1\rR r = R\rU -> r\r", "check", &[]);
+    let (code, out, err) = bgfdi(
+        &d,
+        "# rc\rparam R = 1\rSe U = 1\rR r = R\rU -> r\r",
+        "check",
+        &[],
+    );
     assert_eq!(code, 0, "{err}");
-    assert!(out.starts_with("model m: 2 elements, 0 junctions, 1 bond"), "{out}");
-    let err = refused("cr-error", "# rc\rparam R = 1\rSe U = 1\rR r = RR\rU -> r\r", &["[m.bg:4:7]", " 4 │ R r = RR"]);
+    assert!(
+        out.starts_with("model m: 2 elements, 0 junctions, 1 bond"),
+        "{out}"
+    );
+    let err = refused(
+        "cr-error",
+        "# rc\rparam R = 1\rSe U = 1\rR r = RR\rU -> r\r",
+        &["[m.bg:4:7]", " 4 │ R r = RR"],
+    );
     assert!(!err.contains("no elements"), "{err}");
 }
 
 #[test]
 fn bug_error_on_a_ten_megabyte_line_writes_45_mb_to_stderr() {
     let src = format!("param R = 1\nR r = zz{} + R\n", " ".repeat(10_000_000));
-    let err = refused("long-line", &src, &["× unknown name `zz` in the law of `r`", "[m.bg:2:7]", " 2 │ R r = zz "]);
+    let err = refused(
+        "long-line",
+        &src,
+        &[
+            "× unknown name `zz` in the law of `r`",
+            "[m.bg:2:7]",
+            " 2 │ R r = zz ",
+        ],
+    );
     assert!(err.len() < 3_000, "{} bytes", err.len());
 }

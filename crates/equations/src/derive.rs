@@ -279,14 +279,7 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
                 Some(k) => {
                     let f = &model.faults[k];
                     // The edit that zeroes it: the last change of a parameter the slope reads.
-                    let reads: Vec<usize> = pool
-                        .vars(d)
-                        .into_iter()
-                        .filter_map(|v| match model.syms.get(v as usize) {
-                            Some(Sym::Param(i)) => Some(*i),
-                            _ => None,
-                        })
-                        .collect();
+                    let reads = params_read(model, pool, d);
                     let at = f
                         .changes
                         .iter()
@@ -300,7 +293,7 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
                             _ => false,
                         })
                         .map(|(_, sp)| sp.clone())
-                        .last()
+                        .next_back()
                         .unwrap_or(f.span.clone());
                     Problem::error(
                         "bgfdi::bad-value",
@@ -313,6 +306,23 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
                 }
             };
             out.push(p);
+        }
+    }
+    out
+}
+
+/// The parameters `id` reads, directly or through lets.
+fn params_read(model: &Model, pool: &Pool, id: Id) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut stack = vec![id];
+    let mut seen = HashSet::new();
+    while let Some(e) = stack.pop() {
+        for v in pool.vars(e) {
+            match model.syms.get(v as usize) {
+                Some(Sym::Param(i)) => out.push(*i),
+                Some(Sym::Let(i)) if seen.insert(*i) => stack.push(model.lets[*i].expr),
+                _ => {}
+            }
         }
     }
     out

@@ -32,14 +32,22 @@ fn bug_equations_of_a_feed_forward_chain_print_an_exponential_tree() {
     let eqs = derive_equations(&m).unwrap();
     let text = eqs.to_text();
     assert!(text.len() < 5_000, "{} bytes:\n{text}", text.len());
-    assert!(text.contains("shared subexpressions (10), each printed once\n"), "{text}");
     assert!(
-        text.contains("  _s1 = ((on - c_0.q / C) / R * ((on - c_0.q / C) / R) + (on - c_0.q / C) / R) / R\n"),
+        text.contains("shared subexpressions (10), each printed once\n"),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            "  _s1 = ((on - c_0.q / C) / R * ((on - c_0.q / C) / R) + (on - c_0.q / C) / R) / R\n"
+        ),
         "{text}"
     );
     assert!(text.contains("  _s2 = ((_s1 * _s1 + _s1) / R * ((_s1 * _s1 + _s1) / R) + (_s1 * _s1 + _s1) / R) / R\n"), "{text}");
     assert!(text.contains("  y_2 = (_s1 * _s1 + _s1) / R\n"), "{text}");
-    assert!(text.contains("  y_20 = (_s10 * _s10 + _s10) / R\n"), "{text}");
+    assert!(
+        text.contains("  y_20 = (_s10 * _s10 + _s10) / R\n"),
+        "{text}"
+    );
     // Each expression on its own (what `equations --format json` prints) is self-contained
     // and bounded too.
     let y20 = eqs.output_equation_text(20);
@@ -177,7 +185,11 @@ fn bug_zero_resistance_in_conductance_causality_fails_only_in_simulate() {
     );
     let m = model(&src);
     let err = derive_equations(&m).unwrap_err();
-    assert!(err.to_string().contains("fault `z` makes the resistance of `R1` 0"), "{err}");
+    assert!(
+        err.to_string()
+            .contains("fault `z` makes the resistance of `R1` 0"),
+        "{err}"
+    );
     // Nominally zero: at the law.
     let src = PARALLEL_RC.replace("param R = 1e3", "param R = 0");
     assert_eq!(
@@ -192,7 +204,12 @@ fn bug_zero_resistance_in_conductance_causality_fails_only_in_simulate() {
     let src = format!("{PARALLEL_RC}param Z = 0\nfault open at 1 {{ law R1 : e = Z * f }}\n");
     let errs = zero_slope(&src);
     assert_eq!(errs.len(), 1, "{errs:?}");
-    assert!(errs[0].0.starts_with("fault `open` makes the resistance of `R1` 0"), "{errs:?}");
+    assert!(
+        errs[0]
+            .0
+            .starts_with("fault `open` makes the resistance of `R1` 0"),
+        "{errs:?}"
+    );
     assert_eq!(errs[0].1, (12, 23));
     let series = "param G = 0\nSf U = 1\nR r : f = G * e\nC c = 1\n1 j\nU -> j\nj -> r, c\n";
     assert_eq!(

@@ -702,8 +702,7 @@ impl Pool {
                 sz = sz.saturating_add(if named[k] { 1 } else { size[k] });
             }
             size[i] = sz;
-            if uses[i] >= 2 && sz >= SHARE_MIN_NODES && !matches!(n, Node::Num(_) | Node::Var(_))
-            {
+            if uses[i] >= 2 && sz >= SHARE_MIN_NODES && !matches!(n, Node::Num(_) | Node::Var(_)) {
                 named[i] = true;
                 picked.push(id);
             }
@@ -738,7 +737,12 @@ impl Pool {
     }
 
     /// Print `root` with the nodes of `shared` (other than `root` itself) as their names.
-    pub fn display_shared(&self, root: Id, name: &dyn Fn(u32) -> String, shared: &Shared) -> String {
+    pub fn display_shared(
+        &self,
+        root: Id,
+        name: &dyn Fn(u32) -> String,
+        shared: &Shared,
+    ) -> String {
         let mut s = String::new();
         self.fmt(root, 0, name, Some((root, shared)), &mut s);
         s
@@ -1032,8 +1036,14 @@ mod tests {
         let text = p.display(y, &names);
         assert!(text.len() < 2_000, "{} bytes", text.len());
         let (body, defs) = text.split_once(" where ").expect("shared");
-        assert_eq!(body, "(_s19 * _s19 + _s19) * (_s19 * _s19 + _s19) + (_s19 * _s19 + _s19)");
-        assert!(defs.starts_with("_s1 = (x * x + x) * (x * x + x) + (x * x + x); _s2 = "), "{text}");
+        assert_eq!(
+            body,
+            "(_s19 * _s19 + _s19) * (_s19 * _s19 + _s19) + (_s19 * _s19 + _s19)"
+        );
+        assert!(
+            defs.starts_with("_s1 = (x * x + x) * (x * x + x) + (x * x + x); _s2 = "),
+            "{text}"
+        );
         // Small trees print as before, even when shared.
         let x = p.var(0);
         let sq = p.mul(x, x);

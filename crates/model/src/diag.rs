@@ -1,8 +1,8 @@
 //! Located problems of a model file, rendered in the style of rustc with `miette`.
 
 use miette::{
-    Diagnostic, LabeledSpan, MietteError, MietteSpanContents, NamedSource, SourceCode,
-    SourceSpan, SpanContents,
+    Diagnostic, LabeledSpan, MietteError, MietteSpanContents, NamedSource, SourceCode, SourceSpan,
+    SpanContents,
 };
 use std::fmt;
 use std::ops::Range;
@@ -225,7 +225,10 @@ impl Diagnostics {
         problems.sort_by_key(|p| (p.span.start, p.span.end));
         if problems.len() > MAX_PROBLEMS {
             let rest = problems.split_off(MAX_PROBLEMS - 1);
-            let errors = rest.iter().filter(|p| p.severity == Severity::Error).count();
+            let errors = rest
+                .iter()
+                .filter(|p| p.severity == Severity::Error)
+                .count();
             let at = rest[0].span.clone();
             let msg = format!(
                 "{} more problem(s) ({errors} error(s)) from here on are not shown",
@@ -375,7 +378,12 @@ struct LineIndex {
 impl LineIndex {
     fn new(src: &str) -> LineIndex {
         let mut starts = vec![0];
-        starts.extend(src.bytes().enumerate().filter(|(_, b)| *b == b'\n').map(|(i, _)| i + 1));
+        starts.extend(
+            src.bytes()
+                .enumerate()
+                .filter(|(_, b)| *b == b'\n')
+                .map(|(i, _)| i + 1),
+        );
         LineIndex {
             starts,
             last: std::cell::Cell::new((0, 0, 0)),
@@ -569,9 +577,7 @@ impl Excerpt {
 
     /// Index into `lines` of the line holding synthetic offset `o`.
     fn line_at(&self, o: usize) -> Option<usize> {
-        self.lines
-            .iter()
-            .position(|x| o >= x.start && o <= x.end)
+        self.lines.iter().position(|x| o >= x.start && o <= x.end)
     }
 }
 

@@ -303,10 +303,7 @@ pub fn elaborate(
                 // Every let has a finite value at the nominal parameters, as every
                 // parameter does (one whose expression was refused, or that reads a
                 // parameter or let already reported, is silent).
-                if !value.is_finite()
-                    && !reported
-                    && !cx.uses_bad_param(id)
-                    && !cx.uses_bad_let(id)
+                if !value.is_finite() && !reported && !cx.uses_bad_param(id) && !cx.uses_bad_let(id)
                 {
                     cx.problems.push(
                         Problem::error(
@@ -716,7 +713,11 @@ impl<'a> Cx<'a> {
             };
             if let Some(f) = formals.iter().find(|f| f.text == n.text) {
                 let t = n.text.clone();
-                self.clash(&t, (what, n.span.clone()), ("an argument of the submodel".into(), f.span.clone()));
+                self.clash(
+                    &t,
+                    (what, n.span.clone()),
+                    ("an argument of the submodel".into(), f.span.clone()),
+                );
             }
         }
     }
@@ -740,7 +741,11 @@ impl<'a> Cx<'a> {
     /// what it is and where); the message points at the later of the two in the file and
     /// shows the other.
     fn clash(&mut self, name: &str, a: (String, Range<usize>), b: (String, Range<usize>)) {
-        let (first, second) = if b.1.start <= a.1.start { (b, a) } else { (a, b) };
+        let (first, second) = if b.1.start <= a.1.start {
+            (b, a)
+        } else {
+            (a, b)
+        };
         self.problems.push(
             Problem::error(
                 "bgfdi::duplicate",
@@ -763,7 +768,10 @@ impl<'a> Cx<'a> {
             return false;
         }
         let why = match name.text.as_str() {
-            "t" => "`t` is time: laws read it, and it is the first column of every simulation output".to_string(),
+            "t" => {
+                "`t` is time: laws read it, and it is the first column of every simulation output"
+                    .to_string()
+            }
             "pi" => "`pi` is the constant".to_string(),
             other => format!("`{other}` is a built-in function"),
         };
@@ -771,7 +779,10 @@ impl<'a> Cx<'a> {
             Problem::error(
                 "bgfdi::reserved",
                 name.span.clone(),
-                format!("`{}` is a reserved name and cannot name a {what}", name.text),
+                format!(
+                    "`{}` is a reserved name and cannot name a {what}",
+                    name.text
+                ),
             )
             .label("reserved")
             .help(format!("{why}; choose another name")),
@@ -805,8 +816,7 @@ impl<'a> Cx<'a> {
             self.clashed_states.insert(qualified.to_string());
             return;
         }
-        self.state_decls
-            .insert(qualified.to_string(), (span, what));
+        self.state_decls.insert(qualified.to_string(), (span, what));
     }
 
     /// Value of a constant expression: numbers, `pi`, arithmetic and functions.
@@ -924,8 +934,8 @@ impl<'a> Cx<'a> {
             ast::Expr::Call(name, args, span) => {
                 let conv: Vec<Option<Id>> = args.iter().map(|a| self.convert(a, ctx)).collect();
                 let Some(f) = Func::from_name(&name.text) else {
-                    let signal_shape = ["step", "ramp", "sine", "table", "constant"]
-                        .contains(&name.text.as_str());
+                    let signal_shape =
+                        ["step", "ramp", "sine", "table", "constant"].contains(&name.text.as_str());
                     let help = if signal_shape {
                         format!("`{}` is a signal shape: declare `signal s = {}(...)` at top level and use `s` here", name.text, name.text)
                     } else {
@@ -1430,9 +1440,9 @@ impl<'a> Cx<'a> {
     /// Whether `id` reads a let whose value is not finite (reported, or following from a
     /// reported parameter).
     fn uses_bad_let(&self, id: Id) -> bool {
-        self.pool.vars(id).into_iter().any(|v| {
-            matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i].is_finite())
-        })
+        self.pool.vars(id).into_iter().any(
+            |v| matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i].is_finite()),
+        )
     }
 
     /// Whether `id` reads (through lets) a parameter whose value is not finite (reported).
@@ -1581,9 +1591,9 @@ impl<'a> Cx<'a> {
                     )
                     .label("not a signal shape")
                     .help(match sug {
-                        Some(s) => format!(
-                            "did you mean `{s}`? Shapes: constant, step, ramp, sine, table"
-                        ),
+                        Some(s) => {
+                            format!("did you mean `{s}`? Shapes: constant, step, ramp, sine, table")
+                        }
                         None => "shapes: constant, step, ramp, sine, table".into(),
                     }),
                 );
@@ -2399,9 +2409,15 @@ impl<'a> Cx<'a> {
             if !need.holds(v) {
                 let need_text = if strict { "positive" } else { "non-negative" };
                 self.problems.push(
-                    Problem::error("bgfdi::bad-value", e.span(), format!("the {what} of `{ename}` is {v}, it must be {need_text} and finite"))
-                        .label(format!("evaluates to {v}"))
-                        .help(need.help()),
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        e.span(),
+                        format!(
+                            "the {what} of `{ename}` is {v}, it must be {need_text} and finite"
+                        ),
+                    )
+                    .label(format!("evaluates to {v}"))
+                    .help(need.help()),
                 );
             }
         }
@@ -2771,7 +2787,7 @@ impl<'a> Cx<'a> {
                     law_checks.extend(self.value_checks.drain(before..));
                     if let Some(l) = converted {
                         spans.push(span_of(c));
-                    out.push(FaultChange::ReplaceLaw {
+                        out.push(FaultChange::ReplaceLaw {
                             element: el,
                             law: l,
                         });
@@ -2864,7 +2880,7 @@ impl<'a> Cx<'a> {
                     };
                     if let Some(f) = f {
                         spans.push(span_of(c));
-                    out.push(FaultChange::Sensor {
+                        out.push(FaultChange::Sensor {
                             sensor: sid,
                             fault: f,
                         });
@@ -2983,7 +2999,10 @@ impl<'a> Cx<'a> {
             .collect();
         for (c, from_law) in checks {
             let deps = self.param_deps(c.expr);
-            let edit = deps.iter().filter_map(|p| edited.get(p).map(|s| (*p, s))).last();
+            let edit = deps
+                .iter()
+                .filter_map(|p| edited.get(p).map(|s| (*p, s)))
+                .max_by_key(|(_, s)| s.start);
             // Unchanged by this fault: checked with the nominal values already.
             if edit.is_none() && !from_law {
                 continue;

@@ -38,7 +38,10 @@ fn the<'d>(d: &'d Diagnostics, code: &str, msg: &str) -> &'d Problem {
 fn at(src: &str, p: &Problem) -> ((usize, usize), Vec<usize>) {
     (
         p.line_col(src),
-        p.related.iter().map(|(s, _)| line_col(src, s.start).0).collect(),
+        p.related
+            .iter()
+            .map(|(s, _)| line_col(src, s.start).0)
+            .collect(),
     )
 }
 
@@ -70,7 +73,11 @@ loop -> R1, C1
 Df y on loop
 ";
     let d = refused(src);
-    let p = the(&d, "bgfdi::duplicate", "`y` is declared twice: as a parameter and as a sensor");
+    let p = the(
+        &d,
+        "bgfdi::duplicate",
+        "`y` is declared twice: as a parameter and as a sensor",
+    );
     assert_eq!(at(src, p), ((10, 4), vec![3]));
     assert_eq!(p.label, "declared again here, as a sensor");
     assert_eq!(p.related[0].1, "first declared here, as a parameter");
@@ -81,7 +88,11 @@ fn bug_sensor_declared_before_the_parameter_it_clashes_with() {
     // The clash is shown at the later of the two in the file, whichever was read first.
     let src = format!("{RC}Df i on loop\nlet i = 2 * R\n");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::duplicate", "`i` is declared twice: as a sensor and as a let");
+    let p = the(
+        &d,
+        "bgfdi::duplicate",
+        "`i` is declared twice: as a sensor and as a let",
+    );
     assert_eq!(at(&src, p), ((11, 5), vec![10]));
 }
 
@@ -110,29 +121,53 @@ loop -> R1, C1, C2
 fn bug_sensor_named_t_gives_a_second_t_column() {
     let src = format!("{RC}Df t on loop\n");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::reserved", "`t` is a reserved name and cannot name a sensor");
+    let p = the(
+        &d,
+        "bgfdi::reserved",
+        "`t` is a reserved name and cannot name a sensor",
+    );
     assert_eq!(p.line_col(&src), (10, 4));
-    assert!(p.help.as_deref().unwrap().contains("first column of every simulation output"));
+    assert!(p
+        .help
+        .as_deref()
+        .unwrap()
+        .contains("first column of every simulation output"));
 }
 
 #[test]
 fn bug_state_named_t_gives_a_second_t_column() {
     let src = RC.replace("state q", "state t");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::reserved", "`t` is a reserved name and cannot name a state");
+    let p = the(
+        &d,
+        "bgfdi::reserved",
+        "`t` is a reserved name and cannot name a state",
+    );
     assert_eq!(p.line_col(&src), (6, 16));
     // `pi` and built-in functions too.
     let d = refused(&RC.replace("state q", "state pi"));
-    the(&d, "bgfdi::reserved", "`pi` is a reserved name and cannot name a state");
+    the(
+        &d,
+        "bgfdi::reserved",
+        "`pi` is a reserved name and cannot name a state",
+    );
     let d = refused(&format!("{RC}Df sin on loop\n"));
-    the(&d, "bgfdi::reserved", "`sin` is a reserved name and cannot name a sensor");
+    the(
+        &d,
+        "bgfdi::reserved",
+        "`sin` is a reserved name and cannot name a sensor",
+    );
 }
 
 #[test]
 fn bug_sensor_and_state_share_a_name() {
     let src = format!("{RC}Df q on loop\n");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::duplicate", "`q` is declared twice: as the state of `C1` and as a sensor");
+    let p = the(
+        &d,
+        "bgfdi::duplicate",
+        "`q` is declared twice: as the state of `C1` and as a sensor",
+    );
     assert_eq!(at(&src, p), ((10, 4), vec![6]));
 }
 
@@ -140,7 +175,11 @@ fn bug_sensor_and_state_share_a_name() {
 fn bug_state_named_like_a_signal() {
     let src = RC.replace("state q", "state on");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::duplicate", "`on` is declared twice: as a signal and as the state of `C1`");
+    let p = the(
+        &d,
+        "bgfdi::duplicate",
+        "`on` is declared twice: as a signal and as the state of `C1`",
+    );
     assert_eq!(at(&src, p), ((6, 16), vec![3]));
 }
 
@@ -165,7 +204,11 @@ U -> top
 top -> leg.a
 ";
     let d = refused(src);
-    let p = the(&d, "bgfdi::duplicate", "`v` is declared twice: as a parameter and as a sensor");
+    let p = the(
+        &d,
+        "bgfdi::duplicate",
+        "`v` is declared twice: as a parameter and as a sensor",
+    );
     assert_eq!(at(src, p), ((9, 6), vec![2]));
 }
 
@@ -181,7 +224,11 @@ fn bug_second_sensor_of_an_instance_name_shows_the_first() {
 fn bug_fault_named_normal_is_read_as_normal_operation() {
     let src = format!("{RC}Df i on loop\nfault normal at 1 {{ R *= 2 }}\n");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::reserved", "`normal` is a reserved name and cannot name a fault mode");
+    let p = the(
+        &d,
+        "bgfdi::reserved",
+        "`normal` is a reserved name and cannot name a fault mode",
+    );
     assert_eq!(p.line_col(&src), (11, 7));
 }
 
@@ -273,7 +320,11 @@ tf -> r
 fault f at 1 { n = 0 }
 ";
     let d = refused(src);
-    let p = the(&d, "bgfdi::bad-value", "fault `f` makes the modulus of `tf` 0, it must be finite and non-zero");
+    let p = the(
+        &d,
+        "bgfdi::bad-value",
+        "fault `f` makes the modulus of `tf` 0, it must be finite and non-zero",
+    );
     assert_eq!(at(src, p), ((9, 16), vec![5]));
 }
 
@@ -292,7 +343,11 @@ R r = a
 U -> r
 ";
     let d = refused(src);
-    let p = the(&d, "bgfdi::bad-value", "let `a` is infinite at the nominal parameter values");
+    let p = the(
+        &d,
+        "bgfdi::bad-value",
+        "let `a` is infinite at the nominal parameter values",
+    );
     assert_eq!(p.line_col(src), (1, 9));
 }
 
@@ -320,7 +375,10 @@ fn bug_doubling_submodels_twenty_deep_take_gigabytes() {
     let src = doubling(20);
     let started = std::time::Instant::now();
     let d = refused(&src);
-    assert!(started.elapsed().as_secs_f64() < 5.0, "counted, not expanded");
+    assert!(
+        started.elapsed().as_secs_f64() < 5.0,
+        "counted, not expanded"
+    );
     assert_eq!(d.problems.len(), 1, "{}", d.render_short());
     let p = the(
         &d,
@@ -364,25 +422,38 @@ fn bug_table_signal_at_nan_time_panics() {
 fn bug_error_past_column_65535_panics_in_the_renderer() {
     let src = format!("param R = 1\nR r = R{} + zz\n", " ".repeat(70_000));
     let d = refused(&src);
-    let p = the(&d, "bgfdi::unknown-name", "unknown name `zz` in the law of `r`");
+    let p = the(
+        &d,
+        "bgfdi::unknown-name",
+        "unknown name `zz` in the law of `r`",
+    );
     assert_eq!(p.line_col(&src), (2, 70_011));
     let text = d.render_plain();
     assert!(text.contains("m.bg:2:70011"), "{text}");
-    assert!(text.contains("…                                      + zz"), "{text}");
+    assert!(
+        text.contains("…                                      + zz"),
+        "{text}"
+    );
 }
 
 #[test]
 fn bug_out_of_range_spans_panic_in_the_renderer() {
     // Spans past the end or reversed, as a caller may build them.
     let src = "Se U = 1\n";
+    let (start, end) = (5, 2);
     let problems = vec![
-        Problem::error("bgfdi::test", 5..2, "reversed"),
+        Problem::error("bgfdi::test", start..end, "reversed"),
         Problem::error("bgfdi::test", 100..200, "past the end").also(50..60, "also past"),
     ];
     let d = Diagnostics::new("m.bg", src, problems);
     let text = d.render_plain();
-    assert!(text.contains("reversed") && text.contains("past the end"), "{text}");
-    assert!(d.render_short().contains("m.bg:2:1: error[bgfdi::test]: past the end"));
+    assert!(
+        text.contains("reversed") && text.contains("past the end"),
+        "{text}"
+    );
+    assert!(d
+        .render_short()
+        .contains("m.bg:2:1: error[bgfdi::test]: past the end"));
 }
 
 // ---- 7. CSV signals ----
@@ -391,9 +462,17 @@ fn bug_out_of_range_spans_panic_in_the_renderer() {
 fn bug_csv_signal_passes_check_and_gives_nan() {
     let src = RC.replace("step(0)", "csv(\"missing.csv\", \"u\")");
     let d = refused(&src);
-    let p = the(&d, "bgfdi::unsupported", "recorded inputs via csv() are not supported");
+    let p = the(
+        &d,
+        "bgfdi::unsupported",
+        "recorded inputs via csv() are not supported",
+    );
     assert_eq!(p.line_col(&src), (3, 13));
-    assert!(p.help.as_deref().unwrap().contains("table(t0: v0, t1: v1, ...)"));
+    assert!(p
+        .help
+        .as_deref()
+        .unwrap()
+        .contains("table(t0: v0, t1: v1, ...)"));
 }
 
 // ---- 8. Messages ----
@@ -402,7 +481,11 @@ fn bug_csv_signal_passes_check_and_gives_nan() {
 fn bug_let_hint_given_when_a_let_was_used() {
     let src = "let a = 2\nparam b = a * 3\nSe U = b\nR r = 1\nU -> r\n";
     let d = refused(src);
-    let p = the(&d, "bgfdi::not-constant", "A parameter value must be a number, but it uses `a`");
+    let p = the(
+        &d,
+        "bgfdi::not-constant",
+        "A parameter value must be a number, but it uses `a`",
+    );
     assert_eq!(p.line_col(src), (2, 11));
     assert_eq!(
         p.help.as_deref(),
@@ -429,14 +512,28 @@ fn bug_cr_only_line_ends_read_as_no_elements_at_line_0() {
     // Errors are located on the right line.
     let d = refused("# rc\rparam R = 1\rSe U = 1\rR r = RR\rU -> r\r");
     let p = the(&d, "bgfdi::unknown-name", "unknown name `RR`");
-    assert_eq!(p.line_col("# rc\rparam R = 1\rSe U = 1\rR r = RR\rU -> r\r"), (4, 7));
-    assert!(d.render_short().starts_with("m.bg:4:7: error"), "{}", d.render_short());
+    assert_eq!(
+        p.line_col("# rc\rparam R = 1\rSe U = 1\rR r = RR\rU -> r\r"),
+        (4, 7)
+    );
+    assert!(
+        d.render_short().starts_with("m.bg:4:7: error"),
+        "{}",
+        d.render_short()
+    );
     let text = d.render_plain();
-    assert!(text.contains("m.bg:4:7") && text.contains(" 4 │ R r = RR"), "{text}");
+    assert!(
+        text.contains("m.bg:4:7") && text.contains(" 4 │ R r = RR"),
+        "{text}"
+    );
     // CR LF files are unchanged.
     let crlf = "param R = 1\r\nSe U = 1\r\nR r = RR\r\nU -> r\r\n";
     let d = refused(crlf);
-    assert!(d.render_short().starts_with("m.bg:3:7: error"), "{}", d.render_short());
+    assert!(
+        d.render_short().starts_with("m.bg:3:7: error"),
+        "{}",
+        d.render_short()
+    );
 }
 
 #[test]
@@ -447,7 +544,10 @@ fn bug_error_on_a_ten_megabyte_line_prints_the_line() {
     let short = d.render_short();
     assert!(plain.len() < 3_000, "{} bytes", plain.len());
     assert!(short.len() < 500, "{} bytes", short.len());
-    assert!(plain.contains("m.bg:2:7") && plain.contains(" 2 │ R r = zz "), "{plain}");
+    assert!(
+        plain.contains("m.bg:2:7") && plain.contains(" 2 │ R r = zz "),
+        "{plain}"
+    );
     // A long name in a message is clipped too.
     let src = format!("Se U = 1\nR r = {}\nU -> r\n", "x".repeat(1_000_000));
     let d = refused(&src);
@@ -457,21 +557,33 @@ fn bug_error_on_a_ten_megabyte_line_prints_the_line() {
 #[test]
 fn bug_thousands_of_errors_on_one_line_print_gigabytes() {
     // 20,000 unknown nodes on one 60 kB line printed 2.4 GB.
-    let src = format!("param R = 1\nR r = R\n1 j\nj -> {}\n", vec!["a"; 20_000].join(", "));
+    let src = format!(
+        "param R = 1\nR r = R\n1 j\nj -> {}\n",
+        vec!["a"; 20_000].join(", ")
+    );
     let d = refused(&src);
     assert_eq!(d.problems.len(), bgfdi_model::MAX_PROBLEMS);
     let last = d.problems.last().unwrap();
     assert_eq!(last.code, "bgfdi::too-many-problems");
-    assert_eq!(last.message, "19001 more problem(s) (19001 error(s)) from here on are not shown");
+    assert_eq!(
+        last.message,
+        "19001 more problem(s) (19001 error(s)) from here on are not shown"
+    );
     assert!(d.render_plain().len() < 1_000_000);
 }
 
 #[test]
 fn far_apart_places_of_one_problem_are_shown_apart() {
     // A duplicate 2,000 lines after the first: two excerpts, not 2,000 lines.
-    let src = format!("param y = 1\n{}Se U = y\nR r = 1\n1 j\nU -> j\nj -> r\nDf y on j\n", "# filler\n".repeat(2_000));
+    let src = format!(
+        "param y = 1\n{}Se U = y\nR r = 1\n1 j\nU -> j\nj -> r\nDf y on j\n",
+        "# filler\n".repeat(2_000)
+    );
     let d = refused(&src);
     let text = d.render_plain();
     assert!(text.lines().count() < 40, "{text}");
-    assert!(text.contains("m.bg:2007:4") && text.contains("first declared here, as a parameter"), "{text}");
+    assert!(
+        text.contains("m.bg:2007:4") && text.contains("first declared here, as a parameter"),
+        "{text}"
+    );
 }

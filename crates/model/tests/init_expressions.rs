@@ -172,7 +172,10 @@ fn non_finite_init_is_a_located_error_naming_the_element() {
     // Through a let that is not finite, the let is the error (once, at the let).
     let src = "param C_1 = 1\nlet z = 2 / (C_1 - 1) * C_1\nSf s = 1\nC a = C_1 init 3 * z\n0 j\ns -> j\nj -> a\n";
     let p = only_error(src);
-    assert_eq!(p.message, "let `z` is infinite at the nominal parameter values");
+    assert_eq!(
+        p.message,
+        "let `z` is infinite at the nominal parameter values"
+    );
     assert_eq!(under(src, &p), "2 / (C_1 - 1) * C_1");
     let src = "param C_1 = 1\nSf s = 1\nC a = C_1 init sqrt(0 - C_1)\n0 j\ns -> j\nj -> a\n";
     let p = only_error(src);

@@ -42,7 +42,11 @@ fn bug_events_one_floating_point_step_apart_stop_the_solver() {
         } else {
             0.1 * (1.0 - (-(t - 0.3) / 0.2f64).exp())
         };
-        assert!((q[k] - exact).abs() < 1e-6, "t = {t}: q = {} vs {exact}", q[k]);
+        assert!(
+            (q[k] - exact).abs() < 1e-6,
+            "t = {t}: q = {} vs {exact}",
+            q[k]
+        );
     }
     // Without the fault, the step alone.
     let nominal = simulate(
@@ -100,7 +104,10 @@ fault f at 0.3 keep coenergy { C *= 2 }
 fn events_closer_than_the_tolerance_are_merged_into_the_last() {
     let tol = EVENT_MERGE_TOL * 2.0;
     assert_eq!(
-        merge_events(vec![0.5, 0.3, 0.1 * 3.0, tol / 2.0, 2.0 - tol / 2.0, 1.0, 1.0], 2.0),
+        merge_events(
+            vec![0.5, 0.3, 0.1 * 3.0, tol / 2.0, 2.0 - tol / 2.0, 1.0, 1.0],
+            2.0
+        ),
         [0.1 * 3.0, 0.5, 1.0]
     );
     // Clusters are measured from their first event: a chain of close events does not drift.
