@@ -295,13 +295,16 @@ pub fn elaborate(
                     graph: false,
                     what: "a `let` definition",
                 };
-                let id = cx
-                    .convert(expr, &ctx)
-                    .unwrap_or_else(|| cx.pool.num(f64::NAN));
+                let before = cx.problems.len();
+                let converted = cx.convert(expr, &ctx);
+                let reported = cx.problems.len() > before;
+                let id = converted.unwrap_or_else(|| cx.pool.num(f64::NAN));
                 let value = cx.nominal(id).unwrap_or(f64::NAN);
                 // Every let has a finite value at the nominal parameters, as every
-                // parameter does (one that reads a parameter already reported is silent).
-                if !value.is_finite() && !cx.uses_bad_param(id) && !cx.uses_bad_let(id) {
+                // parameter does (one whose expression was refused, or that reads a
+                // parameter or let already reported, is silent).
+                if !value.is_finite() && !reported && !cx.uses_bad_param(id) && !cx.uses_bad_let(id)
+                {
                     cx.problems.push(
                         Problem::error(
                             "bgfdi::bad-value",
@@ -360,6 +363,7 @@ pub fn elaborate(
                     );
                 } else {
                     cx.submodels.insert(name.text.clone(), s);
+                    cx.check_formals(s);
                 }
             }
             Stmt::Fault { .. } => faults.push(s),
@@ -688,6 +692,34 @@ impl<'a> Cx<'a> {
             )),
         );
         false
+    }
+
+    /// A submodel's argument named like one of its own sensors or states: inside, a law
+    /// reading the name would read the argument.
+    fn check_formals(&mut self, def: &Stmt) {
+        let Stmt::Submodel { formals, body, .. } = def else {
+            return;
+        };
+        for s in body {
+            let (what, n) = match s {
+                Stmt::Sensor { name, .. } => ("a sensor".to_string(), name),
+                Stmt::Element {
+                    name,
+                    state: Some(st),
+                    field: None,
+                    ..
+                } => (format!("the state of `{}`", name.text), st),
+                _ => continue,
+            };
+            if let Some(f) = formals.iter().find(|f| f.text == n.text) {
+                let t = n.text.clone();
+                self.clash(
+                    &t,
+                    (what, n.span.clone()),
+                    ("an argument of the submodel".into(), f.span.clone()),
+                );
+            }
+        }
     }
 
     /// The top-level parameter, let or signal named `name`: what it is and where.
@@ -2970,7 +3002,7 @@ impl<'a> Cx<'a> {
             let edit = deps
                 .iter()
                 .filter_map(|p| edited.get(p).map(|s| (*p, s)))
-                .next_back();
+                .max_by_key(|(_, s)| s.start);
             // Unchanged by this fault: checked with the nominal values already.
             if edit.is_none() && !from_law {
                 continue;

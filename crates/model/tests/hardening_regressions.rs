@@ -441,8 +441,9 @@ fn bug_error_past_column_65535_panics_in_the_renderer() {
 fn bug_out_of_range_spans_panic_in_the_renderer() {
     // Spans past the end or reversed, as a caller may build them.
     let src = "Se U = 1\n";
+    let (start, end) = (5, 2);
     let problems = vec![
-        Problem::error("bgfdi::test", 5..2, "reversed"),
+        Problem::error("bgfdi::test", start..end, "reversed"),
         Problem::error("bgfdi::test", 100..200, "past the end").also(50..60, "also past"),
     ];
     let d = Diagnostics::new("m.bg", src, problems);
