@@ -570,18 +570,6 @@ fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
     files::write_atomic(path, &render(fig, plot_format(path)?)?, force)
 }
 
-fn residuals_csv(t: &[f64], names: &[String], r: &[Vec<f64>]) -> String {
-    let mut s = format!("t,{}\n", names.join(","));
-    for i in 0..t.len() {
-        s.push_str(&format!("{}", t[i]));
-        for col in r {
-            s.push_str(&format!(",{}", col[i]));
-        }
-        s.push('\n');
-    }
-    s
-}
-
 fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
     let text = files::read_text_of(path, "measurement files")?;
     let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
@@ -640,7 +628,11 @@ pub fn residuals_cmd(
             .map(String::as_str)
             .zip(r.iter().map(Vec::as_slice)),
     )?;
-    files::write_atomic(out, residuals_csv(&rec.t, &names, &r).as_bytes(), force)?;
+    let header: Vec<&str> = names.iter().map(String::as_str).collect();
+    let cols: Vec<&[f64]> = r.iter().map(Vec::as_slice).collect();
+    files::write_atomic_with(out, force, &mut |w| {
+        bgfdi_sim::table::write_csv(w, &header, &rec.t, &cols)
+    })?;
     eprintln!(
         "wrote {} ({} samples, filter {} Hz, delay {:.1} ms, warm-up {:.1} ms)",
         out.display(),

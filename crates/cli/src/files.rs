@@ -298,12 +298,35 @@ fn publish(tmp: &Path, path: &Path, force: bool) -> Result<()> {
 /// complete, so a failed or interrupted run leaves no half-written file. An existing file
 /// is kept unless `force`; only regular files are replaced.
 pub fn write_atomic(path: &Path, data: &[u8], force: bool) -> Result<()> {
+    write_atomic_with(path, force, &mut |w| w.write_all(data))
+}
+
+/// [`write_atomic`] of what `write` produces, streamed into the temporary through a 1 MiB
+/// buffer (so a long table is never held in memory as text). The temporary is flushed and
+/// synced to disk (`fsync`) before it is published: a failed sync is an error, and the
+/// file is not published.
+pub fn write_atomic_with(
+    path: &Path,
+    force: bool,
+    write: &mut dyn FnMut(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<()> {
     check_output(path, force)?;
-    let (tmp, mut f) = create_temporary(path)?;
+    let (tmp, f) = create_temporary(path)?;
     let result = (|| -> Result<()> {
-        f.write_all(data)
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+        write(&mut w)
+            .and_then(|()| w.flush())
             .with_context(|| format!("cannot write `{}`", path.display()))?;
-        f.sync_all().ok();
+        let f = w
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .with_context(|| format!("cannot write `{}`", path.display()))?;
+        f.sync_all().with_context(|| {
+            format!(
+                "cannot write `{}`: syncing it to disk failed",
+                path.display()
+            )
+        })?;
         drop(f);
         publish(&tmp, path, force)
     })();

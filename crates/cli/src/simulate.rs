@@ -158,7 +158,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         &run.t,
         names.map(String::as_str).zip(cols.map(Vec::as_slice)),
     )?;
-    files::write_atomic(&a.out, run.to_csv().as_bytes(), a.force)?;
+    files::write_atomic_with(&a.out, a.force, &mut |w| run.write_csv(w))?;
     eprintln!(
         "wrote {} ({} samples, {} steps, {} switching events, {:.1} ms)",
         a.out.display(),

@@ -339,7 +339,7 @@ fn bug_model_without_storage_panics_in_simulate_calibrate_diagnose_campaign() {
     );
     assert_eq!(code, 0, "{err}");
     let csv = std::fs::read_to_string(d.join("run.csv")).unwrap();
-    assert!(csv.starts_with("t,i\n0,"), "{csv}");
+    assert!(csv.starts_with("t,i\n0.0,"), "{csv}");
     assert_eq!(csv.lines().count(), 12);
     let (code, _, err) = bgfdi(
         &d,

@@ -128,7 +128,8 @@ fn residuals(c: &mut Criterion) {
     let n = run.t.len();
     assert_eq!(n, 600_001);
     let path = std::env::temp_dir().join(format!("bgfdi-bench-ema-60s-{}.csv", std::process::id()));
-    std::fs::write(&path, run.to_csv()).expect("write the record");
+    run.write_csv(&mut std::fs::File::create(&path).expect("create the record"))
+        .expect("write the record");
     let text = std::fs::read_to_string(&path).expect("read the record");
     let _ = std::fs::remove_file(&path);
     eprintln!(

@@ -212,7 +212,7 @@ pub fn calibrate(
     let w = d.slowest_design().warmup_s();
     if o.t_end.is_nan() || o.t_end < 2.0 * w {
         return Err(RunError::Design(format!(
-            "calibration runs of {} s are too short: the residuals need {w:.4} s of warm-up plus as much again, so give --t-end of at least {:.4} s",
+            "calibration runs of {} s are too short: the residuals need {w:.4} s of warm-up plus as much again, so give runs (t_end) of at least {:.4} s",
             o.t_end,
             2.0 * w
         )));
@@ -277,7 +277,7 @@ pub fn calibrate(
     let w = designed.slowest_design().warmup_s();
     if o.t_end.is_nan() || o.t_end < 2.0 * w {
         return Err(RunError::Design(format!(
-            "calibration runs of {} s are too short for the residual designs (slowest warm-up {w:.4} s): give --t-end of at least {:.4} s",
+            "calibration runs of {} s are too short for the residual designs (slowest warm-up {w:.4} s): give runs (t_end) of at least {:.4} s",
             o.t_end,
             2.0 * w
         )));

@@ -36,8 +36,9 @@ pub use record::*;
 pub use residual::*;
 
 use bgfdi_model::{FaultChange, Model};
-use bgfdi_sim::{SimOptions, SimResult};
+use bgfdi_sim::{SimOptions, SimResult, Simulator};
 use sha2::{Digest, Sha256};
+use std::sync::OnceLock;
 
 /// Everything needed to diagnose one model.
 #[derive(Clone)]
@@ -52,6 +53,17 @@ pub struct Diagnoser {
     pub designs: Vec<ResidualSettings>,
     /// SHA-256 of the model source text.
     pub model_hash: String,
+    /// The simulators of `model`, fault-free and per fault mode, each built at its first
+    /// use and then shared (by clones of this diagnoser too).
+    simulators: std::sync::Arc<Simulators>,
+}
+
+/// Simulators built once per fault mode: a campaign or calibration runs the same equations
+/// for every seed.
+#[derive(Default)]
+struct Simulators {
+    normal: OnceLock<Simulator>,
+    faults: Vec<OnceLock<Simulator>>,
 }
 
 /// Columns of samples, `[k][i]` for signal `k` at sample `i`.
@@ -86,7 +98,43 @@ impl Diagnoser {
             settings,
             designs,
             model_hash: model_hash(src),
+            simulators: std::sync::Arc::new(Simulators {
+                normal: OnceLock::new(),
+                faults: model.faults.iter().map(|_| OnceLock::new()).collect(),
+            }),
         })
+    }
+
+    /// The simulator of this diagnoser's model for `fault` (none: fault-free), built on
+    /// first use. An unknown fault mode is the simulator's error.
+    pub fn simulator(&self, fault: Option<&str>) -> Result<&Simulator, bgfdi_sim::SimError> {
+        let cell = match fault {
+            None => Some(&self.simulators.normal),
+            Some(name) => self
+                .model
+                .faults
+                .iter()
+                .position(|f| f.name == name)
+                .and_then(|k| self.simulators.faults.get(k)),
+        };
+        let Some(cell) = cell else {
+            let known: Vec<&str> = self.model.faults.iter().map(|f| f.name.as_str()).collect();
+            return Err(bgfdi_sim::SimError::UnknownFault {
+                name: fault.unwrap_or_default().to_string(),
+                known: if known.is_empty() {
+                    "none".into()
+                } else {
+                    known.join(", ")
+                },
+            });
+        };
+        if let Some(s) = cell.get() {
+            return Ok(s);
+        }
+        let s = Simulator::new(&self.model, fault)?;
+        // Two threads may build it at once: one is kept, both are the same.
+        let _ = cell.set(s);
+        Ok(cell.get().expect("set above"))
     }
 
     /// Known input events (steps, table points): the residual filters are blanked after them.
@@ -363,7 +411,11 @@ impl Diagnoser {
         t_end: f64,
         rate: f64,
     ) -> Result<Vec<f64>, bgfdi_sim::SimError> {
-        bgfdi_sim::noise_sigmas(&self.model, noise, t_end, rate)
+        if noise == 0.0 || self.model.sensors.iter().all(|s| s.noise.is_some()) {
+            // Nothing to simulate: do not derive equations for it.
+            return bgfdi_sim::noise_sigmas(&self.model, noise, t_end, rate);
+        }
+        self.simulator(None)?.noise_sigmas(noise, t_end, rate)
     }
 
     /// Simulate a scenario (fault or normal) with noise of relative level `noise` (resolved
@@ -377,17 +429,14 @@ impl Diagnoser {
         t_end: f64,
         rate: f64,
     ) -> Result<SimResult, bgfdi_sim::SimError> {
-        bgfdi_sim::simulate(
-            &self.model,
-            &SimOptions {
-                t_end,
-                rate,
-                fault: fault.map(|s| s.to_string()),
-                noise,
-                seed,
-                ..Default::default()
-            },
-        )
+        self.simulator(fault)?.run(&SimOptions {
+            t_end,
+            rate,
+            fault: fault.map(|s| s.to_string()),
+            noise,
+            seed,
+            ..Default::default()
+        })
     }
 
     /// A Monte-Carlo plant: the model with every parameter that declares an uncertainty
@@ -430,17 +479,19 @@ impl Diagnoser {
         t_end: f64,
         rate: f64,
     ) -> Result<SimResult, bgfdi_sim::SimError> {
-        bgfdi_sim::simulate(
-            plant,
-            &SimOptions {
-                t_end,
-                rate,
-                fault: fault.map(|s| s.to_string()),
-                noise_sigma: Some(sigma.to_vec()),
-                seed,
-                ..Default::default()
-            },
-        )
+        let opts = SimOptions {
+            t_end,
+            rate,
+            fault: fault.map(|s| s.to_string()),
+            noise_sigma: Some(sigma.to_vec()),
+            seed,
+            ..Default::default()
+        };
+        if std::ptr::eq(plant, &self.model) {
+            // The model itself: its simulator, built once.
+            return self.simulator(fault)?.run(&opts);
+        }
+        bgfdi_sim::simulate(plant, &opts)
     }
 
     /// Residuals and decision for one simulated or recorded run.
@@ -691,7 +742,7 @@ impl Thresholds {
         let off = (rate - self.rate).abs();
         if off.is_nan() || off > 0.01 * self.rate {
             return Err(ThresholdMismatch(format!(
-                "the record is sampled at {rate} Hz, the thresholds were calibrated at {} Hz: the residuals' noise floor depends on the rate, so recalibrate with `--rate {rate}` (or resample the record)",
+                "the record is sampled at {rate} Hz, the thresholds were calibrated at {} Hz: the residuals' noise floor depends on the rate, so recalibrate at {rate} Hz (or resample the record)",
                 self.rate
             )));
         }

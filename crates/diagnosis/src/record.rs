@@ -242,7 +242,7 @@ pub fn parse_record(
             None,
             Some("t"),
             format!("sample rate {rate:.1} Hz is below the {min_rate_hz:.1} Hz the residual filters need"),
-            "record faster, or lower the filter cut-off (--filter-hz) to at most a twentieth of the sample rate",
+            "record faster, or lower the residual filter's cut-off (filter_hz) to at most a twentieth of the sample rate",
         ));
     }
     if rate > max_rate_hz * (1.0 + 1e-9) {
@@ -250,7 +250,7 @@ pub fn parse_record(
             None,
             Some("t"),
             format!("sample rate {rate:.3e} Hz is above the {max_rate_hz:.3e} Hz the residual filters support (10^5 samples per filter period)"),
-            "check the time column's unit (seconds), downsample the record, or raise --filter-hz",
+            "check the time column's unit (seconds), downsample the record, or raise the residual filter's cut-off (filter_hz)",
         ));
     }
     Ok(Record { t, y, h })

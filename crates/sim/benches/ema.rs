@@ -25,7 +25,7 @@
 //!
 //! Before it times anything, the bench prints (on stderr) an accuracy report: the maximum
 //! relative error of each run against the exact (matrix-exponential) solution of the
-//! linear EMA, with the metric of `shared/baselines/ema_scipy.py` (per state: max over the
+//! linear EMA, with the metric of `benches/baselines/ema_scipy.py` (per state: max over the
 //! samples of |y - y_exact| over max |y_exact|; then the max over the states), in the
 //! physical states (i, w, x_cr, v_r, x_cL, v_L). It also checks that the compiled and the
 //! hand-written runs agree, prints the solver's counters for each, and times the two in
@@ -149,7 +149,7 @@ impl Ema {
     }
 
     /// `x' = A x + B` in the physical states `(i, w, x_cr, v_r, x_cL, v_L)`, as
-    /// `linear_AB` of `shared/baselines/ema_model.py`, with the inputs applied.
+    /// the linear system of `benches/baselines/ema.py`, with the inputs applied.
     fn physical_ab(&self) -> (DMatrix<f64>, DVector<f64>) {
         let Ema {
             u_s,

@@ -1,6 +1,6 @@
 //! Accuracy and time of `bgfdi_sim::simulate` on the EMA (models/ema.bg) against the exact
 //! solution of the linear EMA (matrix exponential of the augmented matrix
-//! `[[A dt, B dt], [0, 0]]`, as `simulate_exact_lti` of `shared/baselines/ema_model.py`).
+//! `[[A dt, B dt], [0, 0]]`, as `Ema.exact_grid` of `benches/baselines/ema.py`).
 //!
 //! ```sh
 //! cargo run --release -p bgfdi-sim --example ema_error -- [--method M[,M..]] [--fault F]

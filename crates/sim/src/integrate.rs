@@ -61,6 +61,7 @@ pub(crate) struct RunOut {
 
 /// Switching functions of a system's nonsmooth laws: where one crosses zero, a law changes
 /// branch and the integration restarts.
+#[derive(Clone)]
 pub(crate) struct Switching {
     tape: Tape,
     n: usize,
@@ -267,6 +268,8 @@ impl Sink<'_> {
 /// Integrate over every segment between events.
 pub(crate) fn run(
     prep: &Prepared,
+    faulty: Option<&(f64, Phase, bgfdi_model::Fault)>,
+    events: &[f64],
     x0: &[f64],
     times: &[f64],
     opts: &SimOptions,
@@ -285,10 +288,8 @@ pub(crate) fn run(
     };
     let mut stats = SimStats::default();
     let mut bounds = vec![0.0];
-    bounds.extend(prep.events.iter().copied());
+    bounds.extend(events.iter().copied());
     bounds.push(opts.t_end);
-    let switch_nominal = switching(&prep.nominal.sys);
-    let switch_faulty = prep.faulty.as_ref().and_then(|(_, p, _)| switching(&p.sys));
     let mut x = x0.to_vec();
     let mut y = vec![0.0; n_out];
     let mut u = vec![0.0; prep.signals.len()];
@@ -302,11 +303,12 @@ pub(crate) fn run(
         if b <= a {
             continue;
         }
-        let (phase, sw) = match &prep.faulty {
-            Some((tf, p, _)) if a >= *tf => (p, switch_faulty.as_ref()),
-            _ => (&prep.nominal, switch_nominal.as_ref()),
+        let phase = match faulty {
+            Some((tf, p, _)) if a >= *tf => p,
+            _ => &prep.nominal,
         };
-        if let Some((tf, p, fault)) = &prep.faulty {
+        let sw = phase.switching.as_ref();
+        if let Some((tf, p, fault)) = faulty {
             // The first segment of the faulty phase (its start may be a merged event just
             // after the fault time).
             if a >= *tf && !fault_applied {
@@ -360,7 +362,7 @@ pub(crate) fn run(
     }
     // The last sample (t_end) if rounding left it out.
     if sink.next < times.len() {
-        let phase = match &prep.faulty {
+        let phase = match faulty {
             Some((tf, p, _)) if opts.t_end >= *tf => p,
             _ => &prep.nominal,
         };

@@ -32,6 +32,7 @@
 
 mod integrate;
 mod measure;
+pub mod table;
 
 pub use integrate::Method;
 
@@ -124,43 +125,22 @@ impl SimResult {
             .map(|k| self.states[k].as_slice())
     }
 
-    /// CSV text: header `t,<sensors>,<states>`, one row per sample, numbers in shortest
-    /// round-trip form.
-    pub fn to_csv(&self) -> String {
-        let mut s =
-            String::with_capacity(self.t.len() * 16 * (1 + self.sensors.len() + self.states.len()));
-        s.push('t');
-        for n in self.sensor_names.iter().chain(&self.state_names) {
-            s.push(',');
-            s.push_str(n);
-        }
-        s.push('\n');
-        let mut buf = ryu_like::Buffer::new();
-        for i in 0..self.t.len() {
-            s.push_str(buf.format(self.t[i]));
-            for col in self.sensors.iter().chain(&self.states) {
-                s.push(',');
-                s.push_str(buf.format(col[i]));
-            }
-            s.push('\n');
-        }
-        s
-    }
-}
-
-mod ryu_like {
-    /// Shortest round-trip formatting through `std`'s `Display` (which is exact).
-    pub struct Buffer(String);
-    impl Buffer {
-        pub fn new() -> Buffer {
-            Buffer(String::new())
-        }
-        pub fn format(&mut self, v: f64) -> &str {
-            use std::fmt::Write;
-            self.0.clear();
-            let _ = write!(self.0, "{v}");
-            &self.0
-        }
+    /// Write the run as CSV: header `t,<sensors>,<states>`, one row per sample, numbers in
+    /// shortest round-trip form, streamed row by row ([`table::write_csv`]).
+    pub fn write_csv(&self, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+        let names: Vec<&str> = self
+            .sensor_names
+            .iter()
+            .chain(&self.state_names)
+            .map(String::as_str)
+            .collect();
+        let cols: Vec<&[f64]> = self
+            .sensors
+            .iter()
+            .chain(&self.states)
+            .map(Vec::as_slice)
+            .collect();
+        table::write_csv(w, &names, &self.t, &cols)
     }
 }
 
@@ -193,31 +173,50 @@ pub enum SimError {
     },
 }
 
-/// One prepared system: compiled equations and the parameter values in force.
+/// One prepared system: compiled equations, the parameter values in force, and the
+/// switching functions of its nonsmooth laws.
+#[derive(Clone)]
 pub(crate) struct Phase {
     pub sys: Compiled,
     pub theta: Vec<f64>,
+    pub switching: Option<integrate::Switching>,
 }
 
-/// Compiled nominal and faulty systems for a model and options.
+impl Phase {
+    fn new(sys: Compiled, theta: Vec<f64>) -> Phase {
+        let switching = integrate::switching(&sys);
+        Phase {
+            sys,
+            theta,
+            switching,
+        }
+    }
+}
+
+/// Compiled nominal and faulty systems of one model and fault mode: what every run of a
+/// [`Simulator`] shares.
+#[derive(Clone)]
 pub(crate) struct Prepared {
     pub eqs: Equations,
     pub nominal: Phase,
     pub faulty: Option<(f64, Phase, Fault)>,
     pub signals: Vec<SignalKind>,
+    /// Known discontinuities of the inputs (not merged: that depends on the run's length;
+    /// the fault time is added by a run that injects the fault).
     pub events: Vec<f64>,
 }
 
-fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
+/// Refuse options no run can use (each message names the option's field).
+fn check_options(opts: &SimOptions) -> Result<(), SimError> {
     if !(opts.t_end.is_finite() && opts.t_end > 0.0) {
         return Err(SimError::Options(format!(
-            "--t-end must be a positive time, got {}",
+            "the end time t_end must be a positive time, got {}",
             opts.t_end
         )));
     }
     if !(opts.rate.is_finite() && opts.rate > 0.0) {
         return Err(SimError::Options(format!(
-            "--rate must be positive, got {}",
+            "the sample rate must be positive, got {}",
             opts.rate
         )));
     }
@@ -237,64 +236,66 @@ fn prepare(model: &Model, opts: &SimOptions) -> Result<Prepared, SimError> {
     }
     if !(opts.noise >= 0.0 && opts.noise.is_finite()) {
         return Err(SimError::Options(format!(
-            "--noise must be a fraction >= 0, got {}",
+            "the relative noise level must be a fraction >= 0, got {}",
             opts.noise
         )));
     }
-    for s in &model.signals {
-        if matches!(s.kind, SignalKind::Csv { .. }) {
-            return Err(SimError::CsvSignal(s.name.clone()));
+    Ok(())
+}
+
+impl Prepared {
+    /// Derive and compile the equations of `model`, nominal and (when `fault` names one of
+    /// its fault modes) faulty.
+    fn new(model: &Model, fault: Option<&str>) -> Result<Prepared, SimError> {
+        for s in &model.signals {
+            if matches!(s.kind, SignalKind::Csv { .. }) {
+                return Err(SimError::CsvSignal(s.name.clone()));
+            }
         }
+        let eqs = derive_equations(model)?;
+        Prepared::from_equations(model, eqs, fault)
     }
-    let eqs = derive_equations(model)?;
-    let nominal = Phase {
-        sys: eqs.compile(),
-        theta: model.nominal_values(),
-    };
-    let faulty = match &opts.fault {
-        None => None,
-        Some(name) => {
-            let Some(f) = model.fault(name) else {
-                let known: Vec<&str> = model.faults.iter().map(|f| f.name.as_str()).collect();
-                return Err(SimError::UnknownFault {
-                    name: name.clone(),
-                    known: if known.is_empty() {
-                        "none".into()
-                    } else {
-                        known.join(", ")
-                    },
-                });
-            };
-            let fm = model.with_fault_laws(f);
-            let feqs = derive_equations(&fm)?;
-            let mut theta = model.nominal_values();
-            model.apply_fault_params(f, &mut theta);
-            Some((
-                f.time,
-                Phase {
-                    sys: feqs.compile(),
-                    theta,
-                },
-                f.clone(),
-            ))
-        }
-    };
-    let mut events: Vec<f64> = model
-        .signals
-        .iter()
-        .flat_map(|s| s.kind.event_times())
-        .collect();
-    if let Some((tf, _, _)) = &faulty {
-        events.push(*tf);
+
+    fn from_equations(
+        model: &Model,
+        eqs: Equations,
+        fault: Option<&str>,
+    ) -> Result<Prepared, SimError> {
+        let nominal = Phase::new(eqs.compile(), model.nominal_values());
+        let faulty = match fault {
+            None => None,
+            Some(name) => {
+                let Some(f) = model.fault(name) else {
+                    let known: Vec<&str> = model.faults.iter().map(|f| f.name.as_str()).collect();
+                    return Err(SimError::UnknownFault {
+                        name: name.to_string(),
+                        known: if known.is_empty() {
+                            "none".into()
+                        } else {
+                            known.join(", ")
+                        },
+                    });
+                };
+                let fm = model.with_fault_laws(f);
+                let feqs = derive_equations(&fm)?;
+                let mut theta = model.nominal_values();
+                model.apply_fault_params(f, &mut theta);
+                Some((f.time, Phase::new(feqs.compile(), theta), f.clone()))
+            }
+        };
+        let events: Vec<f64> = model
+            .signals
+            .iter()
+            .flat_map(|s| s.kind.event_times())
+            .collect();
+        Ok(Prepared {
+            eqs,
+            nominal,
+            faulty,
+            signals: model.signals.iter().map(|s| s.kind.clone()).collect(),
+            events,
+        })
     }
-    let events = merge_events(events, opts.t_end);
-    Ok(Prepared {
-        eqs,
-        nominal,
-        faulty,
-        signals: model.signals.iter().map(|s| s.kind.clone()).collect(),
-        events,
-    })
 }
 
 /// Events closer together than this fraction of the run length are one event (the
@@ -349,7 +350,7 @@ fn declared_sigmas(model: &Model, noise: f64, rms: &[f64]) -> Result<Vec<f64>, S
                     Ok(noise * r)
                 } else {
                     Err(SimError::Noise(format!(
-                        "sensor `{}` reads {} over the fault-free run (RMS {r:e}), so a noise level relative to its signal is {}: declare its noise in the model (`{} {} on ... noise SIGMA`), or give --noise 0",
+                        "sensor `{}` reads {} over the fault-free run (RMS {r:e}), so a noise level relative to its signal is {}: declare its noise in the model (`{} {} on ... noise SIGMA`), or use a relative noise level of 0",
                         s.name,
                         if r == 0.0 { "exactly 0" } else { "a non-finite value" },
                         if r == 0.0 { "0" } else { "undefined" },
@@ -376,22 +377,146 @@ pub fn noise_sigmas(
     if noise == 0.0 || model.sensors.iter().all(|s| s.noise.is_some()) {
         return declared_sigmas(model, noise, &[]);
     }
-    let run = simulate(
-        model,
-        &SimOptions {
-            t_end,
-            rate,
-            noise: 0.0,
-            noise_sigma: Some(vec![0.0; model.sensors.len()]),
-            ..Default::default()
-        },
-    )
-    .map_err(|e| {
-        SimError::Noise(format!(
-            "the fault-free run that sets the relative noise level failed: {e}"
-        ))
-    })?;
-    declared_sigmas(model, noise, &rms_of(&run.sensors_true))
+    Simulator::new(model, None)?.noise_sigmas(noise, t_end, rate)
+}
+
+/// The options of the fault-free, noise-free run that sets relative noise levels: the
+/// default method and tolerances, whatever the run it serves uses.
+fn reference_options(n_sensors: usize, t_end: f64, rate: f64) -> SimOptions {
+    SimOptions {
+        t_end,
+        rate,
+        noise: 0.0,
+        noise_sigma: Some(vec![0.0; n_sensors]),
+        ..Default::default()
+    }
+}
+
+/// A model and fault mode ready to run: equations derived and compiled once, run as often
+/// as needed (seeds, noise levels, lengths, methods). This is the stage a campaign or a
+/// calibration holds; [`simulate`] builds one and runs it once.
+///
+/// A model whose laws read sensors (a controller) reads the *measured* signals: a run with
+/// noise or a sensor fault rewrites those reads into sample-and-hold signals of that run's
+/// noise, so its equations are derived again for each such run (see [`simulate`]).
+///
+/// ```
+/// use bgfdi_sim::{SimOptions, Simulator};
+/// let src = "param R = 1\nparam C = 1\nsignal on = step(0)\nSe U = on\nR r = R\nC c = C state q\n1 j\nU -> j\nj -> r, c\nDf i on j\n";
+/// let model = bgfdi_model::parse_model("rc.bg", src).unwrap();
+/// let sim = Simulator::new(&model, None).unwrap();
+/// let opts = SimOptions { t_end: 1.0, rate: 100.0, noise: 0.01, ..Default::default() };
+/// let a = sim.run(&SimOptions { seed: 1, ..opts.clone() }).unwrap();
+/// let b = sim.run(&SimOptions { seed: 2, ..opts }).unwrap();
+/// assert_eq!(a.states, b.states); // the same trajectory,
+/// assert_ne!(a.sensors, b.sensors); // measured with other noise
+/// ```
+#[derive(Clone)]
+pub struct Simulator {
+    model: Model,
+    fault: Option<String>,
+    feedback: Vec<usize>,
+    prepared: Prepared,
+}
+
+impl Simulator {
+    /// Derive and compile the equations of `model`, nominal and, when `fault` names one of
+    /// its fault modes, faulty.
+    pub fn new(model: &Model, fault: Option<&str>) -> Result<Simulator, SimError> {
+        Ok(Simulator {
+            model: model.clone(),
+            fault: fault.map(str::to_string),
+            feedback: feedback_sensors(model),
+            prepared: Prepared::new(model, fault)?,
+        })
+    }
+
+    /// [`Simulator::new`] from equations already derived from `model` (by
+    /// `bgfdi_equations::derive_equations`), so that they are not derived again.
+    pub fn from_equations(
+        model: &Model,
+        equations: Equations,
+        fault: Option<&str>,
+    ) -> Result<Simulator, SimError> {
+        for s in &model.signals {
+            if matches!(s.kind, SignalKind::Csv { .. }) {
+                return Err(SimError::CsvSignal(s.name.clone()));
+            }
+        }
+        Ok(Simulator {
+            model: model.clone(),
+            fault: fault.map(str::to_string),
+            feedback: feedback_sensors(model),
+            prepared: Prepared::from_equations(model, equations, fault)?,
+        })
+    }
+
+    /// The model this simulator runs.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The fault mode it injects, if any.
+    pub fn fault(&self) -> Option<&str> {
+        self.fault.as_deref()
+    }
+
+    /// The nominal equations.
+    pub fn equations(&self) -> &Equations {
+        &self.prepared.eqs
+    }
+
+    /// Run from the initial state to `opts.t_end`. `opts.fault` must be this simulator's
+    /// fault mode (a run never silently injects another one).
+    pub fn run(&self, opts: &SimOptions) -> Result<SimResult, SimError> {
+        self.run_with_progress(opts, &mut |_| {})
+    }
+
+    /// [`Simulator::run`], calling `progress(t)` after every internal step.
+    pub fn run_with_progress(
+        &self,
+        opts: &SimOptions,
+        progress: &mut dyn FnMut(f64),
+    ) -> Result<SimResult, SimError> {
+        if opts.fault.as_deref() != self.fault.as_deref() {
+            return Err(SimError::Options(format!(
+                "this simulator was built for {}, the run asks for {}: build a simulator for that fault mode",
+                fault_text(self.fault.as_deref()),
+                fault_text(opts.fault.as_deref())
+            )));
+        }
+        check_options(opts)?;
+        if self.feedback.is_empty() {
+            return run_prepared(&self.model, &self.prepared, true, opts, progress, None);
+        }
+        closed_loop(self, opts, progress)
+    }
+
+    /// The noise standard deviation of each sensor for relative level `noise` over a run
+    /// of `t_end` seconds at `rate` (see [`noise_sigmas`]), from this simulator's nominal
+    /// equations.
+    pub fn noise_sigmas(&self, noise: f64, t_end: f64, rate: f64) -> Result<Vec<f64>, SimError> {
+        let model = &self.model;
+        if noise == 0.0 || model.sensors.iter().all(|s| s.noise.is_some()) {
+            return declared_sigmas(model, noise, &[]);
+        }
+        let opts = reference_options(model.sensors.len(), t_end, rate);
+        let run = check_options(&opts)
+            .and_then(|()| run_prepared(model, &self.prepared, false, &opts, &mut |_| {}, None))
+            .map_err(|e| {
+                SimError::Noise(format!(
+                    "the fault-free run that sets the relative noise level failed: {e}"
+                ))
+            })?;
+        declared_sigmas(model, noise, &rms_of(&run.sensors_true))
+    }
+}
+
+fn fault_text(f: Option<&str>) -> String {
+    match f {
+        Some(f) => format!("fault mode `{f}`"),
+        None => "no fault".into(),
+    }
 }
 
 /// Simulate `model` from its initial state (every state at its `init` value) to
@@ -406,11 +531,8 @@ pub fn simulate_with_progress(
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
 ) -> Result<SimResult, SimError> {
-    let fb = feedback_sensors(model);
-    if fb.is_empty() {
-        return simulate_open(model, opts, progress, None);
-    }
-    closed_loop(model, opts, progress, &fb)
+    check_options(opts)?;
+    Simulator::new(model, opts.fault.as_deref())?.run_with_progress(opts, progress)
 }
 
 /// The sensors a law or modulus reads (feedback, in the nominal model or a fault's
@@ -448,29 +570,17 @@ pub fn feedback_sensors(model: &Model) -> Vec<usize> {
 /// faults' affine map and the noise of the same stream the record gets; the record's
 /// measured column is exactly what the law read at each sample.
 fn closed_loop(
-    model: &Model,
+    sim: &Simulator,
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
-    fb: &[usize],
 ) -> Result<SimResult, SimError> {
+    let model = &sim.model;
+    let fb = &sim.feedback;
     let sigma = match &opts.noise_sigma {
         Some(s) => s.clone(),
-        None => noise_sigmas(model, opts.noise, opts.t_end, opts.rate)?,
+        None => sim.noise_sigmas(opts.noise, opts.t_end, opts.rate)?,
     };
-    let fault = match &opts.fault {
-        Some(name) => Some(model.fault(name).cloned().ok_or_else(|| {
-            SimError::UnknownFault {
-                name: name.clone(),
-                known: model
-                    .faults
-                    .iter()
-                    .map(|f| f.name.clone())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            }
-        })?),
-        None => None,
-    };
+    let fault = sim.prepared.faulty.as_ref().map(|(_, _, f)| f.clone());
     let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let noise = measure::noise_matrix(&times, &sigma, fault.as_ref(), opts.seed);
@@ -485,7 +595,7 @@ fn closed_loop(
     };
     if noise.is_none() && !sensor_faulted {
         // Measured = true for what the laws read: nothing to sample.
-        return simulate_open(model, &open, progress, None);
+        return run_prepared(model, &sim.prepared, true, &open, progress, None);
     }
     let mut m = model.clone();
     let mut replace: Vec<(u32, bgfdi_expr::Id)> = Vec::new();
@@ -543,18 +653,26 @@ fn closed_loop(
             }
         }
     }
-    simulate_open(&m, &open, progress, noise.as_deref())
+    let prep = Prepared::new(&m, opts.fault.as_deref())?;
+    run_prepared(&m, &prep, true, &open, progress, noise.as_deref())
 }
 
-/// [`simulate_with_progress`] without the feedback rewrite; `noise`, when given, is the
-/// noise matrix the measured record gets.
-fn simulate_open(
+/// One run of prepared equations, without the feedback rewrite: with the fault when
+/// `with_fault` (and `prep` has one), else fault-free. `noise`, when given, is the noise
+/// matrix the measured record gets. `opts` are checked ([`check_options`]).
+fn run_prepared(
     model: &Model,
+    prep: &Prepared,
+    with_fault: bool,
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
     noise: Option<&[Vec<f64>]>,
 ) -> Result<SimResult, SimError> {
-    let prep = prepare(model, opts)?;
+    let faulty = if with_fault {
+        prep.faulty.as_ref()
+    } else {
+        None
+    };
     // The noise level first: a run whose noise cannot be set must not be computed at all.
     // Relative noise needs the fault-free signal: of this run when it is fault-free (known
     // after it), of a nominal run otherwise.
@@ -571,8 +689,19 @@ fn simulate_open(
             }
             Some(s.clone())
         }
-        None if needs_rms && opts.fault.is_some() => {
-            Some(noise_sigmas(model, opts.noise, opts.t_end, opts.rate)?)
+        None if needs_rms && faulty.is_some() => {
+            let reference = reference_options(model.sensors.len(), opts.t_end, opts.rate);
+            let run =
+                run_prepared(model, prep, false, &reference, &mut |_| {}, None).map_err(|e| {
+                    SimError::Noise(format!(
+                        "the fault-free run that sets the relative noise level failed: {e}"
+                    ))
+                })?;
+            Some(declared_sigmas(
+                model,
+                opts.noise,
+                &rms_of(&run.sensors_true),
+            )?)
         }
         None if needs_rms => None,
         None => Some(declared_sigmas(model, 0.0, &[])?),
@@ -580,7 +709,10 @@ fn simulate_open(
     let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
     let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
-    let run = integrate::run(&prep, &x0, &times, opts, progress)?;
+    let mut events = prep.events.clone();
+    events.extend(faulty.map(|f| f.0));
+    let events = merge_events(events, opts.t_end);
+    let run = integrate::run(prep, faulty, &events, &x0, &times, opts, progress)?;
     // A sensor output that is not a number is an error, never a silent NaN in the record.
     for (k, col) in run.outputs.iter().enumerate() {
         if let Some(i) = col.iter().position(|v| !v.is_finite()) {
@@ -612,7 +744,7 @@ fn simulate_open(
         Some(s) => s,
         None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
     };
-    let fault = prep.faulty.as_ref().map(|(_, _, f)| f);
+    let fault = faulty.map(|(_, _, f)| f);
     let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed, noise);
     sensors_true.shrink_to_fit();
     Ok(SimResult {
@@ -623,7 +755,7 @@ fn simulate_open(
         state_names: prep.eqs.states.iter().map(|s| s.name.clone()).collect(),
         states: run.states,
         noise_sigma: sigma,
-        fault_time: prep.faulty.as_ref().map(|f| f.0),
+        fault_time: faulty.map(|f| f.0),
         stats: run.stats,
     })
 }

@@ -2,7 +2,7 @@
 //! fault time) against its exact sampled solution: the matrix exponential of the augmented
 //! matrix `[[A dt, B u dt], [0, 0]]` at dt = 1e-4 s (the 10 kHz output rate), stepped
 //! through 2 s with the fault's parameters from t = 1 s, as `simulate_exact_lti` of
-//! `shared/baselines/ema_model.py`. A and B are built by hand from Table 2 (see
+//! `benches/baselines/ema.py`. A and B are built by hand from Table 2 (see
 //! `common::Ema::linear_ab`), independently of bgfdi's equation derivation.
 //!
 //! The requirement: at every 10 kHz sample, per state,

@@ -2,7 +2,7 @@
 //! said): the nominal equilibrium derived here from the parameters, the start-up current
 //! peak of the paper, the direction of every fault's effect, and the backlash run checked
 //! against a tight-tolerance reference and an independent fixed-step RK4 integration of the
-//! contact law of `shared/baselines/ema_model.py`. Run with `--nocapture` for the figures.
+//! contact law of the project's former SciPy baseline. Run with `--nocapture` for the figures.
 
 mod common;
 

@@ -1,5 +1,5 @@
 //! Shared helpers of the simulation integration tests: model loading, the EMA's parameters
-//! (Table 2, written out by hand as in `shared/baselines/ema_model.py`), its linear state
+//! (Table 2, written out by hand as in the SciPy baseline `benches/baselines/ema.py`, which reads them from models/ema.bg), its linear state
 //! matrices, the exact sampled solution by the matrix exponential, and conversion of bgfdi's
 //! energy states to the physical coordinates `(i, w, x_cr, v_r, x_cL, v_L)`.
 
