@@ -54,7 +54,7 @@ pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Load
     let Some(l) = load(path)? else {
         return Ok(None);
     };
-    match Diagnoser::new(&l.model, &l.src, settings) {
+    match Diagnoser::from_model(&l.model, settings) {
         Ok(d) => {
             if !d.dbg.warnings.is_empty() {
                 print_diagnostics(&Diagnostics::new(&l.name, &l.src, d.dbg.warnings.clone()));

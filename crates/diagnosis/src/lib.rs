@@ -8,10 +8,40 @@
 //! calibrated from fault-free noisy runs; [`decide`] turns residuals into alarms, the
 //! coherence vector and the fault candidates.
 //!
+//! # From a model file to fault candidates
+//!
+//! Load a model, build its diagnoser once, calibrate thresholds on fault-free noisy runs,
+//! then diagnose a run (simulated here; [`parse_record`] reads a measured one). Each stage
+//! owns its result and hands it on: the [`Diagnoser`] holds the DBG, the FSM, the compiled
+//! residuals and one [`bgfdi_sim::Simulator`] per fault mode.
+//!
+//! ```
+//! use bgfdi_diagnosis::{calibrate, CalibrationOptions, Diagnoser};
+//! use bgfdi_sim::SimOptions;
+//! # let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg");
+//! let src = std::fs::read_to_string(path)?;
+//! let model = bgfdi_model::parse_model("ema.bg", &src)?; // a located report on error
+//! let d = Diagnoser::from_model(&model, Default::default())?;
+//! // Thresholds from 4 fault-free runs of 1.5 s at 2 kHz with 1 % sensor noise.
+//! let cal = CalibrationOptions { runs: 4, t_end: 1.5, rate: 2e3, ..Default::default() };
+//! let thresholds = calibrate(&d, &cal, &|| {})?;
+//! // The plant: a jammed roller screw from t = 1 s, measured with 1 % noise.
+//! let fault = Some("jamming");
+//! let opts = SimOptions { t_end: 1.5, rate: 2e3, noise: 0.01, seed: 7, ..Default::default() };
+//! let run = d.simulator(fault)?.run(&SimOptions { fault: fault.map(Into::into), ..opts })?;
+//! let (_residuals, decision) = d.evaluate(&run.t, &run.sensors, &thresholds)?;
+//! assert_eq!(decision.coherence, [0, 0, 1, 0]); // only r_v_r alarms
+//! assert_eq!(decision.candidates, ["M_r", "R_fr"]); // the rod's mass or its friction
+//! assert!(decision.detection_time.unwrap() > 1.0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! # The Fault Signature Matrix
+//!
 //! ```
 //! # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
 //! let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
-//! let d = bgfdi_diagnosis::Diagnoser::new(&model, &src, Default::default()).unwrap();
+//! let d = bgfdi_diagnosis::Diagnoser::from_model(&model, Default::default()).unwrap();
 //! // The motor speed sensor is isolable, as in the paper's Table 1; so is v_r, whose derived
 //! // signature includes r_v_L (r_v_L = k_cL x_cL + R_cL (v_r - v_L) - M_L dv_L/dt - F_aer
 //! // reads v_r), where the paper's table has a 0.
@@ -79,8 +109,14 @@ pub fn model_hash(src: &str) -> String {
 }
 
 impl Diagnoser {
-    /// Derive the DBG and FSM of `model` (whose source text `src` is hashed to tie
-    /// thresholds to it).
+    /// Derive the DBG and FSM of `model`; its source text ([`Model::source`]) is hashed
+    /// to tie thresholds to it.
+    pub fn from_model(model: &Model, settings: ResidualSettings) -> Result<Diagnoser, DbgError> {
+        Diagnoser::new(model, model.source(), settings)
+    }
+
+    /// Derive the DBG and FSM of `model`, hashing `src` to tie thresholds to it (normally
+    /// [`Diagnoser::from_model`], which hashes the model's own source).
     pub fn new(
         model: &Model,
         src: &str,

@@ -283,6 +283,12 @@ impl Diagnostics {
         Diagnostics::new(name, src, Vec::new())
     }
 
+    /// The source text the spans point into (line ends as the lexer saw them: a lone
+    /// carriage return made a line feed).
+    pub fn source_text(&self) -> &str {
+        self.source.inner()
+    }
+
     /// True when at least one problem is an error.
     pub fn has_errors(&self) -> bool {
         self.problems.iter().any(|p| p.severity == Severity::Error)

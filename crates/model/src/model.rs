@@ -482,6 +482,13 @@ pub struct Model {
 }
 
 impl Model {
+    /// The source text this model was parsed from (as the lexer saw it: a lone carriage
+    /// return made a line feed), for the diagnostics' spans and for tying results such
+    /// as thresholds files to the exact model they came from.
+    pub fn source(&self) -> &str {
+        self.warnings.source_text()
+    }
+
     /// The pool variable standing for `sym`, if any expression uses it.
     pub fn sym_var(&self, sym: Sym) -> Option<u32> {
         self.syms.iter().position(|s| *s == sym).map(|k| k as u32)
