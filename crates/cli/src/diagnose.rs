@@ -570,16 +570,21 @@ fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
     files::write_atomic(path, &render(fig, plot_format(path)?)?, force)
 }
 
+/// A measurement record: Parquet for a `.parquet` file, CSV otherwise.
 fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
-    let text = files::read_text_of(path, "measurement files")?;
     let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
-    parse_record(
-        &text,
-        &names,
-        d.settings.min_rate_hz(),
-        d.settings.max_rate_hz(),
-    )
-    .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
+    let (lo, hi) = (d.settings.min_rate_hz(), d.settings.max_rate_hz());
+    let record = if bgfdi_sim::table::is_parquet(path) {
+        bgfdi_diagnosis::parse_record_parquet(files::read_bytes(path)?, &names, lo, hi)
+    } else {
+        parse_record(
+            &files::read_text_of(path, "measurement files")?,
+            &names,
+            lo,
+            hi,
+        )
+    };
+    record.map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))
 }
 
 /// `bgfdi residuals`.
@@ -630,8 +635,13 @@ pub fn residuals_cmd(
     )?;
     let header: Vec<&str> = names.iter().map(String::as_str).collect();
     let cols: Vec<&[f64]> = r.iter().map(Vec::as_slice).collect();
+    let parquet = bgfdi_sim::table::is_parquet(out);
     files::write_atomic_with(out, force, &mut |w| {
-        bgfdi_sim::table::write_csv(w, &header, &rec.t, &cols)
+        if parquet {
+            bgfdi_sim::table::write_parquet(w, &header, &rec.t, &cols)
+        } else {
+            bgfdi_sim::table::write_csv(w, &header, &rec.t, &cols)
+        }
     })?;
     eprintln!(
         "wrote {} ({} samples, filter {} Hz, delay {:.1} ms, warm-up {:.1} ms)",

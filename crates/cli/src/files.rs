@@ -72,6 +72,19 @@ pub fn install_signal_cleanup() {
 /// ("model files", "thresholds files", ...). Reading stops after [`MAX_INPUT_BYTES`]:
 /// pipes and `/dev/stdin` work, `/dev/zero` is refused instead of filling memory.
 pub fn read_text_of(path: &Path, what: &str) -> Result<String> {
+    let bytes = read_bytes(path)?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        anyhow::anyhow!(
+            "`{}` is not UTF-8 text (invalid byte at offset {at}); {what} are plain UTF-8 text\n  hint: convert it, e.g. `iconv -f latin1 -t utf-8`",
+            path.display()
+        )
+    })
+}
+
+/// Read a file's bytes with the rules of [`read_text_of`] (at most [`MAX_INPUT_BYTES`], a
+/// FIFO without a writer refused).
+pub fn read_bytes(path: &Path) -> Result<Vec<u8>> {
     use std::io::Read;
     use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
     // Opened non-blocking, so that a FIFO nothing writes to does not block the open
@@ -114,13 +127,7 @@ pub fn read_text_of(path: &Path, what: &str) -> Result<String> {
             MAX_INPUT_BYTES >> 20
         );
     }
-    String::from_utf8(bytes).map_err(|e| {
-        let at = e.utf8_error().valid_up_to();
-        anyhow::anyhow!(
-            "`{}` is not UTF-8 text (invalid byte at offset {at}); {what} are plain UTF-8 text\n  hint: convert it, e.g. `iconv -f latin1 -t utf-8`",
-            path.display()
-        )
-    })
+    Ok(bytes)
 }
 
 /// Read a model file as UTF-8 text.
@@ -308,7 +315,7 @@ pub fn write_atomic(path: &Path, data: &[u8], force: bool) -> Result<()> {
 pub fn write_atomic_with(
     path: &Path,
     force: bool,
-    write: &mut dyn FnMut(&mut dyn Write) -> std::io::Result<()>,
+    write: &mut dyn FnMut(&mut (dyn Write + Send)) -> std::io::Result<()>,
 ) -> Result<()> {
     check_output(path, force)?;
     let (tmp, f) = create_temporary(path)?;

@@ -85,7 +85,8 @@ enum Command {
         dbg: bool,
     },
     /// Simulate the model (optionally with a fault and sensor noise) and write the sampled
-    /// signals as CSV: column `t`, one column per sensor (as measured), then the states.
+    /// signals as CSV, or as Parquet for an `--out` ending in `.parquet`: column `t`, one
+    /// column per sensor (as measured), then the states.
     ///
     /// The solver is diffsol's ESDIRK34 (L-stable, error-controlled, see docs/numerics.md);
     /// integration restarts at input steps and at the fault time, and nonsmooth laws switch
@@ -119,7 +120,8 @@ enum Command {
         /// Absolute tolerance.
         #[arg(long, default_value_t = 1e-9)]
         atol: f64,
-        /// Output CSV file.
+        /// Output file: CSV, or Parquet (one DOUBLE column per signal, bit-exact values)
+        /// when it ends in `.parquet`.
         #[arg(long, short)]
         out: PathBuf,
         /// Also plot the sensor signals (.svg or .png).
@@ -161,8 +163,11 @@ enum Command {
     /// sensor, as `bgfdi simulate` writes, or a recorded file of the same shape).
     Residuals {
         model: PathBuf,
+        /// Measurement file: CSV, or Parquet when it ends in `.parquet`.
         #[arg(long)]
         measurements: PathBuf,
+        /// Residuals file (`t`, then one column per residual): CSV, or Parquet when it
+        /// ends in `.parquet`.
         #[arg(long, short)]
         out: PathBuf,
         /// Also plot them (.svg or .png), with thresholds if given.
@@ -230,7 +235,8 @@ enum Command {
         /// Thresholds file (calibrated on the fly from --cal-runs runs when absent).
         #[arg(long)]
         thresholds: Option<PathBuf>,
-        /// Diagnose a recorded measurement file instead of a simulation.
+        /// Diagnose a recorded measurement file (CSV, or Parquet when it ends in
+        /// `.parquet`) instead of a simulation.
         #[arg(long)]
         measurements: Option<PathBuf>,
         #[arg(long, value_enum, default_value_t = diagnose::DiagFormat::Text)]

@@ -89,7 +89,8 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let Some(l) = load(&a.model)? else {
         return Ok(ExitCode::from(1));
     };
-    // The samples and their CSV text are built in memory (about 3× the numbers' size).
+    // The samples are held in memory (measured and true sensor columns, states); the
+    // output file is streamed from them.
     crate::check_run_size(
         "simulate",
         1,
@@ -158,7 +159,14 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         &run.t,
         names.map(String::as_str).zip(cols.map(Vec::as_slice)),
     )?;
-    files::write_atomic_with(&a.out, a.force, &mut |w| run.write_csv(w))?;
+    let parquet = bgfdi_sim::table::is_parquet(&a.out);
+    files::write_atomic_with(&a.out, a.force, &mut |w| {
+        if parquet {
+            run.write_parquet(w)
+        } else {
+            run.write_csv(w)
+        }
+    })?;
     eprintln!(
         "wrote {} ({} samples, {} steps, {} switching events, {:.1} ms)",
         a.out.display(),

@@ -1,6 +1,6 @@
-//! Measurement records (CSV text): a `t` column and one column per sensor, as written by
-//! `bgfdi simulate` or recorded on a test bench. Parsing is strict and every problem names
-//! its row and column.
+//! Measurement records (CSV text, or Parquet): a `t` column and one column per sensor, as
+//! written by `bgfdi simulate` or recorded on a test bench. Parsing is strict and every
+//! problem names its row and column; both forms go through the same checks.
 //!
 //! Policies: missing sensor columns, non-numeric, empty, NaN or infinite cells, fewer than
 //! three samples, non-increasing (duplicated or decreasing) time stamps, and sampling
@@ -98,46 +98,7 @@ pub fn parse_record(
         .split(',')
         .map(|c| c.trim().trim_matches('"').to_string())
         .collect();
-    let Some(tcol) = cols.iter().position(|c| c == "t") else {
-        return Err(err(
-            Some(1),
-            None,
-            format!("no `t` column in the header ({})", cols.join(", ")),
-            "the first line names the columns: `t` (seconds) and one column per sensor",
-        ));
-    };
-    let mut seen = std::collections::HashSet::new();
-    for c in &cols {
-        if !seen.insert(c) {
-            return Err(err(
-                Some(1),
-                Some(c),
-                "column named twice",
-                "every column needs its own name",
-            ));
-        }
-    }
-    let mut idx = Vec::new();
-    let missing: Vec<&str> = sensors
-        .iter()
-        .filter(|s| !cols.contains(s))
-        .map(|s| s.as_str())
-        .collect();
-    if !missing.is_empty() {
-        return Err(err(
-            Some(1),
-            Some(missing[0]),
-            format!(
-                "missing sensor column(s): {} (the header has: {})",
-                missing.join(", "),
-                cols.join(", ")
-            ),
-            "the file must have one column per sensor of the model, named after the sensor",
-        ));
-    }
-    for s in sensors {
-        idx.push(cols.iter().position(|c| c == s).expect("checked above"));
-    }
+    let (tcol, idx) = locate_columns(&cols, sensors)?;
     let mut t = Vec::new();
     let mut rows = Vec::new();
     let mut y = vec![Vec::new(); sensors.len()];
@@ -174,46 +135,163 @@ pub fn parse_record(
                     "cells are decimal numbers such as 0.0958 or 1e-3",
                 )
             })?;
-            if !v.is_finite() {
-                return Err(err(
-                    Some(row),
-                    Some(&cols[c]),
-                    format!("{s} is not a finite number"),
-                    "remove or repair NaN and infinite samples",
-                ));
-            }
-            if v.abs() > MAX_MAGNITUDE {
-                return Err(err(
-                    Some(row),
-                    Some(&cols[c]),
-                    format!("{s} is beyond the plausible range (|value| > {MAX_MAGNITUDE:e})"),
-                    "a sample this large is a recording error; the filters would overflow",
-                ));
-            }
-            Ok(v)
+            check_value(v, s, row, &cols[c])
         };
         let tv = num(tcol)?;
-        if let Some(&last) = t.last() {
-            if tv <= last {
-                let what = if tv == last {
-                    "duplicated"
-                } else {
-                    "decreasing"
-                };
-                return Err(err(
-                    Some(row),
-                    Some("t"),
-                    format!("{what} time stamp {tv} after {last}"),
-                    "time stamps must increase strictly; sort the file and drop duplicate rows",
-                ));
-            }
-        }
+        check_time(tv, t.last().copied(), row)?;
         t.push(tv);
         rows.push(row);
         for (k, &c) in idx.iter().enumerate() {
             y[k].push(num(c)?);
         }
     }
+    finish(t, y, &rows, min_rate_hz, max_rate_hz)
+}
+
+/// Parse a Parquet file (its bytes) into a record for the given sensors, with the same
+/// rules as [`parse_record`]: a `t` column and one column per sensor, by name (extra
+/// columns of any type are ignored), `DOUBLE` or `FLOAT`, no nulls. Rows are counted as in
+/// the CSV form: row 1 is the header, row 2 the first sample.
+///
+/// ```
+/// let sensors = vec!["a".to_string()];
+/// let mut bytes = Vec::new();
+/// let t = [0.0, 0.001, 0.002];
+/// bgfdi_sim::table::write_parquet(&mut bytes, &["a"], &t, &[&[1.0, 2.0, 3.0]]).unwrap();
+/// let r = bgfdi_diagnosis::parse_record_parquet(bytes, &sensors, 100.0, 1e6).unwrap();
+/// assert_eq!(r.y[0], vec![1.0, 2.0, 3.0]);
+/// ```
+pub fn parse_record_parquet(
+    bytes: Vec<u8>,
+    sensors: &[String],
+    min_rate_hz: f64,
+    max_rate_hz: f64,
+) -> Result<Record, RecordError> {
+    let mut wanted: Vec<&str> = vec!["t"];
+    wanted.extend(sensors.iter().map(String::as_str));
+    let table = bgfdi_sim::table::read_parquet(bytes, &wanted).map_err(|e| {
+        err(
+            e.row.map(|r| r + 1),
+            e.column.as_deref(),
+            e.message,
+            "a measurement table in Parquet has one DOUBLE column `t` (seconds) and one per sensor, without nulls (as `bgfdi simulate --out run.parquet` writes)",
+        )
+    })?;
+    let (_, _) = locate_columns(&table.names, sensors)?;
+    let mut cols = table.columns.into_iter();
+    let t_all = cols.next().flatten().expect("located above");
+    let y_all: Vec<Vec<f64>> = cols.map(|c| c.expect("located above")).collect();
+    let mut t = Vec::with_capacity(t_all.len());
+    let mut rows = Vec::with_capacity(t_all.len());
+    for (i, &tv) in t_all.iter().enumerate() {
+        let row = i + 2;
+        check_value(tv, &tv.to_string(), row, "t")?;
+        check_time(tv, t.last().copied(), row)?;
+        for (k, c) in y_all.iter().enumerate() {
+            check_value(c[i], &c[i].to_string(), row, &sensors[k])?;
+        }
+        t.push(tv);
+        rows.push(row);
+    }
+    finish(t, y_all, &rows, min_rate_hz, max_rate_hz)
+}
+
+/// The `t` column and each sensor's column in a header: refuses a header without `t`,
+/// with a column named twice, or missing a sensor.
+fn locate_columns(cols: &[String], sensors: &[String]) -> Result<(usize, Vec<usize>), RecordError> {
+    let Some(tcol) = cols.iter().position(|c| c == "t") else {
+        return Err(err(
+            Some(1),
+            None,
+            format!("no `t` column in the header ({})", cols.join(", ")),
+            "the first line names the columns: `t` (seconds) and one column per sensor",
+        ));
+    };
+    let mut seen = std::collections::HashSet::new();
+    for c in cols {
+        if !seen.insert(c) {
+            return Err(err(
+                Some(1),
+                Some(c),
+                "column named twice",
+                "every column needs its own name",
+            ));
+        }
+    }
+    let mut idx = Vec::new();
+    let missing: Vec<&str> = sensors
+        .iter()
+        .filter(|s| !cols.contains(s))
+        .map(|s| s.as_str())
+        .collect();
+    if !missing.is_empty() {
+        return Err(err(
+            Some(1),
+            Some(missing[0]),
+            format!(
+                "missing sensor column(s): {} (the header has: {})",
+                missing.join(", "),
+                cols.join(", ")
+            ),
+            "the file must have one column per sensor of the model, named after the sensor",
+        ));
+    }
+    for s in sensors {
+        idx.push(cols.iter().position(|c| c == s).expect("checked above"));
+    }
+    Ok((tcol, idx))
+}
+
+/// A sample value: finite and within [`MAX_MAGNITUDE`]; `text` is how the file wrote it.
+fn check_value(v: f64, text: &str, row: usize, column: &str) -> Result<f64, RecordError> {
+    if !v.is_finite() {
+        return Err(err(
+            Some(row),
+            Some(column),
+            format!("{text} is not a finite number"),
+            "remove or repair NaN and infinite samples",
+        ));
+    }
+    if v.abs() > MAX_MAGNITUDE {
+        return Err(err(
+            Some(row),
+            Some(column),
+            format!("{text} is beyond the plausible range (|value| > {MAX_MAGNITUDE:e})"),
+            "a sample this large is a recording error; the filters would overflow",
+        ));
+    }
+    Ok(v)
+}
+
+/// A time stamp after `last`: strictly increasing.
+fn check_time(tv: f64, last: Option<f64>, row: usize) -> Result<(), RecordError> {
+    if let Some(last) = last {
+        if tv <= last {
+            let what = if tv == last {
+                "duplicated"
+            } else {
+                "decreasing"
+            };
+            return Err(err(
+                Some(row),
+                Some("t"),
+                format!("{what} time stamp {tv} after {last}"),
+                "time stamps must increase strictly; sort the file and drop duplicate rows",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The checks over the whole record: enough samples, uniform sampling, a rate the
+/// residual filters support. `rows` gives each sample's row in the file.
+fn finish(
+    t: Vec<f64>,
+    y: Vec<Vec<f64>>,
+    rows: &[usize],
+    min_rate_hz: f64,
+    max_rate_hz: f64,
+) -> Result<Record, RecordError> {
     if t.len() < 3 {
         return Err(err(
             None,

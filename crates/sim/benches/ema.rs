@@ -685,9 +685,52 @@ fn bench_eval(c: &mut Criterion) {
     }
 }
 
+/// `ema_simulator`: what building the `Simulator` stage once saves a campaign. Short runs
+/// (0.2 s at 2 kHz, ESDIRK34 defaults; fault-free, and with the `open_circuit` fault mode,
+/// whose faulty equations are derived too although its time, 1 s, is past the run), each either by
+/// `simulate` (derives and compiles the equations on every call, as every call did before
+/// the stage existed) or by `Simulator::run` on a simulator built once outside the timer.
+/// Also printed: the paired ratio over 200 alternations.
+fn bench_simulator(c: &mut Criterion) {
+    let model = model();
+    let mut g = c.benchmark_group("ema_simulator");
+    for fault in [None, Some("open_circuit")] {
+        let opts = SimOptions {
+            t_end: 0.2,
+            rate: 2_000.0,
+            fault: fault.map(str::to_string),
+            ..Default::default()
+        };
+        let sim = bgfdi_sim::Simulator::new(&model, fault).expect("simulator");
+        let label = fault.unwrap_or("nominal");
+        g.bench_function(format!("{label}/simulate"), |b| {
+            b.iter(|| black_box(simulate(black_box(&model), &opts).unwrap()))
+        });
+        g.bench_function(format!("{label}/simulator_run"), |b| {
+            b.iter(|| black_box(sim.run(black_box(&opts)).unwrap()))
+        });
+        let (mut a, mut r) = (Duration::ZERO, Duration::ZERO);
+        for _ in 0..200 {
+            let t = std::time::Instant::now();
+            black_box(simulate(&model, &opts).unwrap());
+            a += t.elapsed();
+            let t = std::time::Instant::now();
+            black_box(sim.run(&opts).unwrap());
+            r += t.elapsed();
+        }
+        eprintln!(
+            "ema_simulator/{label}: simulate {:.1} us, Simulator::run {:.1} us per run (paired, 200 alternations): {:.2}x",
+            a.as_secs_f64() / 200.0 * 1e6,
+            r.as_secs_f64() / 200.0 * 1e6,
+            a.as_secs_f64() / r.as_secs_f64()
+        );
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = benches;
     config = config();
-    targets = bench_simulate, bench_solver, bench_eval
+    targets = bench_simulate, bench_simulator, bench_solver, bench_eval
 }
 criterion_main!(benches);

@@ -128,19 +128,32 @@ impl SimResult {
     /// Write the run as CSV: header `t,<sensors>,<states>`, one row per sample, numbers in
     /// shortest round-trip form, streamed row by row ([`table::write_csv`]).
     pub fn write_csv(&self, w: &mut dyn std::io::Write) -> std::io::Result<()> {
-        let names: Vec<&str> = self
+        let (names, cols) = self.table();
+        table::write_csv(w, &names, &self.t, &cols)
+    }
+
+    /// Write the run as Parquet, with the columns of [`SimResult::write_csv`]
+    /// ([`table::write_parquet`]).
+    pub fn write_parquet(&self, w: &mut (dyn std::io::Write + Send)) -> std::io::Result<()> {
+        let (names, cols) = self.table();
+        table::write_parquet(w, &names, &self.t, &cols)
+    }
+
+    /// The column names and columns after `t`: sensors (measured), then states.
+    fn table(&self) -> (Vec<&str>, Vec<&[f64]>) {
+        let names = self
             .sensor_names
             .iter()
             .chain(&self.state_names)
             .map(String::as_str)
             .collect();
-        let cols: Vec<&[f64]> = self
+        let cols = self
             .sensors
             .iter()
             .chain(&self.states)
             .map(Vec::as_slice)
             .collect();
-        table::write_csv(w, &names, &self.t, &cols)
+        (names, cols)
     }
 }
 

@@ -1,6 +1,8 @@
-//! Column tables (a time column and named signal columns) written as CSV, streamed row by
+//! Column tables (a time column and named signal columns): written as CSV, streamed row by
 //! row into any writer with shortest round-trip number formatting (zmij), so that writing
-//! needs no memory beyond the columns themselves and no per-number allocation.
+//! needs no memory beyond the columns themselves and no per-number allocation; and written
+//! and read as Parquet (the `parquet` crate's column API, without Arrow), with the same
+//! column names: one `DOUBLE` column per name, `REQUIRED`, plain encoding, uncompressed.
 //!
 //! ```
 //! let t = [0.0, 0.5];
@@ -8,6 +10,12 @@
 //! let mut out = Vec::new();
 //! bgfdi_sim::table::write_csv(&mut out, &["x"], &t, &[&x]).unwrap();
 //! assert_eq!(String::from_utf8(out).unwrap(), "t,x\n0.0,1.0\n0.5,1e-7\n");
+//!
+//! let mut pq = Vec::new();
+//! bgfdi_sim::table::write_parquet(&mut pq, &["x"], &t, &[&x]).unwrap();
+//! let back = bgfdi_sim::table::read_parquet(pq, &["t", "x"]).unwrap();
+//! assert_eq!(back.names, ["t", "x"]);
+//! assert_eq!(back.columns, [Some(t.to_vec()), Some(x.to_vec())]);
 //! ```
 
 use std::io::{self, Write};
@@ -23,18 +31,7 @@ pub fn write_csv(
     t: &[f64],
     columns: &[&[f64]],
 ) -> io::Result<()> {
-    if names.len() != columns.len() || columns.iter().any(|c| c.len() != t.len()) {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            format!(
-                "a table of {} names and {} columns of lengths {:?} for {} times",
-                names.len(),
-                columns.len(),
-                columns.iter().map(|c| c.len()).collect::<Vec<_>>(),
-                t.len()
-            ),
-        ));
-    }
+    check_shape(names, t, columns)?;
     let mut row: Vec<u8> = Vec::with_capacity(64 * 1024);
     row.push(b't');
     for n in names {
@@ -56,6 +53,249 @@ pub fn write_csv(
         }
     }
     w.write_all(&row)
+}
+
+/// True when `path` names a Parquet file (extension `.parquet`, any case): the table
+/// format is chosen by the extension, CSV otherwise.
+pub fn is_parquet(path: &std::path::Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"))
+}
+
+/// Rows per Parquet row group: each group's encoded pages are held until it is closed, so
+/// this bounds the writer's memory (about 8 MB per column).
+pub const PARQUET_ROW_GROUP: usize = 1 << 20;
+
+fn parquet_io(e: parquet::errors::ParquetError) -> io::Error {
+    io::Error::other(format!("Parquet: {e}"))
+}
+
+/// Write `t` and `columns` as a Parquet file: columns `t` then `names`, each a `REQUIRED
+/// DOUBLE`, in row groups of [`PARQUET_ROW_GROUP`] rows. Values are stored bit for bit.
+pub fn write_parquet(
+    w: &mut (dyn Write + Send),
+    names: &[&str],
+    t: &[f64],
+    columns: &[&[f64]],
+) -> io::Result<()> {
+    use parquet::basic::{Encoding, Repetition, Type as Physical};
+    use parquet::data_type::DoubleType;
+    use parquet::file::properties::{EnabledStatistics, WriterProperties};
+    use parquet::file::writer::SerializedFileWriter;
+    use parquet::schema::types::Type;
+    use std::sync::Arc;
+    check_shape(names, t, columns)?;
+    let mut fields = Vec::with_capacity(names.len() + 1);
+    for n in std::iter::once(&"t").chain(names) {
+        fields.push(Arc::new(
+            Type::primitive_type_builder(n, Physical::DOUBLE)
+                .with_repetition(Repetition::REQUIRED)
+                .build()
+                .map_err(parquet_io)?,
+        ));
+    }
+    let schema = Arc::new(
+        Type::group_type_builder("bgfdi")
+            .with_fields(fields)
+            .build()
+            .map_err(parquet_io)?,
+    );
+    let props = Arc::new(
+        WriterProperties::builder()
+            .set_created_by(format!("bgfdi {}", env!("CARGO_PKG_VERSION")))
+            .set_dictionary_enabled(false)
+            .set_encoding(Encoding::PLAIN)
+            .set_statistics_enabled(EnabledStatistics::Chunk)
+            .set_max_row_group_row_count(Some(PARQUET_ROW_GROUP))
+            .build(),
+    );
+    let mut fw = SerializedFileWriter::new(w, schema, props).map_err(parquet_io)?;
+    let all: Vec<&[f64]> = std::iter::once(t).chain(columns.iter().copied()).collect();
+    let mut start = 0;
+    while start < t.len() || (start == 0 && t.is_empty()) {
+        let end = (start + PARQUET_ROW_GROUP).min(t.len());
+        let mut rg = fw.next_row_group().map_err(parquet_io)?;
+        for col in &all {
+            let Some(mut cw) = rg.next_column().map_err(parquet_io)? else {
+                return Err(io::Error::other("Parquet: fewer columns than the schema"));
+            };
+            cw.typed::<DoubleType>()
+                .write_batch(&col[start..end], None, None)
+                .map_err(parquet_io)?;
+            cw.close().map_err(parquet_io)?;
+        }
+        rg.close().map_err(parquet_io)?;
+        if t.is_empty() {
+            break;
+        }
+        start = end;
+    }
+    fw.close().map_err(parquet_io)?;
+    Ok(())
+}
+
+/// The columns of a Parquet table that were asked for.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParquetTable {
+    /// Every column of the file, in file order (nested fields as `a.b`).
+    pub names: Vec<String>,
+    /// For each name asked for, its values (`None` where the file has no such column).
+    pub columns: Vec<Option<Vec<f64>>>,
+}
+
+/// Why a Parquet table could not be read; `column` and `row` (1-based over the data rows)
+/// locate it where they apply.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParquetError {
+    pub column: Option<String>,
+    pub row: Option<usize>,
+    pub message: String,
+}
+
+impl std::fmt::Display for ParquetError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if let Some(c) = &self.column {
+            write!(f, "column `{c}`: ")?;
+        }
+        if let Some(r) = self.row {
+            write!(f, "row {r}: ")?;
+        }
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for ParquetError {}
+
+/// Read the columns `wanted` of a Parquet file (its bytes). A wanted column must be a
+/// flat (not repeated) `DOUBLE` or `FLOAT` column without nulls; other columns are not
+/// read, whatever their type. Errors name the column and, for a null, its row.
+pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, ParquetError> {
+    use parquet::basic::Type as Physical;
+    use parquet::column::reader::ColumnReader;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let fail = |column: Option<&str>, row: Option<usize>, message: String| ParquetError {
+        column: column.map(str::to_string),
+        row,
+        message,
+    };
+    // A file of N rows of doubles has at least 8 N bytes: no row count in its metadata
+    // may reserve more than that.
+    let most_rows = bytes.len() / 8 + 1;
+    let reader = SerializedFileReader::new(bytes::Bytes::from(bytes))
+        .map_err(|e| fail(None, None, format!("not a readable Parquet file: {e}")))?;
+    let meta = reader.metadata();
+    let schema = meta.file_metadata().schema_descr();
+    let names: Vec<String> = (0..schema.num_columns())
+        .map(|i| schema.column(i).path().string())
+        .collect();
+    let mut index: Vec<Option<usize>> = Vec::with_capacity(wanted.len());
+    for w in wanted {
+        let found: Vec<usize> = (0..names.len()).filter(|&i| names[i] == *w).collect();
+        if found.len() > 1 {
+            return Err(fail(Some(w), None, "column named twice".into()));
+        }
+        if let Some(&i) = found.first() {
+            let c = schema.column(i);
+            if c.max_rep_level() > 0 {
+                return Err(fail(
+                    Some(w),
+                    None,
+                    "a repeated (list) column: bgfdi reads one number per row".into(),
+                ));
+            }
+            if !matches!(c.physical_type(), Physical::DOUBLE | Physical::FLOAT) {
+                return Err(fail(
+                    Some(w),
+                    None,
+                    format!(
+                        "stored as {}: bgfdi reads DOUBLE (or FLOAT) columns",
+                        c.physical_type()
+                    ),
+                ));
+            }
+        }
+        index.push(found.first().copied());
+    }
+    let n_rows = usize::try_from(meta.file_metadata().num_rows())
+        .map_err(|_| fail(None, None, "a negative row count".into()))?;
+    let mut columns: Vec<Option<Vec<f64>>> = index
+        .iter()
+        .map(|i| i.map(|_| Vec::with_capacity(n_rows.min(most_rows))))
+        .collect();
+    for g in 0..reader.num_row_groups() {
+        let rg = reader
+            .get_row_group(g)
+            .map_err(|e| fail(None, None, format!("row group {g}: {e}")))?;
+        let rows = usize::try_from(rg.metadata().num_rows())
+            .map_err(|_| fail(None, None, format!("row group {g}: a negative row count")))?;
+        for (k, i) in index.iter().enumerate() {
+            let Some(i) = *i else { continue };
+            let name = wanted[k];
+            let out = columns[k]
+                .as_mut()
+                .expect("allocated for every found column");
+            let before = out.len();
+            let max_def = schema.column(i).max_def_level();
+            let cr = rg
+                .get_column_reader(i)
+                .map_err(|e| fail(Some(name), None, e.to_string()))?;
+            let mut defs: Vec<i16> = Vec::new();
+            let read_err = |e: parquet::errors::ParquetError| fail(Some(name), None, e.to_string());
+            let (records, values) = match cr {
+                ColumnReader::DoubleColumnReader(mut r) => {
+                    let mut v: Vec<f64> = Vec::new();
+                    let (rec, vals, _) = r
+                        .read_records(rows, (max_def > 0).then_some(&mut defs), None, &mut v)
+                        .map_err(read_err)?;
+                    out.extend_from_slice(&v);
+                    (rec, vals)
+                }
+                ColumnReader::FloatColumnReader(mut r) => {
+                    let mut v: Vec<f32> = Vec::new();
+                    let (rec, vals, _) = r
+                        .read_records(rows, (max_def > 0).then_some(&mut defs), None, &mut v)
+                        .map_err(read_err)?;
+                    out.extend(v.iter().map(|&x| f64::from(x)));
+                    (rec, vals)
+                }
+                _ => return Err(fail(Some(name), None, "not a floating-point column".into())),
+            };
+            if max_def > 0 {
+                if let Some(j) = defs.iter().position(|&d| d < max_def) {
+                    return Err(fail(
+                        Some(name),
+                        Some(before + j + 1),
+                        "null (empty) value".into(),
+                    ));
+                }
+            }
+            if records != rows || values != rows || out.len() != before + rows {
+                return Err(fail(
+                    Some(name),
+                    None,
+                    format!("row group {g} says {rows} rows, the column has {values} values"),
+                ));
+            }
+        }
+    }
+    Ok(ParquetTable { names, columns })
+}
+
+fn check_shape(names: &[&str], t: &[f64], columns: &[&[f64]]) -> io::Result<()> {
+    if names.len() != columns.len() || columns.iter().any(|c| c.len() != t.len()) {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!(
+                "a table of {} names and {} columns of lengths {:?} for {} times",
+                names.len(),
+                columns.len(),
+                columns.iter().map(|c| c.len()).collect::<Vec<_>>(),
+                t.len()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -109,6 +349,99 @@ mod tests {
         assert_eq!(e.kind(), io::ErrorKind::InvalidInput);
         assert!(write_csv(&mut out, &["a"], &[0.0], &[]).is_err());
         assert!(out.is_empty());
+    }
+
+    #[test]
+    fn parquet_reads_back_bit_for_bit_across_row_groups() {
+        let n = PARQUET_ROW_GROUP + 17;
+        let t: Vec<f64> = (0..n).map(|k| k as f64 / 1e4).collect();
+        let x: Vec<f64> = t.iter().map(|v| (v * 7.0).sin() * 1e-300).collect();
+        let y: Vec<f64> = (0..n)
+            .map(|k| if k % 2 == 0 { -0.0 } else { f64::MAX })
+            .collect();
+        let mut out = Vec::new();
+        write_parquet(&mut out, &["x", "a.b"], &t, &[&x, &y]).unwrap();
+        let back = read_parquet(out, &["a.b", "t", "missing", "x"]).unwrap();
+        assert_eq!(back.names, ["t", "x", "a.b"]);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(back.columns[0].as_ref().unwrap()), bits(&y));
+        assert_eq!(bits(back.columns[1].as_ref().unwrap()), bits(&t));
+        assert_eq!(back.columns[2], None);
+        assert_eq!(bits(back.columns[3].as_ref().unwrap()), bits(&x));
+    }
+
+    /// A file with an INT64 column `n` and an OPTIONAL DOUBLE column `x` with a null in
+    /// row 2.
+    fn odd_file() -> Vec<u8> {
+        use parquet::basic::{Repetition, Type as Physical};
+        use parquet::data_type::{DoubleType, Int64Type};
+        use parquet::file::properties::WriterProperties;
+        use parquet::file::writer::SerializedFileWriter;
+        use parquet::schema::types::Type;
+        use std::sync::Arc;
+        let n = Type::primitive_type_builder("n", Physical::INT64)
+            .with_repetition(Repetition::REQUIRED)
+            .build()
+            .unwrap();
+        let x = Type::primitive_type_builder("x", Physical::DOUBLE)
+            .with_repetition(Repetition::OPTIONAL)
+            .build()
+            .unwrap();
+        let schema = Type::group_type_builder("s")
+            .with_fields(vec![Arc::new(n), Arc::new(x)])
+            .build()
+            .unwrap();
+        let mut out = Vec::new();
+        let props = Arc::new(WriterProperties::builder().build());
+        let mut w = SerializedFileWriter::new(&mut out, Arc::new(schema), props).unwrap();
+        let mut rg = w.next_row_group().unwrap();
+        let mut c = rg.next_column().unwrap().unwrap();
+        c.typed::<Int64Type>()
+            .write_batch(&[1, 2, 3], None, None)
+            .unwrap();
+        c.close().unwrap();
+        let mut c = rg.next_column().unwrap().unwrap();
+        c.typed::<DoubleType>()
+            .write_batch(&[1.0, 3.0], Some(&[1, 0, 1]), None)
+            .unwrap();
+        c.close().unwrap();
+        rg.close().unwrap();
+        w.close().unwrap();
+        out
+    }
+
+    #[test]
+    fn columns_of_another_type_or_with_nulls_are_refused_by_name() {
+        let f = odd_file();
+        let e = read_parquet(f.clone(), &["n"]).unwrap_err();
+        assert_eq!(e.column.as_deref(), Some("n"));
+        assert!(e.message.contains("INT64"), "{e}");
+        let e = read_parquet(f.clone(), &["x"]).unwrap_err();
+        assert_eq!((e.column.as_deref(), e.row), (Some("x"), Some(2)), "{e}");
+        assert!(e.message.contains("null"), "{e}");
+        // Columns not asked for are not read, whatever their type.
+        let t = read_parquet(f, &["t"]).unwrap();
+        assert_eq!(t.names, ["n", "x"]);
+        assert_eq!(t.columns, [None]);
+    }
+
+    #[test]
+    fn a_broken_parquet_file_is_an_error_not_a_panic() {
+        let t = [0.0, 1.0, 2.0];
+        let mut good = Vec::new();
+        write_parquet(&mut good, &["x"], &t, &[&[1.0, 2.0, 3.0]]).unwrap();
+        assert!(read_parquet(Vec::new(), &["t"]).is_err());
+        assert!(read_parquet(b"t,x\n0,1\n".to_vec(), &["t"]).is_err());
+        // Every truncation and a flipped byte at every offset: an error or a table, never a
+        // panic.
+        for cut in 0..good.len() {
+            let _ = read_parquet(good[..cut].to_vec(), &["t", "x"]);
+        }
+        for at in 0..good.len() {
+            let mut bad = good.clone();
+            bad[at] ^= 0x5a;
+            let _ = read_parquet(bad, &["t", "x"]);
+        }
     }
 
     #[test]
