@@ -4,7 +4,7 @@ use crate::files;
 use crate::report::load;
 use anyhow::{bail, Context, Result};
 use bgfdi_plot::{render, Figure, Format, Panel, Series};
-use bgfdi_sim::{simulate_with_progress, Method, SimOptions, SimResult};
+use bgfdi_sim::{Method, SimOptions, SimResult, Simulator};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -89,15 +89,21 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let Some(l) = load(&a.model)? else {
         return Ok(ExitCode::from(1));
     };
-    // The samples are held in memory (measured and true sensor columns, states); the
-    // output file is streamed from them.
+    // With --plot the run is kept in memory for the figure; without, it is streamed to
+    // the file sample by sample and memory stays constant in the run's length.
+    // Streamed, the same budget bounds the file instead, whose size is about that of the
+    // numbers the kept run would hold (measured and true sensors, states).
     crate::check_run_size(
-        "simulate",
+        if a.plot.is_some() {
+            "simulate"
+        } else {
+            "simulate (streamed to the file, counted as its size)"
+        },
         1,
         a.t_end,
         a.rate,
         crate::sample_columns(&l.model),
-        3.0,
+        if a.plot.is_some() { 2.0 } else { 1.0 },
         crate::allow_large(),
     )?;
     let opts = SimOptions {
@@ -125,7 +131,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         None
     };
     let started = std::time::Instant::now();
-    let result = simulate_with_progress(&l.model, &opts, &mut |t| {
+    let mut progress = |t: f64| {
         if let Some(pb) = &bar {
             // Only show the bar for runs long enough to need it.
             if started.elapsed().as_millis() > 300 {
@@ -133,56 +139,115 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
                 pb.set_message(format!("{t:.4}"));
             }
         }
-    });
+    };
+    let what = format!("the simulation of `{}`", a.model.display());
+    let sim = Simulator::new(&l.model, a.fault.as_deref());
+    // What the run reports, and the run itself when a figure needs it.
+    let mut kept: Option<SimResult> = None;
+    let mut failed: Option<bgfdi_sim::SimError> = None;
+    let mut stats = None;
+    let written = match &sim {
+        Err(_) => Ok(()),
+        Ok(sim) if a.plot.is_some() => match sim.run_with_progress(&opts, &mut progress) {
+            Ok(run) => {
+                let names = run.sensor_names.iter().chain(&run.state_names);
+                let cols = run.sensors.iter().chain(&run.states);
+                crate::check_finite_table(
+                    &what,
+                    &run.t,
+                    names.map(String::as_str).zip(cols.map(Vec::as_slice)),
+                )?;
+                let r = files::write_atomic_with(&a.out, a.force, &mut |w| {
+                    if bgfdi_sim::table::is_parquet(&a.out) {
+                        run.write_parquet(w)
+                    } else {
+                        run.write_csv(w)
+                    }
+                });
+                stats = Some((run.t.len(), run.stats.clone()));
+                kept = Some(run);
+                r
+            }
+            Err(e) => {
+                failed = Some(e);
+                Ok(())
+            }
+        },
+        Ok(sim) => {
+            let eqs = sim.equations();
+            let names: Vec<&str> = eqs
+                .outputs
+                .iter()
+                .map(|o| o.name.as_str())
+                .chain(eqs.states.iter().map(|x| x.name.as_str()))
+                .collect();
+            files::write_atomic_with(&a.out, a.force, &mut |w| {
+                let mut rows = bgfdi_sim::table::Rows::for_path(&a.out, w, &names)?;
+                let run = sim.stream(&opts, &mut progress, &mut |s| {
+                    let values = s.sensors.iter().chain(s.states);
+                    if let Some((k, v)) = values.enumerate().find(|(_, v)| !v.is_finite()) {
+                        return Err(format!(
+                            "{what}: column `{}` is {v} at t = {} s (sample {}); no file was written\n  hint: a value beyond the range of f64 (an absurd --noise level, a diverging model), or a law outside its domain",
+                            names[k], s.t, s.index
+                        )
+                        .into());
+                    }
+                    rows.row(s.t, &[s.sensors, s.states]).map_err(|e| e.into())
+                });
+                match run {
+                    Ok(summary) => {
+                        stats = Some((summary.samples, summary.stats));
+                        rows.finish()
+                    }
+                    Err(e) => {
+                        failed = Some(e);
+                        Err(std::io::Error::other("the simulation failed"))
+                    }
+                }
+            })
+        }
+    };
     if let Some(pb) = &bar {
         pb.finish_and_clear();
     }
-    let run = match result {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("error: simulation of {} failed: {e}", a.model.display());
-            if matches!(e, bgfdi_sim::SimError::Solver { .. }) {
-                // The library's hint names no option; these are `simulate`'s (calibrate,
-                // diagnose and campaign use the defaults and have none).
-                eprintln!(
-                    "  hint: `bgfdi simulate` chooses the method with --method (esdirk34, trbdf2, bdf; now {}) and the tolerances with --rtol/--atol (now {:e}/{:e})",
-                    a.method, a.rtol, a.atol
-                );
-            }
-            return Ok(ExitCode::from(1));
-        }
+    let failed = match sim {
+        Err(e) => Some(e),
+        Ok(_) => failed,
     };
-    let names = run.sensor_names.iter().chain(&run.state_names);
-    let cols = run.sensors.iter().chain(&run.states);
-    crate::check_finite_table(
-        &format!("the simulation of `{}`", a.model.display()),
-        &run.t,
-        names.map(String::as_str).zip(cols.map(Vec::as_slice)),
-    )?;
-    let parquet = bgfdi_sim::table::is_parquet(&a.out);
-    files::write_atomic_with(&a.out, a.force, &mut |w| {
-        if parquet {
-            run.write_parquet(w)
-        } else {
-            run.write_csv(w)
+    if let Some(e) = failed {
+        if let bgfdi_sim::SimError::Sink(msg) = &e {
+            // A value the file must not hold (the sink's own, complete message).
+            anyhow::bail!("{msg}");
         }
-    })?;
+        eprintln!("error: simulation of {} failed: {e}", a.model.display());
+        if matches!(e, bgfdi_sim::SimError::Solver { .. }) {
+            // The library's hint names no option; these are `simulate`'s (calibrate,
+            // diagnose and campaign use the defaults and have none).
+            eprintln!(
+                "  hint: `bgfdi simulate` chooses the method with --method (esdirk34, trbdf2, bdf; now {}) and the tolerances with --rtol/--atol (now {:e}/{:e})",
+                a.method, a.rtol, a.atol
+            );
+        }
+        return Ok(ExitCode::from(1));
+    }
+    written?;
+    let (samples, stats) = stats.expect("a run that did not fail reports its counters");
     eprintln!(
         "wrote {} ({} samples, {} steps, {} switching events, {:.1} ms)",
         a.out.display(),
-        run.t.len(),
-        run.stats.steps,
-        run.stats.switches,
+        samples,
+        stats.steps,
+        stats.switches,
         started.elapsed().as_secs_f64() * 1e3
     );
-    if run.stats.jacobian_regularized > 0 {
+    if stats.jacobian_regularized > 0 {
         eprintln!(
             "note: the Jacobian had infinite entries at {} evaluation(s) (a law with an infinite slope, e.g. sqrt at 0); they were left out of the solver's iteration matrix (docs/numerics.md)",
-            run.stats.jacobian_regularized
+            stats.jacobian_regularized
         );
     }
-    if let (Some(p), Some(fmt)) = (&a.plot, plot_fmt) {
-        let fig = sensor_figure(&l.model.name, &run, a.fault.as_deref());
+    if let (Some(p), Some(fmt), Some(run)) = (&a.plot, plot_fmt, &kept) {
+        let fig = sensor_figure(&l.model.name, run, a.fault.as_deref());
         let bytes = render(&fig, fmt)?;
         files::write_atomic(p, &bytes, a.force)?;
         eprintln!("wrote {}", p.display());

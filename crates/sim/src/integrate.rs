@@ -53,11 +53,8 @@ impl Method {
 }
 
 /// Result of the integration: samples of outputs and states.
-pub(crate) struct RunOut {
-    pub outputs: Vec<Vec<f64>>,
-    pub states: Vec<Vec<f64>>,
-    pub stats: SimStats,
-}
+/// Receives each sample of a run in time order: `(t, true outputs, states)`.
+pub(crate) type SampleSink<'a> = dyn FnMut(f64, &[f64], &[f64]) -> Result<(), SimError> + 'a;
 
 /// Switching functions of a system's nonsmooth laws: where one crosses zero, a law changes
 /// branch and the integration restarts.
@@ -233,14 +230,14 @@ fn state_text(names: &[String], x: &[f64]) -> String {
 }
 
 /// Sampling of outputs and states into the result arrays.
-struct Sink<'p> {
+/// Evaluation of the outputs at each sample time, handed to the run's sample sink.
+struct Sink<'p, 's> {
     times: &'p [f64],
     next: usize,
-    outputs: Vec<Vec<f64>>,
-    states: Vec<Vec<f64>>,
+    out: &'p mut SampleSink<'s>,
 }
 
-impl Sink<'_> {
+impl Sink<'_, '_> {
     #[allow(clippy::too_many_arguments)]
     fn emit(
         &mut self,
@@ -251,21 +248,17 @@ impl Sink<'_> {
         y: &mut [f64],
         u: &mut [f64],
         ws: &mut bgfdi_equations::Workspace,
-    ) {
+    ) -> Result<(), SimError> {
         let t = self.times[self.next];
         eval_signals(signals, t_sig, u);
         phase.sys.outputs(t, x, &phase.theta, u, y, ws);
-        for (col, v) in self.outputs.iter_mut().zip(y.iter()) {
-            col.push(*v);
-        }
-        for (col, v) in self.states.iter_mut().zip(x) {
-            col.push(*v);
-        }
         self.next += 1;
+        (self.out)(t, y, x)
     }
 }
 
-/// Integrate over every segment between events.
+/// Integrate over every segment between events, handing each sample to `out`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn run(
     prep: &Prepared,
     faulty: Option<&(f64, Phase, bgfdi_model::Fault)>,
@@ -274,17 +267,15 @@ pub(crate) fn run(
     times: &[f64],
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
-) -> Result<RunOut, SimError> {
+    out: &mut SampleSink,
+) -> Result<SimStats, SimError> {
     let n = x0.len();
     let n_out = prep.nominal.sys.n_outputs;
     let names: Vec<String> = prep.eqs.states.iter().map(|s| s.name.clone()).collect();
     let mut sink = Sink {
         times,
         next: 0,
-        outputs: (0..n_out)
-            .map(|_| Vec::with_capacity(times.len()))
-            .collect(),
-        states: (0..n).map(|_| Vec::with_capacity(times.len())).collect(),
+        out,
     };
     let mut stats = SimStats::default();
     let mut bounds = vec![0.0];
@@ -325,7 +316,7 @@ pub(crate) fn run(
             && times[sink.next] <= a + 1e-12 * (1.0 + a.abs())
             && times[sink.next] < b
         {
-            sink.emit(phase, &prep.signals, a, &x, &mut y, &mut u, &mut ws);
+            sink.emit(phase, &prep.signals, a, &x, &mut y, &mut u, &mut ws)?;
         }
         let mut t = a;
         while t < b {
@@ -376,14 +367,10 @@ pub(crate) fn run(
                 &mut y,
                 &mut u,
                 &mut ws,
-            );
+            )?;
         }
     }
-    Ok(RunOut {
-        outputs: sink.outputs,
-        states: sink.states,
-        stats,
-    })
+    Ok(stats)
 }
 
 /// The state after a fault that keeps co-energy: each state whose element's effort (C)
@@ -493,9 +480,17 @@ fn segment(
         let mut w = sys.workspace();
         let mut y = vec![0.0; sys.n_outputs];
         let mut u = vec![0.0; signals.len()];
+        let failed = |w: &bgfdi_equations::Workspace| {
+            sys.implicit_failure(w).map(|msg| SimError::Solver {
+                time: sys.implicit_failure_time(w).unwrap_or(a),
+                message: msg,
+                state: "(none: the model has no storage)".into(),
+                hint: "the unknowns named are solved at every sample (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the inputs reach".into(),
+            })
+        };
         while sink.next < sink.times.len() && sink.times[sink.next] < b {
             let ts = sink.times[sink.next];
-            sink.emit(
+            let emitted = sink.emit(
                 phase,
                 signals,
                 ts.clamp(a, b_left),
@@ -504,14 +499,15 @@ fn segment(
                 &mut u,
                 &mut w,
             );
+            // A failed solve of the unknowns at this sample is the cause of whatever the
+            // sample's outputs read.
+            if let Some(e) = failed(&w) {
+                return Err(e);
+            }
+            emitted?;
         }
-        if let Some(msg) = sys.implicit_failure(&w) {
-            return Err(SimError::Solver {
-                time: sys.implicit_failure_time(&w).unwrap_or(a),
-                message: msg,
-                state: "(none: the model has no storage)".into(),
-                hint: "the unknowns named are solved at every sample (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the inputs reach".into(),
-            });
+        if let Some(e) = failed(&w) {
+            return Err(e);
         }
         progress(b);
         return Ok((b, Vec::new()));
@@ -725,7 +721,7 @@ where
     }
     let start_steps = s.get_statistics().number_of_steps;
     let start_fail = s.get_statistics().number_of_error_test_failures;
-    let result = loop {
+    let result = 'steps: loop {
         let reason = match s.step() {
             Ok(r) => r,
             Err(e) => {
@@ -771,7 +767,10 @@ where
                     *xv = v.get_index(i);
                 }
             }
-            sink.emit(phase, signals, ts.min(b_left), &xs, &mut y, &mut u, &mut ws);
+            if let Err(e) = sink.emit(phase, signals, ts.min(b_left), &xs, &mut y, &mut u, &mut ws)
+            {
+                break 'steps Err(e);
+            }
         }
         match reason {
             OdeSolverStopReason::TstopReached => break Ok((b, x_now)),

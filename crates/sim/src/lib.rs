@@ -177,6 +177,9 @@ pub enum SimError {
         state: String,
         hint: String,
     },
+    /// The sink of a streamed run refused a sample or could not write it.
+    #[error("{0}")]
+    Sink(SinkError),
     #[error("{what} at t = {time:.9} s\n  state: {state}\n  hint: {hint}")]
     NonFinite {
         time: f64,
@@ -491,6 +494,16 @@ impl Simulator {
         opts: &SimOptions,
         progress: &mut dyn FnMut(f64),
     ) -> Result<SimResult, SimError> {
+        self.check_fault(opts)?;
+        check_options(opts)?;
+        if self.feedback.is_empty() {
+            return run_prepared(&self.model, &self.prepared, true, opts, progress, None);
+        }
+        closed_loop(self, opts, progress)
+    }
+
+    /// A run must inject this simulator's fault mode, never silently another one.
+    fn check_fault(&self, opts: &SimOptions) -> Result<(), SimError> {
         if opts.fault.as_deref() != self.fault.as_deref() {
             return Err(SimError::Options(format!(
                 "this simulator was built for {}, the run asks for {}: build a simulator for that fault mode",
@@ -498,11 +511,7 @@ impl Simulator {
                 fault_text(opts.fault.as_deref())
             )));
         }
-        check_options(opts)?;
-        if self.feedback.is_empty() {
-            return run_prepared(&self.model, &self.prepared, true, opts, progress, None);
-        }
-        closed_loop(self, opts, progress)
+        Ok(())
     }
 
     /// The noise standard deviation of each sensor for relative level `noise` over a run
@@ -513,15 +522,11 @@ impl Simulator {
         if noise == 0.0 || model.sensors.iter().all(|s| s.noise.is_some()) {
             return declared_sigmas(model, noise, &[]);
         }
-        let opts = reference_options(model.sensors.len(), t_end, rate);
-        let run = check_options(&opts)
-            .and_then(|()| run_prepared(model, &self.prepared, false, &opts, &mut |_| {}, None))
-            .map_err(|e| {
-                SimError::Noise(format!(
-                    "the fault-free run that sets the relative noise level failed: {e}"
-                ))
-            })?;
-        declared_sigmas(model, noise, &rms_of(&run.sensors_true))
+        declared_sigmas(
+            model,
+            noise,
+            &reference_rms(model, &self.prepared, t_end, rate)?,
+        )
     }
 }
 
@@ -670,9 +675,108 @@ fn closed_loop(
     run_prepared(&m, &prep, true, &open, progress, noise.as_deref())
 }
 
-/// One run of prepared equations, without the feedback rewrite: with the fault when
-/// `with_fault` (and `prep` has one), else fault-free. `noise`, when given, is the noise
-/// matrix the measured record gets. `opts` are checked ([`check_options`]).
+/// The noise levels `opts` give up front: `noise_sigma` (checked), or the declared levels
+/// when no relative level needs a fault-free signal; `None` when one does.
+fn sigma_given(model: &Model, opts: &SimOptions) -> Result<Option<Vec<f64>>, SimError> {
+    if let Some(s) = &opts.noise_sigma {
+        if s.len() != model.sensors.len() || s.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(SimError::Options(format!(
+                "noise_sigma must give a finite standard deviation >= 0 for each of the {} sensors, got {s:?}",
+                model.sensors.len()
+            )));
+        }
+        return Ok(Some(s.clone()));
+    }
+    let needs_rms = opts.noise > 0.0 && model.sensors.iter().any(|s| s.noise.is_none());
+    if needs_rms {
+        Ok(None)
+    } else {
+        declared_sigmas(model, 0.0, &[]).map(Some)
+    }
+}
+
+/// The sample times and the merged restart times of a run.
+fn grid(
+    prep: &Prepared,
+    faulty: Option<&(f64, Phase, Fault)>,
+    opts: &SimOptions,
+) -> (Vec<f64>, Vec<f64>) {
+    let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
+    let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
+    let mut events = prep.events.clone();
+    events.extend(faulty.map(|f| f.0));
+    (times, merge_events(events, opts.t_end))
+}
+
+/// A sensor output that is not a number is an error naming the sensor, the time and the
+/// state, never a silent NaN in the record.
+fn check_outputs(prep: &Prepared, t: f64, y: &[f64], x: &[f64]) -> Result<(), SimError> {
+    let Some(k) = y.iter().position(|v| !v.is_finite()) else {
+        return Ok(());
+    };
+    let state = prep
+        .eqs
+        .states
+        .iter()
+        .zip(x)
+        .map(|(s, v)| format!("{} = {v:.6e}", s.name))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Err(SimError::NonFinite {
+        time: t,
+        what: if y[k].is_nan() { "a sensor output became NaN" } else { "a sensor output became infinite" },
+        state,
+        hint: format!(
+            "sensor `{}` reads {}: a law outside its domain (sqrt or log of a negative number, a division by zero) at this state",
+            prep.eqs.outputs[k].name, y[k]
+        ),
+    })
+}
+
+/// The RMS of each sensor's true signal over a fault-free, noise-free run of `t_end` at
+/// `rate` with the default method and tolerances, streamed (no samples kept): the sum of
+/// squares in sample order, as over a column.
+fn reference_rms(
+    model: &Model,
+    prep: &Prepared,
+    t_end: f64,
+    rate: f64,
+) -> Result<Vec<f64>, SimError> {
+    let opts = reference_options(model.sensors.len(), t_end, rate);
+    let rms = (|| {
+        check_options(&opts)?;
+        let (times, events) = grid(prep, None, &opts);
+        let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
+        let mut sq = vec![0.0; prep.eqs.outputs.len()];
+        integrate::run(
+            prep,
+            None,
+            &events,
+            &x0,
+            &times,
+            &opts,
+            &mut |_| {},
+            &mut |t, y, x| {
+                check_outputs(prep, t, y, x)?;
+                for (a, v) in sq.iter_mut().zip(y) {
+                    *a += v * v;
+                }
+                Ok(())
+            },
+        )?;
+        let n = times.len().max(1) as f64;
+        Ok(sq.into_iter().map(|a| (a / n).sqrt()).collect())
+    })();
+    rms.map_err(|e: SimError| {
+        SimError::Noise(format!(
+            "the fault-free run that sets the relative noise level failed: {e}"
+        ))
+    })
+}
+
+/// One run of prepared equations, without the feedback rewrite, kept in columns: with the
+/// fault when `with_fault` (and `prep` has one), else fault-free. `noise`, when given, is
+/// the noise matrix the measured record gets. `opts` are checked ([`check_options`]).
 fn run_prepared(
     model: &Model,
     prep: &Prepared,
@@ -689,86 +793,184 @@ fn run_prepared(
     // The noise level first: a run whose noise cannot be set must not be computed at all.
     // Relative noise needs the fault-free signal: of this run when it is fault-free (known
     // after it), of a nominal run otherwise.
-    let needs_rms = opts.noise_sigma.is_none()
-        && opts.noise > 0.0
-        && model.sensors.iter().any(|s| s.noise.is_none());
-    let mut sigma = match &opts.noise_sigma {
-        Some(s) => {
-            if s.len() != model.sensors.len() || s.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-                return Err(SimError::Options(format!(
-                    "noise_sigma must give a finite standard deviation >= 0 for each of the {} sensors, got {s:?}",
-                    model.sensors.len()
-                )));
-            }
-            Some(s.clone())
-        }
-        None if needs_rms && faulty.is_some() => {
-            let reference = reference_options(model.sensors.len(), opts.t_end, opts.rate);
-            let run =
-                run_prepared(model, prep, false, &reference, &mut |_| {}, None).map_err(|e| {
-                    SimError::Noise(format!(
-                        "the fault-free run that sets the relative noise level failed: {e}"
-                    ))
-                })?;
-            Some(declared_sigmas(
-                model,
-                opts.noise,
-                &rms_of(&run.sensors_true),
-            )?)
-        }
-        None if needs_rms => None,
-        None => Some(declared_sigmas(model, 0.0, &[])?),
+    let mut sigma = match sigma_given(model, opts)? {
+        Some(s) => Some(s),
+        None if faulty.is_some() => Some(declared_sigmas(
+            model,
+            opts.noise,
+            &reference_rms(model, prep, opts.t_end, opts.rate)?,
+        )?),
+        None => None,
     };
-    let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
-    let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
+    let (times, events) = grid(prep, faulty, opts);
     let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
-    let mut events = prep.events.clone();
-    events.extend(faulty.map(|f| f.0));
-    let events = merge_events(events, opts.t_end);
-    let run = integrate::run(prep, faulty, &events, &x0, &times, opts, progress)?;
-    // A sensor output that is not a number is an error, never a silent NaN in the record.
-    for (k, col) in run.outputs.iter().enumerate() {
-        if let Some(i) = col.iter().position(|v| !v.is_finite()) {
-            let names: Vec<String> = prep.eqs.states.iter().map(|s| s.name.clone()).collect();
-            let x: Vec<f64> = run
-                .states
-                .iter()
-                .map(|c| c.get(i).copied().unwrap_or(f64::NAN))
-                .collect();
-            let state = names
-                .iter()
-                .zip(&x)
-                .map(|(n, v)| format!("{n} = {v:.6e}"))
-                .collect::<Vec<_>>()
-                .join(", ");
-            return Err(SimError::NonFinite {
-                time: times[i],
-                what: if col[i].is_nan() { "a sensor output became NaN" } else { "a sensor output became infinite" },
-                state,
-                hint: format!(
-                    "sensor `{}` reads {}: a law outside its domain (sqrt or log of a negative number, a division by zero) at this state",
-                    prep.eqs.outputs[k].name, col[i]
-                ),
-            });
-        }
-    }
-    let mut sensors_true = run.outputs;
+    let mut sensors_true: Vec<Vec<f64>> = (0..prep.eqs.outputs.len())
+        .map(|_| Vec::with_capacity(times.len()))
+        .collect();
+    let mut states: Vec<Vec<f64>> = (0..x0.len())
+        .map(|_| Vec::with_capacity(times.len()))
+        .collect();
+    let stats = integrate::run(
+        prep,
+        faulty,
+        &events,
+        &x0,
+        &times,
+        opts,
+        progress,
+        &mut |t, y, x| {
+            check_outputs(prep, t, y, x)?;
+            for (col, v) in sensors_true.iter_mut().zip(y) {
+                col.push(*v);
+            }
+            for (col, v) in states.iter_mut().zip(x) {
+                col.push(*v);
+            }
+            Ok(())
+        },
+    )?;
     let sigma = match sigma.take() {
         Some(s) => s,
         None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
     };
     let fault = faulty.map(|(_, _, f)| f);
     let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed, noise);
-    sensors_true.shrink_to_fit();
     Ok(SimResult {
         t: times,
         sensor_names: prep.eqs.outputs.iter().map(|o| o.name.clone()).collect(),
         sensors,
         sensors_true,
         state_names: prep.eqs.states.iter().map(|s| s.name.clone()).collect(),
-        states: run.states,
+        states,
         noise_sigma: sigma,
         fault_time: faulty.map(|f| f.0),
-        stats: run.stats,
+        stats,
     })
+}
+
+/// One sample of a streamed run ([`Simulator::stream`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Sample<'a> {
+    /// Its index (0 at t = 0).
+    pub index: usize,
+    pub t: f64,
+    /// The sensors as measured (noise and sensor faults), in the model's order.
+    pub sensors: &'a [f64],
+    /// The true sensor signals.
+    pub sensors_true: &'a [f64],
+    pub states: &'a [f64],
+}
+
+/// What a streamed run reports once its samples are out.
+#[derive(Clone, Debug)]
+pub struct StreamSummary {
+    pub samples: usize,
+    pub sensor_names: Vec<String>,
+    pub state_names: Vec<String>,
+    pub noise_sigma: Vec<f64>,
+    pub fault_time: Option<f64>,
+    pub stats: SimStats,
+}
+
+/// What a sample sink may fail with (an I/O error, a value it refuses).
+pub type SinkError = Box<dyn std::error::Error + Send + Sync>;
+
+impl Simulator {
+    /// Run as [`Simulator::run`] does, handing each sample to `sink` as it is produced
+    /// instead of keeping the run: memory stays constant in the run's length. The samples
+    /// are those `run` returns, bit for bit. A relative noise level (`opts.noise` for a
+    /// sensor without declared noise, no `noise_sigma`) needs the RMS of the fault-free
+    /// signal first: a streamed run gets it from a fault-free, noise-free pass of its own
+    /// before the run (streamed too), which `run` of a fault-free run does not need. A
+    /// model whose laws read sensors is run in columns, then streamed from them.
+    ///
+    /// An error of `sink` stops the run and is returned as [`SimError::Sink`].
+    pub fn stream(
+        &self,
+        opts: &SimOptions,
+        progress: &mut dyn FnMut(f64),
+        sink: &mut dyn FnMut(&Sample) -> Result<(), SinkError>,
+    ) -> Result<StreamSummary, SimError> {
+        if !self.feedback.is_empty() {
+            let r = self.run_with_progress(opts, progress)?;
+            let mut y = vec![0.0; r.sensors.len()];
+            let mut yt = vec![0.0; r.sensors.len()];
+            let mut x = vec![0.0; r.states.len()];
+            for (i, &t) in r.t.iter().enumerate() {
+                for (v, c) in y.iter_mut().zip(&r.sensors) {
+                    *v = c[i];
+                }
+                for (v, c) in yt.iter_mut().zip(&r.sensors_true) {
+                    *v = c[i];
+                }
+                for (v, c) in x.iter_mut().zip(&r.states) {
+                    *v = c[i];
+                }
+                sink(&Sample {
+                    index: i,
+                    t,
+                    sensors: &y,
+                    sensors_true: &yt,
+                    states: &x,
+                })
+                .map_err(SimError::Sink)?;
+            }
+            return Ok(StreamSummary {
+                samples: r.t.len(),
+                sensor_names: r.sensor_names,
+                state_names: r.state_names,
+                noise_sigma: r.noise_sigma,
+                fault_time: r.fault_time,
+                stats: r.stats,
+            });
+        }
+        self.check_fault(opts)?;
+        check_options(opts)?;
+        let (model, prep) = (&self.model, &self.prepared);
+        let faulty = prep.faulty.as_ref();
+        let sigma = match sigma_given(model, opts)? {
+            Some(s) => s,
+            None => declared_sigmas(
+                model,
+                opts.noise,
+                &reference_rms(model, prep, opts.t_end, opts.rate)?,
+            )?,
+        };
+        let (times, events) = grid(prep, faulty, opts);
+        let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
+        let mut measurer = measure::Measurer::new(&sigma, faulty.map(|f| &f.2), opts.seed, None);
+        let mut y = vec![0.0; prep.eqs.outputs.len()];
+        let mut index = 0;
+        let stats = integrate::run(
+            prep,
+            faulty,
+            &events,
+            &x0,
+            &times,
+            opts,
+            progress,
+            &mut |t, yt, x| {
+                check_outputs(prep, t, yt, x)?;
+                y.copy_from_slice(yt);
+                measurer.apply(index, t, &mut y);
+                let sample = Sample {
+                    index,
+                    t,
+                    sensors: &y,
+                    sensors_true: yt,
+                    states: x,
+                };
+                index += 1;
+                sink(&sample).map_err(SimError::Sink)
+            },
+        )?;
+        Ok(StreamSummary {
+            samples: times.len(),
+            sensor_names: prep.eqs.outputs.iter().map(|o| o.name.clone()).collect(),
+            state_names: prep.eqs.states.iter().map(|s| s.name.clone()).collect(),
+            noise_sigma: sigma,
+            fault_time: faulty.map(|f| f.0),
+            stats,
+        })
+    }
 }

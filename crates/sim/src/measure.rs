@@ -92,8 +92,78 @@ pub(crate) fn fault_map(fault: Option<&Fault>, k: usize, t: f64) -> Result<(f64,
     Ok((gain, offset))
 }
 
-/// Apply sensor faults (from the fault time on) and noise to the true signals. The noise
-/// stream is drawn sample by sample, sensor by sensor, from ChaCha8 seeded with `seed`.
+/// Sensor faults (from the fault time on) and noise, applied sample by sample: the same
+/// arithmetic in the same order whether a run is kept in columns or streamed. The noise
+/// stream is drawn sample by sample, sensor by sensor, from ChaCha8 seeded with `seed`
+/// (or taken from a noise matrix drawn before, `[k][i]`, for a closed loop).
+pub(crate) struct Measurer<'a> {
+    fault: Option<&'a Fault>,
+    /// Per sensor: the noise level before and after the fault time.
+    sigma: Vec<(f64, f64)>,
+    rng: Option<ChaCha8Rng>,
+    matrix: Option<&'a [Vec<f64>]>,
+    /// Per fault change: the value a sensor stuck without a value holds.
+    held: Vec<Option<f64>>,
+}
+
+impl<'a> Measurer<'a> {
+    pub(crate) fn new(
+        sigma: &[f64],
+        fault: Option<&'a Fault>,
+        seed: u64,
+        matrix: Option<&'a [Vec<f64>]>,
+    ) -> Measurer<'a> {
+        let extra: Vec<f64> = (0..sigma.len()).map(|k| extra_sigma(fault, k)).collect();
+        let any = sigma.iter().any(|s| *s != 0.0) || extra.iter().any(|s| *s != 0.0);
+        Measurer {
+            fault,
+            sigma: sigma
+                .iter()
+                .zip(&extra)
+                .map(|(s, e)| (*s, (s.powi(2) + e.powi(2)).sqrt()))
+                .collect(),
+            rng: (any && matrix.is_none()).then(|| ChaCha8Rng::seed_from_u64(seed)),
+            matrix,
+            held: fault.map_or(Vec::new(), |f| vec![None; f.changes.len()]),
+        }
+    }
+
+    /// Turn the true outputs `y` of sample `i` (at time `t`) into measured ones, in place.
+    pub(crate) fn apply(&mut self, i: usize, t: f64, y: &mut [f64]) {
+        if let Some(f) = self.fault {
+            if t >= f.time {
+                for (c, held) in f.changes.iter().zip(self.held.iter_mut()) {
+                    let FaultChange::Sensor { sensor, fault } = c else {
+                        continue;
+                    };
+                    let v = &mut y[*sensor];
+                    *v = match *fault {
+                        SensorFault::Bias(b) => *v + b,
+                        SensorFault::Gain(g) => g * *v,
+                        SensorFault::Drift(r) => *v + r * (t - f.time),
+                        SensorFault::Stuck(Some(s)) => s,
+                        // Held at its value at the first sample at or after the fault time.
+                        SensorFault::Stuck(None) => *held.get_or_insert(*v),
+                        SensorFault::Noise(_) => *v,
+                    };
+                }
+            }
+        }
+        if let Some(m) = self.matrix {
+            for (v, col) in y.iter_mut().zip(m) {
+                *v += col[i];
+            }
+        } else if let Some(rng) = &mut self.rng {
+            let after = self.fault.is_some_and(|f| t >= f.time);
+            for (v, (before, faulted)) in y.iter_mut().zip(&self.sigma) {
+                let z: f64 = StandardNormal.sample(rng);
+                *v += if after { *faulted } else { *before } * z;
+            }
+        }
+    }
+}
+
+/// Apply sensor faults and noise ([`Measurer`]) to the true signals kept in columns.
 pub(crate) fn measured(
     times: &[f64],
     truth: &[Vec<f64>],
@@ -103,44 +173,15 @@ pub(crate) fn measured(
     noise: Option<&[Vec<f64>]>,
 ) -> Vec<Vec<f64>> {
     let mut out: Vec<Vec<f64>> = truth.to_vec();
-    if let Some(f) = fault {
-        let start = times.partition_point(|t| *t < f.time);
-        for c in &f.changes {
-            let FaultChange::Sensor { sensor, fault } = c else {
-                continue;
-            };
-            let col = &mut out[*sensor];
-            // Stuck without a value: held at the first sample at or after the fault time.
-            let held = match fault {
-                SensorFault::Stuck(None) => col.get(start).copied(),
-                _ => None,
-            };
-            for i in start..col.len() {
-                let y = col[i];
-                col[i] = match *fault {
-                    SensorFault::Bias(b) => y + b,
-                    SensorFault::Gain(g) => g * y,
-                    SensorFault::Drift(r) => y + r * (times[i] - f.time),
-                    SensorFault::Stuck(Some(v)) => v,
-                    SensorFault::Stuck(None) => held.unwrap_or(y),
-                    SensorFault::Noise(_) => y,
-                };
-            }
+    let mut m = Measurer::new(sigma, fault, seed, noise);
+    let mut y = vec![0.0; truth.len()];
+    for (i, &t) in times.iter().enumerate() {
+        for (v, col) in y.iter_mut().zip(&out) {
+            *v = col[i];
         }
-    }
-    let drawn;
-    let noise = match noise {
-        Some(n) => Some(n),
-        None => {
-            drawn = noise_matrix(times, sigma, fault, seed);
-            drawn.as_deref()
-        }
-    };
-    if let Some(n) = noise {
-        for (col, nk) in out.iter_mut().zip(n) {
-            for (v, z) in col.iter_mut().zip(nk) {
-                *v += z;
-            }
+        m.apply(i, t, &mut y);
+        for (col, v) in out.iter_mut().zip(&y) {
+            col[i] = *v;
         }
     }
     out

@@ -32,27 +32,76 @@ pub fn write_csv(
     columns: &[&[f64]],
 ) -> io::Result<()> {
     check_shape(names, t, columns)?;
-    let mut row: Vec<u8> = Vec::with_capacity(64 * 1024);
-    row.push(b't');
-    for n in names {
-        row.push(b',');
-        row.extend_from_slice(n.as_bytes());
-    }
-    row.push(b'\n');
-    let mut buf = zmij::Buffer::new();
+    let mut tw = CsvRows::new(w, names)?;
+    let mut row = vec![0.0; columns.len()];
     for (i, &ti) in t.iter().enumerate() {
-        row.extend_from_slice(buf.format(ti).as_bytes());
-        for c in columns {
-            row.push(b',');
-            row.extend_from_slice(buf.format(c[i]).as_bytes());
+        for (v, c) in row.iter_mut().zip(columns) {
+            *v = c[i];
         }
-        row.push(b'\n');
-        if row.len() >= 60 * 1024 {
-            w.write_all(&row)?;
-            row.clear();
-        }
+        tw.row(ti, &[&row])?;
     }
-    w.write_all(&row)
+    tw.finish()
+}
+
+/// A CSV table written row by row ([`write_csv`]'s format).
+pub struct CsvRows<'w> {
+    w: &'w mut dyn Write,
+    buf: Vec<u8>,
+    num: zmij::Buffer,
+    width: usize,
+}
+
+impl<'w> CsvRows<'w> {
+    /// Start a table with columns `t` and `names` (the header is written now).
+    pub fn new(w: &'w mut dyn Write, names: &[&str]) -> io::Result<CsvRows<'w>> {
+        let mut buf: Vec<u8> = Vec::with_capacity(64 * 1024);
+        buf.push(b't');
+        for n in names {
+            buf.push(b',');
+            buf.extend_from_slice(n.as_bytes());
+        }
+        buf.push(b'\n');
+        Ok(CsvRows {
+            w,
+            buf,
+            num: zmij::Buffer::new(),
+            width: names.len(),
+        })
+    }
+
+    /// One row: `t`, then the values of `parts` in order (as many as there are names).
+    pub fn row(&mut self, t: f64, parts: &[&[f64]]) -> io::Result<()> {
+        row_width(self.width, parts)?;
+        self.buf.extend_from_slice(self.num.format(t).as_bytes());
+        for v in parts.iter().flat_map(|p| p.iter()) {
+            self.buf.push(b',');
+            self.buf.extend_from_slice(self.num.format(*v).as_bytes());
+        }
+        self.buf.push(b'\n');
+        if self.buf.len() >= 60 * 1024 {
+            self.w.write_all(&self.buf)?;
+            self.buf.clear();
+        }
+        Ok(())
+    }
+
+    /// Write what is buffered.
+    pub fn finish(mut self) -> io::Result<()> {
+        self.w.write_all(&self.buf)?;
+        self.buf.clear();
+        Ok(())
+    }
+}
+
+fn row_width(width: usize, parts: &[&[f64]]) -> io::Result<()> {
+    let n: usize = parts.iter().map(|p| p.len()).sum();
+    if n != width {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidInput,
+            format!("a row of {n} values for a table of {width} columns after `t`"),
+        ));
+    }
+    Ok(())
 }
 
 /// True when `path` names a Parquet file (extension `.parquet`, any case): the table
@@ -63,9 +112,9 @@ pub fn is_parquet(path: &std::path::Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("parquet"))
 }
 
-/// Rows per Parquet row group: each group's encoded pages are held until it is closed, so
-/// this bounds the writer's memory (about 8 MB per column).
-pub const PARQUET_ROW_GROUP: usize = 1 << 20;
+/// Rows per Parquet row group: a group's values are held until it is written, so this
+/// bounds the writer's memory (512 KiB per column).
+pub const PARQUET_ROW_GROUP: usize = 1 << 16;
 
 fn parquet_io(e: parquet::errors::ParquetError) -> io::Error {
     io::Error::other(format!("Parquet: {e}"))
@@ -79,60 +128,148 @@ pub fn write_parquet(
     t: &[f64],
     columns: &[&[f64]],
 ) -> io::Result<()> {
-    use parquet::basic::{Encoding, Repetition, Type as Physical};
-    use parquet::data_type::DoubleType;
-    use parquet::file::properties::{EnabledStatistics, WriterProperties};
-    use parquet::file::writer::SerializedFileWriter;
-    use parquet::schema::types::Type;
-    use std::sync::Arc;
     check_shape(names, t, columns)?;
-    let mut fields = Vec::with_capacity(names.len() + 1);
-    for n in std::iter::once(&"t").chain(names) {
-        fields.push(Arc::new(
-            Type::primitive_type_builder(n, Physical::DOUBLE)
-                .with_repetition(Repetition::REQUIRED)
+    let mut tw = ParquetRows::new(w, names)?;
+    let mut row = vec![0.0; columns.len()];
+    for (i, &ti) in t.iter().enumerate() {
+        for (v, c) in row.iter_mut().zip(columns) {
+            *v = c[i];
+        }
+        tw.row(ti, &[&row])?;
+    }
+    tw.finish()
+}
+
+/// A Parquet table written row by row ([`write_parquet`]'s format): rows are gathered
+/// into columns and written one row group at a time.
+pub struct ParquetRows<'w> {
+    fw: parquet::file::writer::SerializedFileWriter<&'w mut (dyn Write + Send)>,
+    /// `t`, then one column per name: the rows of the group being gathered.
+    cols: Vec<Vec<f64>>,
+    groups: usize,
+}
+
+impl<'w> ParquetRows<'w> {
+    /// Start a table with columns `t` and `names`.
+    pub fn new(w: &'w mut (dyn Write + Send), names: &[&str]) -> io::Result<ParquetRows<'w>> {
+        use parquet::basic::{Encoding, Repetition, Type as Physical};
+        use parquet::file::properties::{EnabledStatistics, WriterProperties};
+        use parquet::file::writer::SerializedFileWriter;
+        use parquet::schema::types::Type;
+        use std::sync::Arc;
+        let mut fields = Vec::with_capacity(names.len() + 1);
+        for n in std::iter::once(&"t").chain(names) {
+            fields.push(Arc::new(
+                Type::primitive_type_builder(n, Physical::DOUBLE)
+                    .with_repetition(Repetition::REQUIRED)
+                    .build()
+                    .map_err(parquet_io)?,
+            ));
+        }
+        let schema = Arc::new(
+            Type::group_type_builder("bgfdi")
+                .with_fields(fields)
                 .build()
                 .map_err(parquet_io)?,
-        ));
+        );
+        let props = Arc::new(
+            WriterProperties::builder()
+                .set_created_by(format!("bgfdi {}", env!("CARGO_PKG_VERSION")))
+                .set_dictionary_enabled(false)
+                .set_encoding(Encoding::PLAIN)
+                .set_statistics_enabled(EnabledStatistics::Chunk)
+                .build(),
+        );
+        Ok(ParquetRows {
+            fw: SerializedFileWriter::new(w, schema, props).map_err(parquet_io)?,
+            cols: (0..=names.len())
+                .map(|_| Vec::with_capacity(PARQUET_ROW_GROUP))
+                .collect(),
+            groups: 0,
+        })
     }
-    let schema = Arc::new(
-        Type::group_type_builder("bgfdi")
-            .with_fields(fields)
-            .build()
-            .map_err(parquet_io)?,
-    );
-    let props = Arc::new(
-        WriterProperties::builder()
-            .set_created_by(format!("bgfdi {}", env!("CARGO_PKG_VERSION")))
-            .set_dictionary_enabled(false)
-            .set_encoding(Encoding::PLAIN)
-            .set_statistics_enabled(EnabledStatistics::Chunk)
-            .set_max_row_group_row_count(Some(PARQUET_ROW_GROUP))
-            .build(),
-    );
-    let mut fw = SerializedFileWriter::new(w, schema, props).map_err(parquet_io)?;
-    let all: Vec<&[f64]> = std::iter::once(t).chain(columns.iter().copied()).collect();
-    let mut start = 0;
-    while start < t.len() || (start == 0 && t.is_empty()) {
-        let end = (start + PARQUET_ROW_GROUP).min(t.len());
-        let mut rg = fw.next_row_group().map_err(parquet_io)?;
-        for col in &all {
+
+    /// One row: `t`, then the values of `parts` in order (as many as there are names).
+    pub fn row(&mut self, t: f64, parts: &[&[f64]]) -> io::Result<()> {
+        row_width(self.cols.len() - 1, parts)?;
+        self.cols[0].push(t);
+        for (c, v) in self.cols[1..]
+            .iter_mut()
+            .zip(parts.iter().flat_map(|p| p.iter()))
+        {
+            c.push(*v);
+        }
+        if self.cols[0].len() >= PARQUET_ROW_GROUP {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        use parquet::data_type::DoubleType;
+        let mut rg = self.fw.next_row_group().map_err(parquet_io)?;
+        for col in &mut self.cols {
             let Some(mut cw) = rg.next_column().map_err(parquet_io)? else {
                 return Err(io::Error::other("Parquet: fewer columns than the schema"));
             };
             cw.typed::<DoubleType>()
-                .write_batch(&col[start..end], None, None)
+                .write_batch(col, None, None)
                 .map_err(parquet_io)?;
             cw.close().map_err(parquet_io)?;
+            col.clear();
         }
         rg.close().map_err(parquet_io)?;
-        if t.is_empty() {
-            break;
-        }
-        start = end;
+        self.groups += 1;
+        Ok(())
     }
-    fw.close().map_err(parquet_io)?;
-    Ok(())
+
+    /// Write the last row group (also the only one of an empty table) and the footer.
+    pub fn finish(mut self) -> io::Result<()> {
+        if !self.cols[0].is_empty() || self.groups == 0 {
+            self.flush()?;
+        }
+        self.fw.close().map_err(parquet_io)?;
+        Ok(())
+    }
+}
+
+/// A table written row by row in the format its file name asks for: Parquet for a
+/// `.parquet` path ([`is_parquet`]), CSV otherwise.
+pub enum Rows<'w> {
+    Csv(CsvRows<'w>),
+    Parquet(ParquetRows<'w>),
+}
+
+impl<'w> Rows<'w> {
+    /// Start a table with columns `t` and `names` for the file `path` (only its extension
+    /// is looked at).
+    pub fn for_path(
+        path: &std::path::Path,
+        w: &'w mut (dyn Write + Send),
+        names: &[&str],
+    ) -> io::Result<Rows<'w>> {
+        Ok(if is_parquet(path) {
+            Rows::Parquet(ParquetRows::new(w, names)?)
+        } else {
+            Rows::Csv(CsvRows::new(w, names)?)
+        })
+    }
+
+    /// One row: `t`, then the values of `parts` in order.
+    pub fn row(&mut self, t: f64, parts: &[&[f64]]) -> io::Result<()> {
+        match self {
+            Rows::Csv(r) => r.row(t, parts),
+            Rows::Parquet(r) => r.row(t, parts),
+        }
+    }
+
+    /// Write what is buffered (and Parquet's footer).
+    pub fn finish(self) -> io::Result<()> {
+        match self {
+            Rows::Csv(r) => r.finish(),
+            Rows::Parquet(r) => r.finish(),
+        }
+    }
 }
 
 /// The columns of a Parquet table that were asked for.

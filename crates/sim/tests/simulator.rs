@@ -71,3 +71,74 @@ fn noise_levels_from_a_simulator_are_those_of_the_free_function() {
     assert_eq!(a, b);
     assert!(a.iter().all(|s| *s > 0.0));
 }
+
+/// `t`, then measured sensors, true sensors and states as columns.
+type Collected = (Vec<f64>, Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<f64>>);
+
+/// A streamed run, collected back into columns.
+fn streamed(sim: &Simulator, o: &SimOptions) -> Collected {
+    let (mut t, mut y, mut yt, mut x) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let summary = sim
+        .stream(o, &mut |_| {}, &mut |s| {
+            assert_eq!(s.index, t.len());
+            t.push(s.t);
+            y.push(s.sensors.to_vec());
+            yt.push(s.sensors_true.to_vec());
+            x.push(s.states.to_vec());
+            Ok(())
+        })
+        .expect("the streamed run");
+    assert_eq!(summary.samples, t.len());
+    let cols = |rows: Vec<Vec<f64>>| -> Vec<Vec<f64>> {
+        let n = rows.first().map_or(0, Vec::len);
+        (0..n)
+            .map(|k| rows.iter().map(|r| r[k]).collect())
+            .collect()
+    };
+    (t, cols(y), cols(yt), cols(x))
+}
+
+#[test]
+fn a_streamed_run_hands_out_the_samples_of_a_kept_run_bit_for_bit() {
+    let model = ema();
+    for fault in [None, Some("jamming"), Some("bias_i_m"), Some("backlash")] {
+        let sim = Simulator::new(&model, fault).expect("the EMA compiles");
+        // Relative noise (a reference pass first), given levels, and none.
+        for (noise, sigma) in [
+            (0.01, None),
+            (0.0, Some(vec![0.1, 0.2, 1e-4, 1e-4])),
+            (0.0, None),
+        ] {
+            let o = SimOptions {
+                noise,
+                noise_sigma: sigma.clone(),
+                ..opts(fault, 5)
+            };
+            let kept = sim.run(&o).expect("the run");
+            let (t, y, yt, x) = streamed(&sim, &o);
+            assert_eq!(t, kept.t);
+            assert_eq!(y, kept.sensors, "{fault:?} {noise} {sigma:?}");
+            assert_eq!(yt, kept.sensors_true);
+            assert_eq!(x, kept.states);
+        }
+    }
+}
+
+#[test]
+fn a_sink_error_stops_the_run_and_is_returned() {
+    let model = ema();
+    let sim = Simulator::new(&model, None).expect("the EMA compiles");
+    let mut seen = 0;
+    let e = sim
+        .stream(&opts(None, 1), &mut |_| {}, &mut |s| {
+            seen += 1;
+            if s.index == 10 {
+                return Err("disk full".into());
+            }
+            Ok(())
+        })
+        .expect_err("the sink fails");
+    assert!(matches!(e, SimError::Sink(_)), "{e}");
+    assert_eq!(e.to_string(), "disk full");
+    assert_eq!(seen, 11);
+}
