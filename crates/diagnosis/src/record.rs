@@ -135,7 +135,7 @@ pub fn parse_record(
                     "cells are decimal numbers such as 0.0958 or 1e-3",
                 )
             })?;
-            check_value(v, s, row, &cols[c])
+            check_value(v, Some(s), row, &cols[c])
         };
         let tv = num(tcol)?;
         check_time(tv, t.last().copied(), row)?;
@@ -185,10 +185,10 @@ pub fn parse_record_parquet(
     let mut rows = Vec::with_capacity(t_all.len());
     for (i, &tv) in t_all.iter().enumerate() {
         let row = i + 2;
-        check_value(tv, &tv.to_string(), row, "t")?;
+        check_value(tv, None, row, "t")?;
         check_time(tv, t.last().copied(), row)?;
         for (k, c) in y_all.iter().enumerate() {
-            check_value(c[i], &c[i].to_string(), row, &sensors[k])?;
+            check_value(c[i], None, row, &sensors[k])?;
         }
         t.push(tv);
         rows.push(row);
@@ -242,8 +242,13 @@ fn locate_columns(cols: &[String], sensors: &[String]) -> Result<(usize, Vec<usi
     Ok((tcol, idx))
 }
 
-/// A sample value: finite and within [`MAX_MAGNITUDE`]; `text` is how the file wrote it.
-fn check_value(v: f64, text: &str, row: usize, column: &str) -> Result<f64, RecordError> {
+/// A sample value: finite and within [`MAX_MAGNITUDE`]; `text` is how the file wrote it
+/// (for a binary file, the value is printed, only when it is refused).
+fn check_value(v: f64, text: Option<&str>, row: usize, column: &str) -> Result<f64, RecordError> {
+    if v.is_finite() && v.abs() <= MAX_MAGNITUDE {
+        return Ok(v);
+    }
+    let text = text.map_or_else(|| v.to_string(), str::to_string);
     if !v.is_finite() {
         return Err(err(
             Some(row),

@@ -381,11 +381,10 @@ pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, Par
             let read_err = |e: parquet::errors::ParquetError| fail(Some(name), None, e.to_string());
             let (records, values) = match cr {
                 ColumnReader::DoubleColumnReader(mut r) => {
-                    let mut v: Vec<f64> = Vec::new();
+                    // Appended to what the earlier row groups gave.
                     let (rec, vals, _) = r
-                        .read_records(rows, (max_def > 0).then_some(&mut defs), None, &mut v)
+                        .read_records(rows, (max_def > 0).then_some(&mut defs), None, out)
                         .map_err(read_err)?;
-                    out.extend_from_slice(&v);
                     (rec, vals)
                 }
                 ColumnReader::FloatColumnReader(mut r) => {
