@@ -308,8 +308,8 @@ pub fn write_atomic(path: &Path, data: &[u8], force: bool) -> Result<()> {
     write_atomic_with(path, force, &mut |w| w.write_all(data))
 }
 
-/// [`write_atomic`] of what `write` produces, streamed into the temporary through a 1 MiB
-/// buffer (so a long table is never held in memory as text). The temporary is flushed and
+/// [`write_atomic`] of what `write` produces, streamed into the temporary through a 64 KiB
+/// buffer (so a long table is never held in memory as text; larger writes go past it). The temporary is flushed and
 /// synced to disk (`fsync`) before it is published: a failed sync is an error, and the
 /// file is not published.
 pub fn write_atomic_with(
@@ -320,7 +320,7 @@ pub fn write_atomic_with(
     check_output(path, force)?;
     let (tmp, f) = create_temporary(path)?;
     let result = (|| -> Result<()> {
-        let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+        let mut w = std::io::BufWriter::with_capacity(64 << 10, f);
         write(&mut w)
             .and_then(|()| w.flush())
             .with_context(|| format!("cannot write `{}`", path.display()))?;

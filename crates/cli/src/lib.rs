@@ -88,7 +88,8 @@ enum Command {
     /// signals as CSV, or as Parquet for an `--out` ending in `.parquet`: column `t`, one
     /// column per sensor (as measured), then the states.
     ///
-    /// The solver is diffsol's ESDIRK34 (L-stable, error-controlled, see docs/numerics.md);
+    /// The solver is diffsol's variable-order BDF (error-controlled, rtol 1e-8, atol 1e-12:
+    /// about 5e-6 relative error on the EMA; see docs/numerics.md);
     /// integration restarts at input steps and at the fault time, and nonsmooth laws switch
     /// at located zero crossings. Output samples come from the solver's dense output.
     Simulate {
@@ -111,14 +112,14 @@ enum Command {
         /// Seed of the noise generator (same seed, same noise, bit for bit).
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Integration method: esdirk34, trbdf2 or bdf.
-        #[arg(long, default_value = "esdirk34")]
+        /// Integration method: bdf (variable order 1-5), esdirk34 or trbdf2.
+        #[arg(long, default_value = "bdf")]
         method: String,
         /// Relative tolerance.
-        #[arg(long, default_value_t = 1e-6)]
+        #[arg(long, default_value_t = bgfdi_sim::DEFAULT_RTOL)]
         rtol: f64,
-        /// Absolute tolerance.
-        #[arg(long, default_value_t = 1e-9)]
+        /// Absolute tolerance (every state).
+        #[arg(long, default_value_t = bgfdi_sim::DEFAULT_ATOL)]
         atol: f64,
         /// Output file: CSV, or Parquet (one DOUBLE column per signal, bit-exact values)
         /// when it ends in `.parquet`.

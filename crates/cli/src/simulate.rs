@@ -72,7 +72,7 @@ pub fn sensor_figure<'a>(model_name: &str, run: &'a SimResult, fault: Option<&st
 pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let method = Method::from_name(&a.method).with_context(|| {
         format!(
-            "unknown method `{}`: choose esdirk34 (default), trbdf2 or bdf",
+            "unknown method `{}`: choose bdf (default), esdirk34 or trbdf2",
             a.method
         )
     })?;
@@ -224,7 +224,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
             // The library's hint names no option; these are `simulate`'s (calibrate,
             // diagnose and campaign use the defaults and have none).
             eprintln!(
-                "  hint: `bgfdi simulate` chooses the method with --method (esdirk34, trbdf2, bdf; now {}) and the tolerances with --rtol/--atol (now {:e}/{:e})",
+                "  hint: `bgfdi simulate` chooses the method with --method (bdf, esdirk34, trbdf2; now {}) and the tolerances with --rtol/--atol (now {:e}/{:e})",
                 a.method, a.rtol, a.atol
             );
         }

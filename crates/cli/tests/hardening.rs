@@ -464,7 +464,8 @@ fn a_finite_time_blow_up_is_an_error() {
         "finite_time_blowup",
         "tests/models/numerics/finite_time_blowup.bg",
         &["--t-end", "2"],
-        "1.0000",
+        // The exact blow-up time is 1 s; the default BDF stops 2.6e-7 s before it.
+        "0.99999",
         &["q"],
     );
 }
@@ -497,7 +498,8 @@ fn impossible_tolerances_collapse_the_step_size_with_an_error() {
         "ema_rtol_1e-16",
         EMA,
         &["--t-end", "0.003", "--rtol", "1e-16", "--atol", "1e-30"],
-        "0.00195",
+        // BDF (the default) cannot take a first step (ESDIRK34 got to 1.95 ms).
+        "0.000000000",
         &[
             "em.lambda_w",
             "em.h_m",
@@ -516,7 +518,8 @@ fn newton_divergence_is_an_error() {
         "coulomb_from_rest",
         "tests/models/numerics/coulomb_from_rest.bg",
         &["--t-end", "0.1"],
-        "0.000000000",
+        // Within the first steps (BDF: 1.8e-9 s).
+        "0.00000000",
         &["p"],
     );
     // log of a negative number at the initial state.

@@ -190,9 +190,13 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     // was the first-order sampled-data error of the start-up step carried by the internal
     // model of the unmeasured mass (damped only by B2 / M2 = 0.5 1/s) while the states were
     // integrated by an explicit two-step rule: 8.4e-4 N at 10 kHz, 9.7e-5 N at 100 kHz.
-    // The implicit trapezoid removes it: 2.3e-5 N at both rates (what is left does not
-    // depend on the sampling interval: the simulation's own tolerance), against a
-    // response of 0.17 N.
+    // The implicit trapezoid cut it to 2.3e-5 N at both rates while the simulation ran at
+    // rtol 1e-6 (ESDIRK34): that floor was the simulation's own error. With the simulation
+    // at rtol 1e-8 (BDF, the default since 2026-12-21) what is left is 3.2e-5 N at 10 kHz
+    // and 3.1e-6 N at 100 kHz: a first-order sampled-data error of the residual itself
+    // (the start-up step carried by the barely damped internal model), 5,000 times below
+    // the fault's response of 0.17 N. Asserted as measured: small, and falling with the
+    // sampling interval.
     let w = 0.05; // the span inspected after the fault [s]
     let peak_after = |fault: Option<&str>, rate: f64| {
         let run = d.simulate(fault, 0.0, 0, 1.0, rate).unwrap();
@@ -212,8 +216,8 @@ fn an_unmeasured_mass_and_spring_are_integrated_inside_the_relation() {
     );
     let fine = peak_after(None, 100_000.0);
     assert!(
-        fine < 1e-4 && (fine - floor).abs() < 0.2 * floor,
-        "the floor does not come from the sampling: {fine:e} at 100 kHz vs {floor:e}"
+        fine < 1e-4 && fine < 0.2 * floor,
+        "the floor does not fall with the sampling interval: {fine:e} at 100 kHz vs {floor:e}"
     );
 }
 

@@ -21,13 +21,14 @@ pub const MAX_SWITCHES: usize = 100_000;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Method {
     /// ESDIRK34: L-stable, stiffly accurate, 4 stages, order 3 with an embedded order-2
-    /// error estimate. The default (see docs/numerics.md).
-    #[default]
+    /// error estimate.
     Esdirk34,
     /// TR-BDF2: trapezoidal stage then BDF2, order 2, L-stable.
     TrBdf2,
-    /// Variable-order BDF (orders 1-5). Not the default: its numerical damping keeps false
-    /// oscillations on lightly damped modes (see docs/numerics.md).
+    /// Variable-order BDF (orders 1-5). The default, chosen by a work-precision study
+    /// (docs/numerics.md): on the EMA it reaches a given error in about half the time of
+    /// ESDIRK34.
+    #[default]
     Bdf,
 }
 

@@ -4,7 +4,7 @@
 //! The principal function is [`simulate`], configured by [`SimOptions`], returning a
 //! [`SimResult`] sampled at a fixed rate by dense output.
 //!
-//! * **Solver**: diffsol's ESDIRK34 by default (TR-BDF2 and BDF selectable), with the
+//! * **Solver**: diffsol's variable-order BDF by default, rtol 1e-8, atol 1e-12 (ESDIRK34 and TR-BDF2 selectable), with the
 //!   compiled sparse Jacobian supplying the Jacobian-vector products the implicit methods
 //!   need. See `docs/numerics.md` for the choice.
 //! * **Events**: integration restarts at every known discontinuity in time (signal steps,
@@ -38,6 +38,12 @@ pub use integrate::Method;
 
 use bgfdi_equations::{derive_equations, Compiled, EquationError, Equations};
 use bgfdi_model::{Fault, Model, SignalKind};
+
+/// Default relative tolerance (with [`DEFAULT_ATOL`] and BDF: at most 4.7e-6 relative
+/// error on the EMA's states against the exact solution; docs/numerics.md).
+pub const DEFAULT_RTOL: f64 = 1e-8;
+/// Default absolute tolerance, for every state.
+pub const DEFAULT_ATOL: f64 = 1e-12;
 
 /// Options of a simulation.
 #[derive(Clone, Debug)]
@@ -74,9 +80,9 @@ impl Default for SimOptions {
             noise: 0.0,
             noise_sigma: None,
             seed: 0,
-            method: Method::Esdirk34,
-            rtol: 1e-6,
-            atol: 1e-9,
+            method: Method::Bdf,
+            rtol: DEFAULT_RTOL,
+            atol: DEFAULT_ATOL,
             max_steps: 10_000_000,
         }
     }

@@ -43,6 +43,10 @@ pub fn write_csv(
     tw.finish()
 }
 
+/// Bytes of CSV text gathered before they are written: at least the 64 KiB buffer the CLI
+/// writes files through, so that a chunk goes straight to the file without a second copy.
+const CSV_CHUNK: usize = 64 * 1024;
+
 /// A CSV table written row by row ([`write_csv`]'s format).
 pub struct CsvRows<'w> {
     w: &'w mut dyn Write,
@@ -54,7 +58,7 @@ pub struct CsvRows<'w> {
 impl<'w> CsvRows<'w> {
     /// Start a table with columns `t` and `names` (the header is written now).
     pub fn new(w: &'w mut dyn Write, names: &[&str]) -> io::Result<CsvRows<'w>> {
-        let mut buf: Vec<u8> = Vec::with_capacity(64 * 1024);
+        let mut buf: Vec<u8> = Vec::with_capacity(CSV_CHUNK + 4096);
         buf.push(b't');
         for n in names {
             buf.push(b',');
@@ -78,7 +82,7 @@ impl<'w> CsvRows<'w> {
             self.buf.extend_from_slice(self.num.format(*v).as_bytes());
         }
         self.buf.push(b'\n');
-        if self.buf.len() >= 60 * 1024 {
+        if self.buf.len() >= CSV_CHUNK {
             self.w.write_all(&self.buf)?;
             self.buf.clear();
         }

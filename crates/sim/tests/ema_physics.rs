@@ -252,9 +252,10 @@ fn rel_window(a: &[f64], b: &[f64], range: std::ops::Range<usize>) -> f64 {
     range.map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max)
 }
 
-/// What holds: the default run's figure, pinned as a regression guard (bound 1e-2, measured
-/// 4.8e-3), and the run at rtol 1e-8, atol 1e-13 within 1e-3 of the reference (measured
-/// 6.5e-5; rtol 1e-7 with atol 1e-12 gives 6.1e-4, rtol 1e-7 with atol 1e-9 2.3e-3). The
+/// What holds: the default run's figure (BDF, rtol 1e-8, atol 1e-12), pinned as a
+/// regression guard (bound 1e-4, measured 3.3e-5), the run at rtol 1e-8, atol 1e-13 within
+/// 1e-3 of the reference (measured 1.9e-5), and the former default (ESDIRK34, rtol 1e-6,
+/// atol 1e-9; measured 4.8e-3 when it was the default) at least ten times further off. The
 /// error falls with the tolerance: the switching is located, not smeared (a smeared switch
 /// would leave an O(1) error at the impacts whatever the tolerance).
 #[test]
@@ -277,10 +278,23 @@ fn backlash_converges_to_tight_reference() {
     eprintln!(
         "backlash vs rtol 1e-10 reference, v_r: default {e_default:.2e} (after 1.2 s {e_default_late:.2e}), rtol 1e-8 atol 1e-13 {e_mid:.2e}"
     );
-    assert!(e_default < 1e-2, "{e_default:e}");
+    // The loose settings of the former default (ESDIRK34, rtol 1e-6, atol 1e-9).
+    let loose = run(
+        &ema(),
+        &SimOptions {
+            method: bgfdi_sim::Method::Esdirk34,
+            rtol: 1e-6,
+            atol: 1e-9,
+            ..opts(Some("backlash"))
+        },
+    );
+    let e_loose = rel_diff(sensor(&loose, "v_r"), v_ref, 0..b.tight.t.len());
+    eprintln!("  esdirk34 rtol 1e-6 atol 1e-9: {e_loose:.2e}");
+    assert!(e_default < 1e-4, "{e_default:e}");
     assert!(e_mid < 1e-3, "{e_mid:e}");
-    assert!(e_mid < e_default / 10.0);
+    assert!(e_default < e_loose / 10.0, "{e_default:e} vs {e_loose:e}");
     assert_eq!(mid.stats.switches, b.default.stats.switches);
+    assert_eq!(loose.stats.switches, b.default.stats.switches);
 }
 
 /// An independent fixed-step RK4 (dt = 1e-7 s) of the contact law of `ema_model.py`, from
