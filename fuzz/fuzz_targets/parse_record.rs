@@ -1,19 +1,26 @@
-//! Fuzz the measurement-file reader `bgfdi_diagnosis::parse_record` with the EMA's four
-//! sensors and the residual filters' default minimum and maximum rates. Any panic is a finding; on
-//! success the record's shape invariants are checked too.
+//! Fuzz the measurement-file readers with the EMA's four sensors and the residual filters'
+//! default minimum and maximum rates: `bgfdi_diagnosis::parse_record` (CSV text), and, for
+//! an input that starts with Parquet's magic `PAR1` (the seeds include small Parquet
+//! records written by `bgfdi simulate`), `parse_record_parquet`. Any panic is a finding;
+//! on success the record's invariants are checked too, the same for both readers.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let Ok(text) = std::str::from_utf8(data) else {
-        return;
-    };
     let sensors: Vec<String> = ["i_m", "omega_m", "v_r", "v_L"]
         .iter()
         .map(|s| s.to_string())
         .collect();
-    match bgfdi_diagnosis::parse_record(text, &sensors, 2000.0, 2.097152e7) {
+    let parsed = if data.starts_with(b"PAR1") {
+        bgfdi_diagnosis::parse_record_parquet(data.to_vec(), &sensors, 2000.0, 2.097152e7)
+    } else {
+        let Ok(text) = std::str::from_utf8(data) else {
+            return;
+        };
+        bgfdi_diagnosis::parse_record(text, &sensors, 2000.0, 2.097152e7)
+    };
+    match parsed {
         Ok(r) => {
             assert!(r.t.len() >= 3, "fewer than three samples accepted");
             assert_eq!(r.y.len(), sensors.len());
