@@ -192,7 +192,9 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
                         )
                         .into());
                     }
-                    rows.row(s.t, &[s.sensors, s.states]).map_err(|e| e.into())
+                    rows.row(s.t, &[s.sensors, s.states]).map_err(|e| {
+                        format!("cannot write `{}`: {e}", a.out.display()).into()
+                    })
                 });
                 match run {
                     Ok(summary) => {
