@@ -323,6 +323,7 @@ pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, Par
     // A file of N rows of doubles has at least 8 N bytes: no row count in its metadata
     // may reserve more than that.
     let most_rows = bytes.len() / 8 + 1;
+    let file_len = bytes.len() as u64;
     let reader = SerializedFileReader::new(bytes::Bytes::from(bytes))
         .map_err(|e| fail(None, None, format!("not a readable Parquet file: {e}")))?;
     let meta = reader.metadata();
@@ -378,6 +379,25 @@ pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, Par
                 .expect("allocated for every found column");
             let before = out.len();
             let max_def = schema.column(i).max_def_level();
+            // The parquet crate asserts (panics) on a negative offset or size in the
+            // metadata: refuse a column chunk that does not lie within the file first.
+            let chunk = rg.metadata().column(i);
+            let start = chunk
+                .dictionary_page_offset()
+                .unwrap_or(chunk.data_page_offset());
+            let size = chunk.compressed_size();
+            let within = u64::try_from(start)
+                .ok()
+                .zip(u64::try_from(size).ok())
+                .and_then(|(a, n)| a.checked_add(n))
+                .is_some_and(|end| end <= file_len);
+            if !within {
+                return Err(fail(
+                    Some(name),
+                    None,
+                    format!("row group {g}: the column's data is placed outside the file (offset {start}, size {size}): a damaged file"),
+                ));
+            }
             let cr = rg
                 .get_column_reader(i)
                 .map_err(|e| fail(Some(name), None, e.to_string()))?;
@@ -563,6 +583,17 @@ mod tests {
         let t = read_parquet(f, &["t"]).unwrap();
         assert_eq!(t.names, ["n", "x"]);
         assert_eq!(t.columns, [None]);
+    }
+
+    #[test]
+    fn bug_a_negative_column_offset_in_the_metadata_panicked_in_the_parquet_crate() {
+        // Found by the parse_record fuzz target: "column start and length should not be
+        // negative" (an assert in parquet's `byte_range`).
+        let bytes =
+            include_bytes!("../../../tests/malformed/parquet/negative_column_start.parquet");
+        let e = read_parquet(bytes.to_vec(), &["t", "i_m", "omega_m", "v_r", "v_L"])
+            .expect_err("a damaged file");
+        assert!(e.message.contains("outside the file"), "{e}");
     }
 
     #[test]
