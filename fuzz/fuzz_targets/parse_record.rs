@@ -7,7 +7,24 @@
 
 use libfuzzer_sys::fuzz_target;
 
+/// libFuzzer's panic hook aborts on any panic. A panic of the parquet crate inside
+/// `read_parquet` is caught there and becomes an error (as in the `bgfdi` binary, whose hook
+/// stays quiet for it); every other panic is a finding.
+fn hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let fuzzer_hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if bgfdi_sim::table::decoding_parquet() {
+                return;
+            }
+            fuzzer_hook(info);
+        }));
+    });
+}
+
 fuzz_target!(|data: &[u8]| {
+    hook();
     let sensors: Vec<String> = ["i_m", "omega_m", "v_r", "v_L"]
         .iter()
         .map(|s| s.to_string())

@@ -342,6 +342,11 @@ pub fn main_entry() -> ExitCode {
         if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
             std::process::exit(141);
         }
+        if bgfdi_sim::table::decoding_parquet() {
+            // The parquet crate on a damaged file: `read_parquet` catches it and reports
+            // the file as damaged.
+            return;
+        }
         default_hook(info);
     }));
     // Deep models mean deep (but bounded) recursion in printing: run on a large stack.

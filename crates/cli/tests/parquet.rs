@@ -164,9 +164,17 @@ fn a_measurement_file_that_is_not_parquet_or_lacks_a_sensor_is_refused_naming_it
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let text = d.join("text.parquet");
     std::fs::write(&text, "t,i_m\n0,1\n").unwrap();
+    // Found by fuzzing: data that makes the parquet crate's decoder panic.
+    let lying = common::root().join("tests/malformed/parquet/lying_page_encoding.parquet");
+    let negative = common::root().join("tests/malformed/parquet/negative_column_start.parquet");
     for (file, says) in [
         (&cut, "not a readable Parquet file"),
         (&text, "not a readable Parquet file"),
+        (
+            &lying,
+            "the Parquet decoder failed on this file's data (a damaged file)",
+        ),
+        (&negative, "placed outside the file"),
     ] {
         let out = d.join("r.csv");
         let o = bgfdi(&[
@@ -180,7 +188,10 @@ fn a_measurement_file_that_is_not_parquet_or_lacks_a_sensor_is_refused_naming_it
         let (_, err) = texts(&o);
         assert_eq!(o.status.code(), Some(1), "{err}");
         assert!(err.contains(s(file)) && err.contains(says), "{err}");
-        assert!(!err.contains("panicked"), "{err}");
+        assert!(
+            !err.contains("panicked") && !err.contains("internal error"),
+            "{err}"
+        );
         assert!(!out.exists());
     }
     // A Parquet table of another model: its sensors are missing, named as for CSV.

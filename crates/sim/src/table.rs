@@ -308,10 +308,55 @@ impl std::fmt::Display for ParquetError {
 
 impl std::error::Error for ParquetError {}
 
+thread_local! {
+    static DECODING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// True while this thread is inside [`read_parquet`]. A panic there comes from the parquet
+/// crate's decoders on a damaged file (fuzzing found index errors in its page decoders);
+/// `read_parquet` turns it into an error, and a panic hook may stay quiet for it (the
+/// `bgfdi` binary's does).
+pub fn decoding_parquet() -> bool {
+    DECODING.with(|d| d.get())
+}
+
 /// Read the columns `wanted` of a Parquet file (its bytes). A wanted column must be a
-/// flat (not repeated) `DOUBLE` or `FLOAT` column without nulls; other columns are not
-/// read, whatever their type. Errors name the column and, for a null, its row.
+/// flat (not repeated), uncompressed, PLAIN-encoded `DOUBLE` or `FLOAT` column without
+/// nulls (what [`write_parquet`] writes; with pyarrow, `compression=None,
+/// use_dictionary=False`); other columns are not read, whatever their type. Errors name the
+/// column and, for a null, its row. A damaged file is an error, never a panic: the
+/// metadata is checked first, and a panic of the parquet crate's decoders on data that
+/// lies about itself is caught and reported as an error.
 pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, ParquetError> {
+    struct Reset(bool);
+    impl Drop for Reset {
+        fn drop(&mut self) {
+            DECODING.with(|d| d.set(self.0));
+        }
+    }
+    let _reset = Reset(DECODING.with(|d| d.replace(true)));
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_parquet_checked(bytes, wanted)
+    })) {
+        Ok(r) => r,
+        Err(payload) => {
+            let why = payload
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| payload.downcast_ref::<&str>().copied())
+                .unwrap_or("no message");
+            Err(ParquetError {
+                column: None,
+                row: None,
+                message: format!(
+                    "the Parquet decoder failed on this file's data (a damaged file): {why}"
+                ),
+            })
+        }
+    }
+}
+
+fn read_parquet_checked(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, ParquetError> {
     use parquet::basic::Type as Physical;
     use parquet::column::reader::ColumnReader;
     use parquet::file::reader::{FileReader, SerializedFileReader};
@@ -396,6 +441,24 @@ pub fn read_parquet(bytes: Vec<u8>, wanted: &[&str]) -> Result<ParquetTable, Par
                     Some(name),
                     None,
                     format!("row group {g}: the column's data is placed outside the file (offset {start}, size {size}): a damaged file"),
+                ));
+            }
+            if chunk.compression() != parquet::basic::Compression::UNCOMPRESSED {
+                return Err(fail(
+                    Some(name),
+                    None,
+                    format!("compressed with {}: bgfdi reads uncompressed Parquet (as it writes; pyarrow: `compression=None`)", chunk.compression()),
+                ));
+            }
+            use parquet::basic::Encoding;
+            if let Some(e) = chunk
+                .encodings()
+                .find(|e| !matches!(e, Encoding::PLAIN | Encoding::RLE))
+            {
+                return Err(fail(
+                    Some(name),
+                    None,
+                    format!("encoded with {e}: bgfdi reads PLAIN-encoded columns (as it writes; pyarrow: `use_dictionary=False`)"),
                 ));
             }
             let cr = rg
@@ -552,7 +615,12 @@ mod tests {
             .build()
             .unwrap();
         let mut out = Vec::new();
-        let props = Arc::new(WriterProperties::builder().build());
+        let props = Arc::new(
+            WriterProperties::builder()
+                .set_dictionary_enabled(false)
+                .set_encoding(parquet::basic::Encoding::PLAIN)
+                .build(),
+        );
         let mut w = SerializedFileWriter::new(&mut out, Arc::new(schema), props).unwrap();
         let mut rg = w.next_row_group().unwrap();
         let mut c = rg.next_column().unwrap().unwrap();
@@ -568,6 +636,42 @@ mod tests {
         rg.close().unwrap();
         w.close().unwrap();
         out
+    }
+
+    #[test]
+    fn a_dictionary_encoded_column_is_refused_by_name() {
+        use parquet::basic::{Repetition, Type as Physical};
+        use parquet::data_type::DoubleType;
+        use parquet::file::properties::WriterProperties;
+        use parquet::file::writer::SerializedFileWriter;
+        use parquet::schema::types::Type;
+        use std::sync::Arc;
+        let t = Type::primitive_type_builder("t", Physical::DOUBLE)
+            .with_repetition(Repetition::REQUIRED)
+            .build()
+            .unwrap();
+        let schema = Type::group_type_builder("s")
+            .with_fields(vec![Arc::new(t)])
+            .build()
+            .unwrap();
+        let mut out = Vec::new();
+        // The parquet crate's (and pyarrow's) default: dictionary encoding.
+        let props = Arc::new(WriterProperties::builder().build());
+        let mut w = SerializedFileWriter::new(&mut out, Arc::new(schema), props).unwrap();
+        let mut rg = w.next_row_group().unwrap();
+        let mut c = rg.next_column().unwrap().unwrap();
+        c.typed::<DoubleType>()
+            .write_batch(&[0.0, 1.0, 2.0], None, None)
+            .unwrap();
+        c.close().unwrap();
+        rg.close().unwrap();
+        w.close().unwrap();
+        let e = read_parquet(out, &["t"]).unwrap_err();
+        assert_eq!(e.column.as_deref(), Some("t"));
+        assert!(
+            e.message.contains("DICTIONARY") && e.message.contains("use_dictionary=False"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -594,6 +698,18 @@ mod tests {
         let e = read_parquet(bytes.to_vec(), &["t", "i_m", "omega_m", "v_r", "v_L"])
             .expect_err("a damaged file");
         assert!(e.message.contains("outside the file"), "{e}");
+    }
+
+    #[test]
+    fn bug_a_page_that_lies_about_its_encoding_panicked_in_the_parquet_decoder() {
+        // Found by the parse_record fuzz target: "index out of bounds: the len is 9 but the
+        // index is 9" in parquet's byte-stream-split decoder, on a page whose header names
+        // an encoding the column's metadata does not list.
+        let bytes = include_bytes!("../../../tests/malformed/parquet/lying_page_encoding.parquet");
+        let e = read_parquet(bytes.to_vec(), &["t", "i_m", "omega_m", "v_r", "v_L"])
+            .expect_err("a damaged file");
+        assert!(!decoding_parquet());
+        assert!(e.message.contains("the Parquet decoder failed"), "{e}");
     }
 
     #[test]
