@@ -635,13 +635,8 @@ pub fn residuals_cmd(
     )?;
     let header: Vec<&str> = names.iter().map(String::as_str).collect();
     let cols: Vec<&[f64]> = r.iter().map(Vec::as_slice).collect();
-    let parquet = bgfdi_sim::table::is_parquet(out);
     files::write_atomic_with(out, force, &mut |w| {
-        if parquet {
-            bgfdi_sim::table::write_parquet(w, &header, &rec.t, &cols)
-        } else {
-            bgfdi_sim::table::write_csv(w, &header, &rec.t, &cols)
-        }
+        bgfdi_sim::table::write_for_path(out, w, &header, &rec.t, &cols)
     })?;
     eprintln!(
         "wrote {} ({} samples, filter {} Hz, delay {:.1} ms, warm-up {:.1} ms)",

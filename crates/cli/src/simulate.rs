@@ -158,11 +158,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
                     names.map(String::as_str).zip(cols.map(Vec::as_slice)),
                 )?;
                 let r = files::write_atomic_with(&a.out, a.force, &mut |w| {
-                    if bgfdi_sim::table::is_parquet(&a.out) {
-                        run.write_parquet(w)
-                    } else {
-                        run.write_csv(w)
-                    }
+                    run.write_for_path(&a.out, w)
                 });
                 stats = Some((run.t.len(), run.stats.clone()));
                 kept = Some(run);

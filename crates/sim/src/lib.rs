@@ -145,6 +145,17 @@ impl SimResult {
         table::write_parquet(w, &names, &self.t, &cols)
     }
 
+    /// Write the run in the format the file name `path` asks for (Parquet for
+    /// `.parquet`, CSV otherwise; [`table::write_for_path`]).
+    pub fn write_for_path(
+        &self,
+        path: &std::path::Path,
+        w: &mut (dyn std::io::Write + Send),
+    ) -> std::io::Result<()> {
+        let (names, cols) = self.table();
+        table::write_for_path(path, w, &names, &self.t, &cols)
+    }
+
     /// The column names and columns after `t`: sensors (measured), then states.
     fn table(&self) -> (Vec<&str>, Vec<&[f64]>) {
         let names = self
@@ -739,6 +750,41 @@ fn check_outputs(prep: &Prepared, t: f64, y: &[f64], x: &[f64]) -> Result<(), Si
     })
 }
 
+/// Receives `(index, t, true outputs, states)` of each sample of a run.
+type IndexedSampleSink<'a> = dyn FnMut(usize, f64, &[f64], &[f64]) -> Result<(), SimError> + 'a;
+
+/// Integrate `prep` (with `faulty`, if given) from the initial state over the run's sample
+/// grid, checking each sample's outputs ([`check_outputs`]) before handing it to `out` as
+/// `(index, t, true outputs, states)`. The one driver of kept runs, streamed runs and the
+/// reference run of relative noise levels. Returns the sample count and the counters.
+fn drive_samples(
+    prep: &Prepared,
+    faulty: Option<&(f64, Phase, Fault)>,
+    opts: &SimOptions,
+    progress: &mut dyn FnMut(f64),
+    out: &mut IndexedSampleSink,
+) -> Result<(usize, SimStats), SimError> {
+    let (times, events) = grid(prep, faulty, opts);
+    let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
+    let mut index = 0;
+    let stats = integrate::run(
+        prep,
+        faulty,
+        &events,
+        &x0,
+        &times,
+        opts,
+        progress,
+        &mut |t, y, x| {
+            check_outputs(prep, t, y, x)?;
+            let i = index;
+            index += 1;
+            out(i, t, y, x)
+        },
+    )?;
+    Ok((times.len(), stats))
+}
+
 /// The RMS of each sensor's true signal over a fault-free, noise-free run of `t_end` at
 /// `rate` with the default method and tolerances, streamed (no samples kept): the sum of
 /// squares in sample order, as over a column.
@@ -751,26 +797,14 @@ fn reference_rms(
     let opts = reference_options(model.sensors.len(), t_end, rate);
     let rms = (|| {
         check_options(&opts)?;
-        let (times, events) = grid(prep, None, &opts);
-        let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
         let mut sq = vec![0.0; prep.eqs.outputs.len()];
-        integrate::run(
-            prep,
-            None,
-            &events,
-            &x0,
-            &times,
-            &opts,
-            &mut |_| {},
-            &mut |t, y, x| {
-                check_outputs(prep, t, y, x)?;
-                for (a, v) in sq.iter_mut().zip(y) {
-                    *a += v * v;
-                }
-                Ok(())
-            },
-        )?;
-        let n = times.len().max(1) as f64;
+        let (samples, _) = drive_samples(prep, None, &opts, &mut |_| {}, &mut |_, _, y, _| {
+            for (a, v) in sq.iter_mut().zip(y) {
+                *a += v * v;
+            }
+            Ok(())
+        })?;
+        let n = samples.max(1) as f64;
         Ok(sq.into_iter().map(|a| (a / n).sqrt()).collect())
     })();
     rms.map_err(|e: SimError| {
@@ -808,33 +842,22 @@ fn run_prepared(
         )?),
         None => None,
     };
-    let (times, events) = grid(prep, faulty, opts);
-    let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
+    let (times, _) = grid(prep, faulty, opts);
     let mut sensors_true: Vec<Vec<f64>> = (0..prep.eqs.outputs.len())
         .map(|_| Vec::with_capacity(times.len()))
         .collect();
-    let mut states: Vec<Vec<f64>> = (0..x0.len())
+    let mut states: Vec<Vec<f64>> = (0..prep.eqs.states.len())
         .map(|_| Vec::with_capacity(times.len()))
         .collect();
-    let stats = integrate::run(
-        prep,
-        faulty,
-        &events,
-        &x0,
-        &times,
-        opts,
-        progress,
-        &mut |t, y, x| {
-            check_outputs(prep, t, y, x)?;
-            for (col, v) in sensors_true.iter_mut().zip(y) {
-                col.push(*v);
-            }
-            for (col, v) in states.iter_mut().zip(x) {
-                col.push(*v);
-            }
-            Ok(())
-        },
-    )?;
+    let (_, stats) = drive_samples(prep, faulty, opts, progress, &mut |_, _, y, x| {
+        for (col, v) in sensors_true.iter_mut().zip(y) {
+            col.push(*v);
+        }
+        for (col, v) in states.iter_mut().zip(x) {
+            col.push(*v);
+        }
+        Ok(())
+    })?;
     let sigma = match sigma.take() {
         Some(s) => s,
         None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
@@ -942,36 +965,23 @@ impl Simulator {
                 &reference_rms(model, prep, opts.t_end, opts.rate)?,
             )?,
         };
-        let (times, events) = grid(prep, faulty, opts);
-        let x0: Vec<f64> = prep.eqs.states.iter().map(|s| s.initial).collect();
         let mut measurer = measure::Measurer::new(&sigma, faulty.map(|f| &f.2), opts.seed, None);
         let mut y = vec![0.0; prep.eqs.outputs.len()];
-        let mut index = 0;
-        let stats = integrate::run(
-            prep,
-            faulty,
-            &events,
-            &x0,
-            &times,
-            opts,
-            progress,
-            &mut |t, yt, x| {
-                check_outputs(prep, t, yt, x)?;
+        let (samples, stats) =
+            drive_samples(prep, faulty, opts, progress, &mut |index, t, yt, x| {
                 y.copy_from_slice(yt);
                 measurer.apply(index, t, &mut y);
-                let sample = Sample {
+                sink(&Sample {
                     index,
                     t,
                     sensors: &y,
                     sensors_true: yt,
                     states: x,
-                };
-                index += 1;
-                sink(&sample).map_err(SimError::Sink)
-            },
-        )?;
+                })
+                .map_err(SimError::Sink)
+            })?;
         Ok(StreamSummary {
-            samples: times.len(),
+            samples,
             sensor_names: prep.eqs.outputs.iter().map(|o| o.name.clone()).collect(),
             state_names: prep.eqs.states.iter().map(|s| s.name.clone()).collect(),
             noise_sigma: sigma,

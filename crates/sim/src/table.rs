@@ -33,13 +33,7 @@ pub fn write_csv(
 ) -> io::Result<()> {
     check_shape(names, t, columns)?;
     let mut tw = CsvRows::new(w, names)?;
-    let mut row = vec![0.0; columns.len()];
-    for (i, &ti) in t.iter().enumerate() {
-        for (v, c) in row.iter_mut().zip(columns) {
-            *v = c[i];
-        }
-        tw.row(ti, &[&row])?;
-    }
+    feed_rows(t, columns, &mut |ti, row| tw.row(ti, &[row]))?;
     tw.finish()
 }
 
@@ -97,6 +91,37 @@ impl<'w> CsvRows<'w> {
     }
 }
 
+/// Hand columns to a row writer one row at a time.
+fn feed_rows(
+    t: &[f64],
+    columns: &[&[f64]],
+    row_out: &mut dyn FnMut(f64, &[f64]) -> io::Result<()>,
+) -> io::Result<()> {
+    let mut row = vec![0.0; columns.len()];
+    for (i, &ti) in t.iter().enumerate() {
+        for (v, c) in row.iter_mut().zip(columns) {
+            *v = c[i];
+        }
+        row_out(ti, &row)?;
+    }
+    Ok(())
+}
+
+/// Write `t` and `columns` in the format the file name `path` asks for ([`Rows::for_path`]:
+/// Parquet for `.parquet`, CSV otherwise).
+pub fn write_for_path(
+    path: &std::path::Path,
+    w: &mut (dyn Write + Send),
+    names: &[&str],
+    t: &[f64],
+    columns: &[&[f64]],
+) -> io::Result<()> {
+    check_shape(names, t, columns)?;
+    let mut rows = Rows::for_path(path, w, names)?;
+    feed_rows(t, columns, &mut |ti, row| rows.row(ti, &[row]))?;
+    rows.finish()
+}
+
 fn row_width(width: usize, parts: &[&[f64]]) -> io::Result<()> {
     let n: usize = parts.iter().map(|p| p.len()).sum();
     if n != width {
@@ -134,13 +159,7 @@ pub fn write_parquet(
 ) -> io::Result<()> {
     check_shape(names, t, columns)?;
     let mut tw = ParquetRows::new(w, names)?;
-    let mut row = vec![0.0; columns.len()];
-    for (i, &ti) in t.iter().enumerate() {
-        for (v, c) in row.iter_mut().zip(columns) {
-            *v = c[i];
-        }
-        tw.row(ti, &[&row])?;
-    }
+    feed_rows(t, columns, &mut |ti, row| tw.row(ti, &[row]))?;
     tw.finish()
 }
 
