@@ -211,23 +211,14 @@ pub fn check(path: &Path, json_out: bool, derivative: bool) -> Result<ExitCode> 
         return Ok(ExitCode::from(1));
     };
     let m = &l.model;
-    let c = causality_for(m, derivative);
-    let mut problems = bgfdi_equations::causality_problems(m, &c);
-    if derivative {
-        problems.retain(|p| p.code != "bgfdi::derivative-causality");
-    } else if problems
-        .iter()
-        .all(|p| p.severity == bgfdi_model::Severity::Warning)
-    {
-        // What the causality does not show: a singular loop, a law that cannot be solved
-        // for a dependent state, coupled dependent storage.
-        if let Err(e) = bgfdi_equations::derive_with_causality(m, &c) {
-            problems.extend(e.problems);
-        }
-    }
-    let ok = problems
-        .iter()
-        .all(|p| p.severity == bgfdi_model::Severity::Warning);
+    let preference = if derivative {
+        Preference::Derivative
+    } else {
+        Preference::Integral
+    };
+    let check = bgfdi_equations::check_model(m, preference);
+    let ok = check.ok();
+    let (c, problems) = (check.causality, check.problems);
     if json_out {
         let mut v = causality_json(m, &c);
         v["model"] = json!(m.name);

@@ -410,6 +410,70 @@ fn dbg_fsm(c: &mut Criterion) {
     }
 }
 
+// ---- (b') `bgfdi check` and `bgfdi fsm` at scale ---------------------------------------------
+
+/// Sizes of the `scale` group, in elements.
+const SCALE_SIZES: [usize; 3] = [10_000, 100_000, 1_000_000];
+
+/// What `bgfdi check` computes on a model file's text: parse and validate, causality, its
+/// problems, and the derivation of the equations (which finds what causality cannot show).
+fn check_text(src: &str) -> bgfdi_equations::ModelCheck {
+    let model = bgfdi_model::parse_model("shaft.bg", src).expect("model");
+    bgfdi_equations::check_model(&model, bgfdi_structure::Preference::Integral)
+}
+
+/// What `bgfdi fsm` computes on a model file's text: parse and validate, then the
+/// diagnoser (DBG, its compiled relations, the FSM, the model hash).
+fn fsm_text(src: &str) -> Diagnoser {
+    let model = bgfdi_model::parse_model("shaft.bg", src).expect("model");
+    Diagnoser::from_model(&model, Default::default()).expect("diagnoser")
+}
+
+fn scale(c: &mut Criterion) {
+    if !selected("scale") {
+        return;
+    }
+    let texts: Vec<(usize, String)> = SCALE_SIZES.iter().map(|&n| (n, shaft(n))).collect();
+    for (n, src) in &texts {
+        let check = check_text(src);
+        assert!(check.ok(), "{:?}", check.problems);
+        let d = fsm_text(src);
+        assert_eq!(d.model.elements.len(), FIXED + CELL * cells(*n));
+        assert_eq!(d.dbg.residuals.len(), 3);
+        assert_eq!(d.fsm.component("R_s").unwrap().signature, [0, 1, 0]);
+        assert_eq!(d.fsm.component("omega").unwrap().signature, [1, 1, 1]);
+    }
+    let mut g = c.benchmark_group("scale");
+    g.sample_size(10);
+    g.sampling_mode(SamplingMode::Flat);
+    for (n, src) in &texts {
+        let (warm, measure) = if *n >= 100_000 {
+            (Duration::from_millis(1), Duration::from_secs(1))
+        } else {
+            (Duration::from_millis(300), Duration::from_secs(1))
+        };
+        g.warm_up_time(warm);
+        g.measurement_time(measure);
+        g.throughput(Throughput::Elements(*n as u64));
+        g.bench_with_input(BenchmarkId::new("check", n), src, |b, src| {
+            b.iter_custom(|iters| timed(iters, || check_text(src)))
+        });
+        g.bench_with_input(BenchmarkId::new("fsm", n), src, |b, src| {
+            b.iter_custom(|iters| timed(iters, || fsm_text(src)))
+        });
+    }
+    g.finish();
+    for (n, src) in &texts {
+        let reps = if *n >= 1_000_000 { 2 } else { 3 };
+        cpu_report(&format!("check/{n}"), *n as f64, reps, thread_cpu, || {
+            black_box(check_text(src));
+        });
+        cpu_report(&format!("fsm/{n}"), *n as f64, reps, thread_cpu, || {
+            black_box(fsm_text(src));
+        });
+    }
+}
+
 // ---- (c) the 100-seed campaign ----------------------------------------------------------------
 
 fn campaign_100(c: &mut Criterion) {
@@ -473,6 +537,7 @@ fn main() {
             let mut c = Criterion::default().configure_from_args();
             residuals(&mut c);
             dbg_fsm(&mut c);
+            scale(&mut c);
             campaign_100(&mut c);
             c.final_summary();
         })

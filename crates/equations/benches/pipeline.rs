@@ -14,69 +14,18 @@ use bgfdi_structure::{assign_causality, Causality};
 use criterion::{
     black_box, criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
 };
-use std::fmt::Write as _;
 use std::time::{Duration, Instant};
 
 /// Sizes, in elements (approximately: the chain is a whole number of cells).
 const SIZES: [usize; 3] = [1_000, 10_000, 100_000];
 
-/// Elements per cell: `1 jK`, `R rK`, `I lK`, `0 kK`, `C cK`.
-const CELL: usize = 5;
+#[path = "../../../benches/common/rlc_line.rs"]
+mod rlc_line;
+use rlc_line::{cells_for_elements as cells, CELL};
 
-/// Number of cells of a chain of about `n` elements (source, cells, load).
-fn cells(n: usize) -> usize {
-    (n.saturating_sub(2) / CELL).max(1)
-}
-
-/// A lumped transmission line (or mechanical chain of masses, dampers and springs) of
-/// about `n` elements:
-///
-/// ```text
-/// Se U -> j1;  jK -> rK, lK, kK;  kK -> cK, j(K+1);  kN -> load
-/// ```
-///
-/// `jK` is a 1-junction (series current: the inductor `lK` and resistor `rK`), `kK` a
-/// 0-junction (node voltage: the shunt capacitor `cK`). Power flows from the source along
-/// the chain into the resistive load. Every I and C is in integral causality, so there is
-/// one state per storage element (2 per cell). Sensors: input current, a few node voltages
-/// along the line, the load current.
+/// The line of about `n` elements.
 fn chain(n: usize) -> String {
-    let m = cells(n);
-    let mut s = String::with_capacity(m * 120 + 1024);
-    s.push_str(&format!(
-        "model chain{m} \"Lumped transmission line, {m} RLC cells\"\n\n"
-    ));
-    s.push_str("param R_s = 0.01  [Ohm] \"Series resistance of a cell\"\n");
-    s.push_str("param L_s = 1e-6  [H]   \"Series inductance of a cell\"\n");
-    s.push_str("param C_s = 1e-9  [F]   \"Shunt capacitance of a cell\"\n");
-    s.push_str("param R_L = 50    [Ohm] \"Load resistance\"\n\n");
-    s.push_str("Se U = 1\n");
-    s.push_str("R load = R_L\n");
-    for k in 1..=m {
-        let _ = writeln!(s, "1 j{k}");
-        let _ = writeln!(s, "R r{k} = R_s");
-        let _ = writeln!(s, "I l{k} = L_s");
-        let _ = writeln!(s, "0 k{k}");
-        let _ = writeln!(s, "C c{k} = C_s");
-    }
-    s.push('\n');
-    s.push_str("U -> j1\n");
-    for k in 1..=m {
-        let _ = writeln!(s, "j{k} -> r{k}, l{k}, k{k}");
-        if k < m {
-            let _ = writeln!(s, "k{k} -> c{k}, j{}", k + 1);
-        } else {
-            let _ = writeln!(s, "k{k} -> c{k}, load");
-        }
-    }
-    s.push('\n');
-    s.push_str("Df i_in on j1\n");
-    for q in 1..=4 {
-        let k = (m * q / 4).max(1);
-        let _ = writeln!(s, "De v_{q} on k{k}");
-    }
-    let _ = writeln!(s, "Df i_out on j{m}");
-    s
+    rlc_line::rlc_line(cells(n))
 }
 
 /// Everything a stage needs, built once per size.

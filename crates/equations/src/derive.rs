@@ -96,6 +96,62 @@ fn el_problem(
         .help(help)
 }
 
+/// What `bgfdi check` reports about a model: its causality and the problems found in it.
+#[derive(Clone, Debug)]
+pub struct ModelCheck {
+    /// The causality assigned with the preference asked for.
+    pub causality: Causality,
+    /// Causal conflicts, storage out of the preferred causality, algebraic loops and, with
+    /// the integral preference, what only the derivation shows (a singular loop, a law that
+    /// cannot be solved for a dependent state, coupled dependent storage).
+    pub problems: Vec<Problem>,
+}
+
+impl ModelCheck {
+    /// True when no problem is an error (warnings allowed).
+    pub fn ok(&self) -> bool {
+        self.problems
+            .iter()
+            .all(|p| p.severity == bgfdi_model::Severity::Warning)
+    }
+}
+
+/// Check a model: assign causality with `preference` and collect its problems. With the
+/// derivative preference (the DBG's), storage in derivative causality is what is asked for
+/// and is not reported; with the integral preference, a model whose causality shows only
+/// warnings is derived too, to find what the causality cannot show.
+///
+/// ```
+/// let src = "Se U = 1\nSe V = 2\n0 n\nU -> n\nV -> n\n";
+/// let model = bgfdi_model::parse_model("two.bg", src).unwrap();
+/// let check = bgfdi_equations::check_model(&model, bgfdi_structure::Preference::Integral);
+/// assert!(!check.ok());
+/// assert_eq!(check.problems[0].code, "bgfdi::causal-conflict");
+/// ```
+pub fn check_model(model: &Model, preference: bgfdi_structure::Preference) -> ModelCheck {
+    let causality = bgfdi_structure::assign_causality(
+        model,
+        &bgfdi_structure::CausalityOptions {
+            preference,
+            invert_sensors: false,
+        },
+    );
+    let mut problems = causality_problems(model, &causality);
+    if preference == bgfdi_structure::Preference::Derivative {
+        problems.retain(|p| p.code != "bgfdi::derivative-causality");
+    }
+    let mut check = ModelCheck {
+        causality,
+        problems,
+    };
+    if preference == bgfdi_structure::Preference::Integral && check.ok() {
+        if let Err(e) = derive_with_causality(model, &check.causality) {
+            check.problems.extend(e.problems);
+        }
+    }
+    check
+}
+
 /// What a causality report says about a model: causal conflicts (errors: no equations
 /// exist), and, as warnings, storage in derivative causality (dependent storage, which
 /// the equations eliminate) and zero-order causal loops (which the equations solve).

@@ -1,18 +1,22 @@
 //! Integration over segments between events, with root-located switching of nonsmooth laws
 //! and dense output at the sample times.
 
+use crate::sparse_ode::{SparseM, SparseOde, StateFn};
 use crate::{Phase, Prepared, SimError, SimOptions, SimStats};
 use bgfdi_expr::{Func, Id, Node, Pool, Tape};
 use bgfdi_model::SignalKind;
 use diffsol::{
-    NalgebraLU, NalgebraMat, NalgebraVec, OdeBuilder, OdeEquations, OdeSolverMethod,
+    FaerSparseLU, NalgebraLU, NalgebraMat, OdeBuilder, OdeEquations, OdeSolverMethod,
     OdeSolverStopReason, Vector,
 };
 use std::cell::RefCell;
 
-type M = NalgebraMat<f64>;
-type LS = NalgebraLU<f64>;
-type V = NalgebraVec<f64>;
+/// Systems with at least this many states are integrated with sparse Jacobians and faer's
+/// sparse LU; smaller ones with a dense Jacobian and nalgebra's LU, which is faster while
+/// the dense factorization costs less than the sparse one's symbolic bookkeeping. The
+/// crossover was measured on the RLC line of `benches/ema.rs` (`rlc_line`): see
+/// docs/benchmarks.md ("Large models: sparse LU").
+pub const SPARSE_FROM_STATES: usize = 48;
 
 /// Most switching events located in one run before it is stopped as chattering.
 pub const MAX_SWITCHES: usize = 100_000;
@@ -471,7 +475,6 @@ fn segment(
 ) -> Result<(f64, Vec<f64>), SimError> {
     let n = x0.len();
     let sys = &phase.sys;
-    let theta = &phase.theta;
     // Signals are evaluated left-continuously at the segment end: a step at `b` belongs to
     // the next segment.
     let b_left = b.next_down();
@@ -513,47 +516,51 @@ fn segment(
         progress(b);
         return Ok((b, Vec::new()));
     }
+    let theta = &phase.theta;
     let clamp = move |t: f64| t.clamp(a, b_left);
     let ws = RefCell::new(sys.workspace());
     let u = RefCell::new(vec![0.0; signals.len()]);
     let jvals = RefCell::new(vec![0.0; sys.jac_pattern.len()]);
     let pattern = sys.jac_pattern.clone();
-    let rhs = |x: &[f64], _p: &[f64], t: f64, dx: &mut [f64]| {
+    let rhs = |x: &[f64], t: f64, dx: &mut [f64]| {
         let mut u = u.borrow_mut();
         eval_signals(signals, clamp(t), &mut u);
         sys.rhs(t, x, theta, &u, dx, &mut ws.borrow_mut());
     };
-    // diffsol builds the Jacobian from n products with unit vectors at the same point: the
-    // compiled Jacobian is evaluated once per point and reused for the other products.
+    // The compiled Jacobian's values at `(x, t)`, evaluated once per point: diffsol's dense
+    // path builds the matrix from n products with unit vectors at the same point.
     let jac_at = RefCell::new((f64::NAN, vec![f64::NAN; n]));
     let regularized = std::cell::Cell::new(0usize);
-    let jac = |x: &[f64], _p: &[f64], t: f64, v: &[f64], jv: &mut [f64]| {
+    let jac_values = |x: &[f64], t: f64, use_values: &mut dyn FnMut(&[f64])| {
         let mut vals = jvals.borrow_mut();
+        let mut at = jac_at.borrow_mut();
+        if at.0.to_bits() != t.to_bits()
+            || at.1.iter().zip(x).any(|(a, b)| a.to_bits() != b.to_bits())
         {
-            let mut at = jac_at.borrow_mut();
-            if at.0.to_bits() != t.to_bits()
-                || at.1.iter().zip(x).any(|(a, b)| a.to_bits() != b.to_bits())
-            {
-                let mut u = u.borrow_mut();
-                eval_signals(signals, clamp(t), &mut u);
-                let mut w = ws.borrow_mut();
-                sys.jacobian(t, x, theta, &u, &mut vals, &mut w);
-                if vals.iter().any(|v| !v.is_finite()) {
-                    regularize(sys, &pattern, t, x, theta, &u, &mut vals, &mut w, false);
-                    regularized.set(regularized.get() + 1);
-                }
-                at.0 = t;
-                at.1.copy_from_slice(x);
+            let mut u = u.borrow_mut();
+            eval_signals(signals, clamp(t), &mut u);
+            let mut w = ws.borrow_mut();
+            sys.jacobian(t, x, theta, &u, &mut vals, &mut w);
+            if vals.iter().any(|v| !v.is_finite()) {
+                regularize(sys, &pattern, t, x, theta, &u, &mut vals, &mut w, false);
+                regularized.set(regularized.get() + 1);
             }
+            at.0 = t;
+            at.1.copy_from_slice(x);
         }
-        jv.iter_mut().for_each(|e| *e = 0.0);
-        for (k, &(i, j)) in pattern.iter().enumerate() {
-            jv[i] += vals[k] * v[j];
-        }
+        use_values(&vals);
+    };
+    let jac_mul = |x: &[f64], t: f64, v: &[f64], jv: &mut [f64]| {
+        jac_values(x, t, &mut |vals| {
+            jv.iter_mut().for_each(|e| *e = 0.0);
+            for (k, &(i, j)) in pattern.iter().enumerate() {
+                jv[i] += vals[k] * v[j];
+            }
+        })
     };
     let n_roots = sw.map(|s| s.n).unwrap_or(1);
     let root_regs = RefCell::new(sw.map(|s| s.tape.registers()).unwrap_or_default());
-    let root = |x: &[f64], _p: &[f64], t: f64, g: &mut [f64]| match sw {
+    let root = |x: &[f64], t: f64, g: &mut [f64]| match sw {
         None => g.iter_mut().for_each(|v| *v = 1.0),
         Some(s) => {
             let mut uu = u.borrow_mut();
@@ -563,38 +570,66 @@ fn segment(
             s.tape.eval(inp, &mut root_regs.borrow_mut(), g);
         }
     };
-    let x_init = x0.to_vec();
-    let problem = OdeBuilder::<M>::new()
-        .t0(a)
-        .rtol(opts.rtol)
-        .atol(vec![opts.atol; n])
-        .rhs_implicit(rhs, jac)
-        .init(move |_p, _t, y| y.copy_from_slice(&x_init), n)
-        .root(root, n_roots)
-        .build()
-        .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
-    let outcome = match opts.method {
-        Method::Esdirk34 => {
-            let mut s = problem
-                .esdirk34::<LS>()
-                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
-            s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
-        }
-        Method::TrBdf2 => {
-            let mut s = problem
-                .tr_bdf2::<LS>()
-                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
-            s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
-        }
-        Method::Bdf => {
-            let mut s = problem
-                .bdf::<LS>()
-                .map_err(|e| solver_error(a, x0, names, &e.to_string()))?;
-            s.config_mut().maximum_number_timesteps = opts.max_steps;
-            drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
-        }
+    let built = |e: diffsol::error::DiffsolError| solver_error(a, x0, names, &e.to_string());
+    // The chosen method on a built problem, with linear solver `$ls`.
+    macro_rules! solve {
+        ($problem:expr, $ls:ty) => {{
+            let problem = $problem;
+            match opts.method {
+                Method::Esdirk34 => {
+                    let mut s = problem.esdirk34::<$ls>().map_err(built)?;
+                    s.config_mut().maximum_number_timesteps = opts.max_steps;
+                    drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
+                }
+                Method::TrBdf2 => {
+                    let mut s = problem.tr_bdf2::<$ls>().map_err(built)?;
+                    s.config_mut().maximum_number_timesteps = opts.max_steps;
+                    drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
+                }
+                Method::Bdf => {
+                    let mut s = problem.bdf::<$ls>().map_err(built)?;
+                    s.config_mut().maximum_number_timesteps = opts.max_steps;
+                    drive(&mut s, phase, signals, a, b, sink, names, stats, progress)
+                }
+            }
+        }};
+    }
+    let outcome = if opts.linear_algebra.sparse_for(n) {
+        let eqn = SparseOde::new(
+            x0,
+            &pattern,
+            &rhs,
+            &jac_mul,
+            &jac_values,
+            sw.map(|_| &root as StateFn),
+            n_roots,
+        )
+        .map_err(|m| solver_error(a, x0, names, &m))?;
+        let problem = OdeBuilder::<SparseM>::new()
+            .t0(a)
+            .rtol(opts.rtol)
+            .atol(vec![opts.atol; n])
+            .build_from_eqn(eqn)
+            .map_err(built)?;
+        solve!(&problem, FaerSparseLU<f64>)
+    } else {
+        let x_init = x0.to_vec();
+        let problem = OdeBuilder::<NalgebraMat<f64>>::new()
+            .t0(a)
+            .rtol(opts.rtol)
+            .atol(vec![opts.atol; n])
+            .rhs_implicit(
+                |x: &[f64], _p: &[f64], t, dx: &mut [f64]| rhs(x, t, dx),
+                |x: &[f64], _p: &[f64], t, v: &[f64], jv: &mut [f64]| jac_mul(x, t, v, jv),
+            )
+            .init(move |_p, _t, y| y.copy_from_slice(&x_init), n)
+            .root(
+                |x: &[f64], _p: &[f64], t, g: &mut [f64]| root(x, t, g),
+                n_roots,
+            )
+            .build()
+            .map_err(built)?;
+        solve!(&problem, NalgebraLU<f64>)
     };
     stats.jacobian_regularized += regularized.get();
     match outcome {
@@ -706,7 +741,7 @@ fn drive<'a, Eqn, S>(
     progress: &mut dyn FnMut(f64),
 ) -> Result<(f64, Vec<f64>), SimError>
 where
-    Eqn: OdeEquations<T = f64, V = V, M = M> + 'a,
+    Eqn: OdeEquations<T = f64> + 'a,
     S: OdeSolverMethod<'a, Eqn>,
 {
     let n = names.len();

@@ -32,9 +32,10 @@
 
 mod integrate;
 mod measure;
+mod sparse_ode;
 pub mod table;
 
-pub use integrate::Method;
+pub use integrate::{Method, SPARSE_FROM_STATES};
 
 use bgfdi_equations::{derive_equations, Compiled, EquationError, Equations};
 use bgfdi_model::{Fault, Model, SignalKind};
@@ -69,6 +70,32 @@ pub struct SimOptions {
     pub atol: f64,
     /// Largest number of internal steps per segment between events.
     pub max_steps: usize,
+    /// Dense or sparse Jacobians and LU (by default chosen by the number of states).
+    pub linear_algebra: LinearAlgebra,
+}
+
+/// How the implicit methods store the Jacobian and solve their Newton systems.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LinearAlgebra {
+    /// Dense below [`SPARSE_FROM_STATES`] states, sparse from there.
+    #[default]
+    Auto,
+    /// A dense Jacobian and nalgebra's LU: `O(n^3)` per factorization.
+    Dense,
+    /// A sparse Jacobian (the compiled pattern, evaluated by colour groups) and faer's
+    /// sparse LU: per step about linear in the states on a banded system.
+    Sparse,
+}
+
+impl LinearAlgebra {
+    /// Whether a system of `n` states is solved with sparse matrices.
+    pub fn sparse_for(self, n: usize) -> bool {
+        match self {
+            LinearAlgebra::Auto => n >= SPARSE_FROM_STATES,
+            LinearAlgebra::Dense => false,
+            LinearAlgebra::Sparse => true,
+        }
+    }
 }
 
 impl Default for SimOptions {
@@ -84,6 +111,7 @@ impl Default for SimOptions {
             rtol: DEFAULT_RTOL,
             atol: DEFAULT_ATOL,
             max_steps: 10_000_000,
+            linear_algebra: LinearAlgebra::Auto,
         }
     }
 }
