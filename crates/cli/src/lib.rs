@@ -121,6 +121,11 @@ enum Command {
         /// Absolute tolerance (every state).
         #[arg(long, default_value_t = bgfdi_sim::DEFAULT_ATOL)]
         atol: f64,
+        /// Jacobian and linear solver of the implicit methods: auto (dense below 48 states,
+        /// sparse from there), dense (nalgebra's LU) or sparse (faer's sparse LU; per step
+        /// about linear in the states of a banded system).
+        #[arg(long, value_enum, default_value_t = simulate::LinearAlgebraArg::Auto)]
+        linear_algebra: simulate::LinearAlgebraArg,
         /// Output file: CSV, or Parquet (one DOUBLE column per signal, bit-exact values)
         /// when it ends in `.parquet`.
         #[arg(long, short)]
@@ -497,6 +502,7 @@ fn run(cli: Cli) -> ExitCode {
             method,
             rtol,
             atol,
+            linear_algebra,
             out,
             plot,
             force,
@@ -510,6 +516,7 @@ fn run(cli: Cli) -> ExitCode {
             method,
             rtol,
             atol,
+            linear_algebra,
             out,
             plot,
             force,

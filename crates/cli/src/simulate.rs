@@ -20,9 +20,28 @@ pub struct SimulateArgs {
     pub method: String,
     pub rtol: f64,
     pub atol: f64,
+    pub linear_algebra: LinearAlgebraArg,
     pub out: PathBuf,
     pub plot: Option<PathBuf>,
     pub force: bool,
+}
+
+/// `--linear-algebra`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LinearAlgebraArg {
+    Auto,
+    Dense,
+    Sparse,
+}
+
+impl From<LinearAlgebraArg> for bgfdi_sim::LinearAlgebra {
+    fn from(a: LinearAlgebraArg) -> Self {
+        match a {
+            LinearAlgebraArg::Auto => bgfdi_sim::LinearAlgebra::Auto,
+            LinearAlgebraArg::Dense => bgfdi_sim::LinearAlgebra::Dense,
+            LinearAlgebraArg::Sparse => bgfdi_sim::LinearAlgebra::Sparse,
+        }
+    }
 }
 
 fn plot_format(p: &Path) -> Result<Format> {
@@ -115,6 +134,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         method,
         rtol: a.rtol,
         atol: a.atol,
+        linear_algebra: a.linear_algebra.into(),
         ..Default::default()
     };
     let bar = if std::io::stderr().is_terminal() {

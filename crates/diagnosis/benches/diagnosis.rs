@@ -218,9 +218,9 @@ fn residuals(c: &mut Criterion) {
     g.finish();
     eprintln!(
         "residual tape {} instructions, rate tape {} ({} integrated states)",
-        d.compiled.residuals.len(),
-        d.compiled.rates.len(),
-        d.compiled.n_integral
+        d.compiled().residuals.len(),
+        d.compiled().rates.len(),
+        d.compiled().n_integral
     );
     let samples = n as f64;
     cpu_report("parse_record", samples, 5, thread_cpu, || {
@@ -412,8 +412,10 @@ fn dbg_fsm(c: &mut Criterion) {
 
 // ---- (b') `bgfdi check` and `bgfdi fsm` at scale ---------------------------------------------
 
-/// Sizes of the `scale` group, in elements.
-const SCALE_SIZES: [usize; 3] = [10_000, 100_000, 1_000_000];
+/// Sizes of the `scale` group, in elements. The last is the largest shaft a model file may
+/// describe: 499,990 elements and 499,989 bonds, plus 3 sensors, are 999,982 of the
+/// 1,000,000 elements, bonds and sensors allowed (`bgfdi_model::MAX_ELEMENTS`).
+const SCALE_SIZES: [usize; 3] = [10_000, 100_000, 499_990];
 
 /// What `bgfdi check` computes on a model file's text: parse and validate, causality, its
 /// problems, and the derivation of the equations (which finds what causality cannot show).
@@ -463,8 +465,10 @@ fn scale(c: &mut Criterion) {
         });
     }
     g.finish();
-    for (n, src) in &texts {
-        let reps = if *n >= 1_000_000 { 2 } else { 3 };
+    // On-CPU figures for the smaller sizes (at the largest one call is many seconds, and
+    // the criterion samples above are the figure).
+    for (n, src) in texts.iter().filter(|(n, _)| *n < 200_000) {
+        let reps = 3;
         cpu_report(&format!("check/{n}"), *n as f64, reps, thread_cpu, || {
             black_box(check_text(src));
         });

@@ -113,7 +113,7 @@ pub fn choose_designs(
         .collect();
     let mut choices = Vec::with_capacity(ns);
     for k in 0..ns {
-        let grid = design_grid(d, d.compiled.integrates[k], rate);
+        let grid = design_grid(d, d.compiled().integrates[k], rate);
         let mut evaluated: Vec<Evaluated> = Vec::new();
         for g in &grid {
             let mut probe = d.clone();

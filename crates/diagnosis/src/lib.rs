@@ -75,7 +75,6 @@ use std::sync::OnceLock;
 pub struct Diagnoser {
     pub model: Model,
     pub dbg: DiagnosticBondGraph,
-    pub compiled: CompiledDbg,
     pub fsm: FaultSignatureMatrix,
     pub settings: ResidualSettings,
     /// The design of each residual (filter cut-off, observer time constant): `settings`
@@ -86,6 +85,10 @@ pub struct Diagnoser {
     /// The simulators of `model`, fault-free and per fault mode, each built at its first
     /// use and then shared (by clones of this diagnoser too).
     simulators: std::sync::Arc<Simulators>,
+    /// The DBG's relations compiled to tapes ([`Diagnoser::compiled`]), built at their first
+    /// use: the FSM, isolability and sensor placement need only the DBG, and compiling a
+    /// large DBG's derivative tapes is its most expensive step.
+    compiled: std::sync::Arc<OnceLock<CompiledDbg>>,
 }
 
 /// Simulators built once per fault mode: a campaign or calibration runs the same equations
@@ -123,13 +126,11 @@ impl Diagnoser {
         settings: ResidualSettings,
     ) -> Result<Diagnoser, DbgError> {
         let dbg = DiagnosticBondGraph::derive(model)?;
-        let compiled = dbg.compile(model);
         let fsm = FaultSignatureMatrix::derive(model, &dbg);
         let designs = vec![settings; dbg.residuals.len()];
         Ok(Diagnoser {
             model: model.clone(),
             dbg,
-            compiled,
             fsm,
             settings,
             designs,
@@ -138,7 +139,15 @@ impl Diagnoser {
                 normal: OnceLock::new(),
                 faults: model.faults.iter().map(|_| OnceLock::new()).collect(),
             }),
+            compiled: Default::default(),
         })
+    }
+
+    /// The DBG's relations compiled to tapes (residuals, integrated states' rates, their
+    /// derivatives), compiled at the first call and then shared, by clones of this
+    /// diagnoser too.
+    pub fn compiled(&self) -> &CompiledDbg {
+        self.compiled.get_or_init(|| self.dbg.compile(&self.model))
     }
 
     /// The simulator of this diagnoser's model for `fault` (none: fault-free), built on
@@ -185,7 +194,7 @@ impl Diagnoser {
     /// A residual generator for samples `h` apart.
     pub fn generator(&self, h: f64) -> ResidualGenerator {
         ResidualGenerator::with_designs(
-            &self.compiled,
+            self.compiled(),
             &self.model.nominal_values(),
             &self.designs,
             h,
@@ -214,14 +223,14 @@ impl Diagnoser {
         t: &[f64],
         y: &[Vec<f64>],
     ) -> Result<(Columns, Columns), ResidualError> {
-        let ns = self.compiled.n_sensors;
+        let ns = self.compiled().n_sensors;
         if !self.uncertain() {
             let r = self.residuals(t, y)?;
             let bands = vec![vec![0.0; t.len()]; ns];
             return Ok((r, bands));
         }
         let delta: Vec<f64> = self.model.params.iter().map(|p| p.delta()).collect();
-        let ncol = self.compiled.n_sens_cols();
+        let ncol = self.compiled().n_sens_cols();
         let mut bands: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
         let mut sink = |sens: &[f64]| {
             for (k, band) in bands.iter_mut().enumerate() {
@@ -241,8 +250,8 @@ impl Diagnoser {
         t: &[f64],
         y: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, ResidualError> {
-        let ns = self.compiled.n_sensors;
-        let np = self.compiled.n_sens_cols();
+        let ns = self.compiled().n_sensors;
+        let np = self.compiled().n_sens_cols();
         let mut sum = vec![vec![0.0; np]; ns];
         let mut count = 0usize;
         let b = self.blanking(t.first().copied().unwrap_or(0.0));
@@ -809,7 +818,7 @@ impl Thresholds {
                 "the thresholds name residuals {theirs:?}, the model has {names:?}"
             )));
         }
-        let cols = d.compiled.n_sens_cols();
+        let cols = d.compiled().n_sens_cols();
         if !self.sensitivity.is_empty()
             && (self.sensitivity.len() != names.len()
                 || self

@@ -54,10 +54,10 @@ fn sensitivities_match_central_differences_on_the_ema() {
     let np = theta0.len();
     let ns = model.sensors.len();
     // Columns of the sensitivities: the parameters, then a bias of each sensor.
-    let ncol = d.compiled.n_sens_cols();
+    let ncol = d.compiled().n_sens_cols();
     assert_eq!(ncol, np + ns);
     let residuals_biased = |theta: &[f64], bias: &[f64]| {
-        let mut g = ResidualGenerator::new(&d.compiled, theta, &d.settings, h);
+        let mut g = ResidualGenerator::new(d.compiled(), theta, &d.settings, h);
         let mut out = vec![vec![0.0; run.t.len()]; ns];
         let mut rr = vec![0.0; ns];
         for i in 0..run.t.len() {
@@ -76,7 +76,7 @@ fn sensitivities_match_central_differences_on_the_ema() {
         out
     };
     // Sensitivities at every sample from the generator.
-    let mut g = ResidualGenerator::new(&d.compiled, &theta0, &d.settings, h);
+    let mut g = ResidualGenerator::new(d.compiled(), &theta0, &d.settings, h);
     g.enable_sensitivities().unwrap();
     let mut sens = vec![vec![0.0; run.t.len()]; ns * ncol];
     let mut rr = vec![0.0; ns];

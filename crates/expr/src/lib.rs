@@ -37,3 +37,10 @@ mod tape;
 pub use func::Func;
 pub use pool::{fmt_num, CmpOp, Id, Node, Pool, Shared, SHARE_ABOVE_NODES, SHARE_MIN_NODES};
 pub use tape::Tape;
+
+/// A hash map with foldhash's fast hasher (randomly seeded per process, as std's): the
+/// expression pool interns every node by hashing it, and SipHash was a fifth of the time
+/// of the structure passes on large models.
+pub type FastHashMap<K, V> = std::collections::HashMap<K, V, foldhash::fast::RandomState>;
+/// A hash set with foldhash's fast hasher (see [`FastHashMap`]).
+pub type FastHashSet<K> = std::collections::HashSet<K, foldhash::fast::RandomState>;

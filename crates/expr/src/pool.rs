@@ -5,8 +5,8 @@
 //! differentiation, reachability) is a loop over ids, never a deep recursion, so a chain of
 //! 100,000 elements cannot overflow the stack.
 
+use crate::FastHashMap as HashMap;
 use crate::Func;
-use std::collections::HashMap;
 use std::fmt::Write;
 
 /// Index of a node in a [`Pool`].
@@ -347,7 +347,7 @@ impl Pool {
     pub fn reachable(&self, roots: &[Id]) -> Vec<Id> {
         // A hash set, not a bitmap of the whole pool: the cost is that of the sub-DAG
         // visited, so many small queries on a large pool stay linear overall.
-        let mut seen: std::collections::HashSet<Id> = std::collections::HashSet::new();
+        let mut seen: crate::FastHashSet<Id> = Default::default();
         let mut stack: Vec<Id> = roots.to_vec();
         let mut out = Vec::new();
         while let Some(id) = stack.pop() {
@@ -370,7 +370,8 @@ impl Pool {
         mut var: impl FnMut(&mut Pool, u32) -> Id,
     ) -> Vec<Id> {
         let order = self.reachable(roots);
-        let mut map: HashMap<Id, Id> = HashMap::with_capacity(order.len());
+        let mut map: HashMap<Id, Id> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         for id in order {
             let m = |c: Id| map[&c];
             let new = match self.node(id) {
@@ -415,7 +416,8 @@ impl Pool {
         mut f: impl FnMut(&mut Pool, Id) -> Option<Id>,
     ) -> Vec<Id> {
         let order = self.reachable(roots);
-        let mut map: HashMap<Id, Id> = HashMap::with_capacity(order.len());
+        let mut map: HashMap<Id, Id> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         for id in order {
             if let Some(new) = f(self, id) {
                 map.insert(id, new);
@@ -456,7 +458,8 @@ impl Pool {
     /// Derivatives of several roots with respect to one variable, sharing the work.
     pub fn diff_many(&mut self, roots: &[Id], var: u32) -> Vec<Id> {
         let order = self.reachable(roots);
-        let mut d: HashMap<Id, Id> = HashMap::with_capacity(order.len());
+        let mut d: HashMap<Id, Id> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         let zero = self.num(0.0);
         let one = self.num(1.0);
         for id in order {
@@ -608,7 +611,8 @@ impl Pool {
         // `if` whose condition mentions `var`, caught above) — except for `sign` and
         // comparisons, whose derivative is zero.
         let order = self.reachable(&[root]);
-        let mut has: HashMap<Id, bool> = HashMap::with_capacity(order.len());
+        let mut has: HashMap<Id, bool> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         for id in order {
             let n = self.node(id);
             let h = match n {
@@ -850,7 +854,8 @@ impl Pool {
     /// the value of variable `v`.
     pub fn eval(&self, root: Id, var: &dyn Fn(u32) -> f64) -> f64 {
         let order = self.reachable(&[root]);
-        let mut val: HashMap<Id, f64> = HashMap::with_capacity(order.len());
+        let mut val: HashMap<Id, f64> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         for id in order {
             let g = |c: Id| val[&c];
             let v = match self.node(id) {

@@ -24,8 +24,8 @@
 //! assert_eq!(v, 9.0); // e = (f / k)^2
 //! ```
 
+use crate::FastHashMap as HashMap;
 use crate::{Func, Id, Node, Pool};
-use std::collections::HashMap;
 
 impl Pool {
     /// Solve `root = y` for variable `var`: an expression of `y` and the other variables of
@@ -319,7 +319,8 @@ impl Pool {
     /// Which nodes under `root` contain variable `var`.
     pub(crate) fn contains_map(&self, root: Id, var: u32) -> HashMap<Id, bool> {
         let order = self.reachable(&[root]);
-        let mut has: HashMap<Id, bool> = HashMap::with_capacity(order.len());
+        let mut has: HashMap<Id, bool> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         for id in order {
             let n = self.node(id);
             let v = match n {

@@ -8,8 +8,8 @@
 //! instruction loop only computes operations.
 
 use crate::pool::{CmpOp, Id, Node, Pool};
+use crate::FastHashMap as HashMap;
 use crate::Func;
-use std::collections::HashMap;
 
 #[derive(Clone, Copy, Debug)]
 enum Op {
@@ -53,7 +53,8 @@ impl Tape {
             }
         }
         let base = (n_inputs + consts.len()) as u32;
-        let mut slot: HashMap<Id, u32> = HashMap::with_capacity(order.len());
+        let mut slot: HashMap<Id, u32> =
+            HashMap::with_capacity_and_hasher(order.len(), Default::default());
         let mut ops = Vec::with_capacity(order.len());
         let mut next_const = n_inputs as u32;
         for id in order {
