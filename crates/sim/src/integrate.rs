@@ -14,8 +14,8 @@ use std::cell::RefCell;
 /// Systems with at least this many states are integrated with sparse Jacobians and faer's
 /// sparse LU; smaller ones with a dense Jacobian and nalgebra's LU, which is faster while
 /// the dense factorization costs less than the sparse one's symbolic bookkeeping. The
-/// crossover was measured on the RLC line of `benches/ema.rs` (`rlc_line`): see
-/// docs/benchmarks.md ("Large models: sparse LU").
+/// crossover was measured on the RLC line of `crates/sim/benches/rlc_line.rs`: equal at 32
+/// states, sparse 1.2x faster at 48 (docs/benchmarks.md, "Large models: sparse LU").
 pub const SPARSE_FROM_STATES: usize = 48;
 
 /// Most switching events located in one run before it is stopped as chattering.

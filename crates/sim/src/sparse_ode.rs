@@ -151,9 +151,8 @@ impl NonLinearOpJacobian for Rhs<'_, '_> {
     }
     fn jacobian_inplace(&self, x: &V, t: f64, y: &mut SparseM) {
         let mut values = self.0.values.borrow_mut();
-        let xs = x.clone_as_vec();
-        values.for_each_batch_host([], |dst, [], _| {
-            (self.0.jac_values)(&xs, t, &mut |vals| dst.copy_from_slice(vals))
+        values.for_each_batch_host([x], |dst, [x], _| {
+            (self.0.jac_values)(x, t, &mut |vals| dst.copy_from_slice(vals))
         });
         y.set_data_with_indices(&self.0.dst, &self.0.src, &values);
     }

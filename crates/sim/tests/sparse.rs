@@ -116,12 +116,13 @@ fn a_line_of_100_states_defaults_to_sparse_and_matches_dense() {
         "sparse and dense differ by {gap:.2} error weights"
     );
     assert_steps_match(&dense, &sparse);
-    // The wave front has reached the middle of the line by 4 µs (about 125 cells).
+    // The wave front (one cell per sqrt(L C) = 32 ns) has passed the middle of the 50-cell
+    // line by 4 µs: the 25th capacitor holds more than 1 pC (1 mV on its 1 nF).
     let mid = sim
         .equations()
         .states
         .iter()
         .position(|s| s.name.contains("c25"))
         .expect("a state of the 25th capacitor");
-    assert!(sparse.states[mid].last().unwrap().abs() > 1e-3 * 1e-9);
+    assert!(sparse.states[mid].last().unwrap().abs() > 1e-12);
 }
