@@ -19,6 +19,8 @@
 //!   the sparse Jacobian tape and its pattern, the tape evaluated once per point, as
 //!   `integrate.rs`), the other a hand-written right-hand side and analytic
 //!   Jacobian-vector product in the same energy states `[lambda_w, h_m, x_cr, p_r, x_cL, p_L]`.
+//! * `ema_dense_output`: a built `Simulator`'s 2 s nominal run with 20,001 and with 21
+//!   output samples (the same steps); the difference is the cost of a sample.
 //! * `ema_eval`: one right-hand side evaluation and one Jacobian-vector product (for the
 //!   compiled one: a Jacobian tape evaluation and the sparse product), compiled and
 //!   hand-written.
@@ -728,9 +730,56 @@ fn bench_simulator(c: &mut Criterion) {
     g.finish();
 }
 
+/// The cost of a dense-output sample: the same 2 s nominal run of a built `Simulator` with
+/// 20,001 output samples (10 kHz) and with 21 (10 Hz). The samples do not steer the steps
+/// (asserted: the same step count), so the difference over 19,980 samples is what one
+/// sample costs: interpolation, the output tape, the measurement, the columns. Paired over
+/// 100 alternations.
+fn bench_dense_output(c: &mut Criterion) {
+    let model = model();
+    let sim = bgfdi_sim::Simulator::new(&model, None).expect("simulator");
+    let opts = |rate| SimOptions {
+        t_end: T_END,
+        rate,
+        ..Default::default()
+    };
+    let (dense, sparse) = (opts(RATE), opts(10.0));
+    let a = sim.run(&dense).unwrap();
+    let b = sim.run(&sparse).unwrap();
+    assert_eq!(
+        a.stats.steps, b.stats.steps,
+        "the samples do not steer the steps"
+    );
+    assert_eq!((a.t.len(), b.t.len()), (20_001, 21));
+    let mut g = c.benchmark_group("ema_dense_output");
+    g.bench_function("run_20001_samples", |bch| {
+        bch.iter(|| black_box(sim.run(black_box(&dense)).unwrap()))
+    });
+    g.bench_function("run_21_samples", |bch| {
+        bch.iter(|| black_box(sim.run(black_box(&sparse)).unwrap()))
+    });
+    g.finish();
+    let (mut ta, mut tb) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..100 {
+        let t = std::time::Instant::now();
+        black_box(sim.run(&dense).unwrap());
+        ta = ta.min(t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        black_box(sim.run(&sparse).unwrap());
+        tb = tb.min(t.elapsed().as_secs_f64());
+    }
+    eprintln!(
+        "ema_dense_output: best of 100 paired runs: {:.3} ms with 20,001 samples, {:.3} ms with 21 ({} steps): {:.1} ns per sample",
+        ta * 1e3,
+        tb * 1e3,
+        a.stats.steps,
+        (ta - tb) / 19_980.0 * 1e9
+    );
+}
+
 criterion_group! {
     name = benches;
     config = config();
-    targets = bench_simulate, bench_simulator, bench_solver, bench_eval
+    targets = bench_simulate, bench_simulator, bench_dense_output, bench_solver, bench_eval
 }
 criterion_main!(benches);
