@@ -36,10 +36,23 @@ fn tolerance_gap(a: &bgfdi_sim::SimResult, b: &bgfdi_sim::SimResult) -> f64 {
     worst
 }
 
-/// The same number of steps, to 1 %.
-fn assert_steps_match(a: &bgfdi_sim::SimResult, b: &bgfdi_sim::SimResult) {
-    let (x, y) = (a.stats.steps as f64, b.stats.steps as f64);
-    assert!((x - y).abs() <= 0.01 * x.max(y), "steps {x} and {y}");
+/// The dense and the sparse run of `what` agree: within 50 error weights
+/// ([`tolerance_gap`]) and in the same number of steps, to 1 %.
+fn assert_agree(what: &str, dense: &bgfdi_sim::SimResult, sparse: &bgfdi_sim::SimResult) {
+    let gap = tolerance_gap(dense, sparse);
+    eprintln!(
+        "{what}: gap {gap:.2e} error weights, steps dense {} sparse {}",
+        dense.stats.steps, sparse.stats.steps
+    );
+    assert!(
+        gap < 50.0,
+        "{what}: sparse and dense differ by {gap:.2} error weights"
+    );
+    let (x, y) = (dense.stats.steps as f64, sparse.stats.steps as f64);
+    assert!(
+        (x - y).abs() <= 0.01 * x.max(y),
+        "{what}: steps {x} and {y}"
+    );
 }
 
 #[test]
@@ -60,16 +73,7 @@ fn the_sparse_path_gives_the_dense_paths_run_on_the_switching_ema() {
     // The contact law switches: the roots are located on both paths.
     assert!(dense.stats.switches > 10, "{:?}", dense.stats);
     assert_eq!(sparse.stats.switches, dense.stats.switches);
-    let gap = tolerance_gap(&dense, &sparse);
-    assert!(
-        gap < 50.0,
-        "sparse and dense differ by {gap:.2} error weights"
-    );
-    assert_steps_match(&dense, &sparse);
-    eprintln!(
-        "EMA backlash: steps dense {} sparse {}, switches {}, gap {gap:.2} error weights",
-        dense.stats.steps, sparse.stats.steps, dense.stats.switches
-    );
+    assert_agree("EMA backlash", &dense, &sparse);
     // Without the fault (no switching).
     let nominal = Simulator::new(&model, None).expect("the EMA compiles");
     let fault_free = |la| SimOptions {
@@ -78,13 +82,7 @@ fn the_sparse_path_gives_the_dense_paths_run_on_the_switching_ema() {
     };
     let d = nominal.run(&fault_free(LinearAlgebra::Dense)).unwrap();
     let s = nominal.run(&fault_free(LinearAlgebra::Sparse)).unwrap();
-    let gap = tolerance_gap(&d, &s);
-    eprintln!("EMA fault-free: gap {gap:.2} error weights");
-    assert!(
-        gap < 50.0,
-        "fault-free: sparse and dense differ by {gap:.2} error weights"
-    );
-    assert_steps_match(&d, &s);
+    assert_agree("EMA fault-free", &d, &s);
     // The default is dense for the EMA's 6 states.
     assert!(!LinearAlgebra::Auto.sparse_for(6));
 }
@@ -109,13 +107,7 @@ fn a_line_of_100_states_defaults_to_sparse_and_matches_dense() {
         auto.states, sparse.states,
         "the default is the sparse path here"
     );
-    let gap = tolerance_gap(&dense, &sparse);
-    eprintln!("line: gap {gap:.2e} error weights");
-    assert!(
-        gap < 50.0,
-        "sparse and dense differ by {gap:.2} error weights"
-    );
-    assert_steps_match(&dense, &sparse);
+    assert_agree("line", &dense, &sparse);
     // The wave front (one cell per sqrt(L C) = 32 ns) has passed the middle of the 50-cell
     // line by 4 µs: the 25th capacitor holds more than 1 pC (1 mV on its 1 nF).
     let mid = sim
