@@ -83,12 +83,42 @@ impl Tape {
             ops.push(op);
         }
         let outputs = roots.iter().map(|r| slot[r]).collect();
-        Tape {
+        let tape = Tape {
             ops,
             consts,
             outputs,
             n_inputs,
+        };
+        tape.check_layout();
+        tape
+    }
+
+    /// The invariant [`Tape::eval`]'s unchecked register accesses rest on: every operand
+    /// of instruction `k` is a register below `n_inputs + consts + k` (an input, a
+    /// constant, or a result computed before it), and every output is a register of the
+    /// file. `compile` makes tapes in topological order, so this holds by construction;
+    /// it is checked once here, not at every access of every evaluation.
+    fn check_layout(&self) {
+        let base = self.n_inputs + self.consts.len();
+        for (k, op) in self.ops.iter().enumerate() {
+            let below = |i: u32| (i as usize) < base + k;
+            let ok = match *op {
+                Op::Neg(a) | Op::Call1(_, a) => below(a),
+                Op::Add(a, b)
+                | Op::Sub(a, b)
+                | Op::Mul(a, b)
+                | Op::Div(a, b)
+                | Op::Cmp(_, a, b)
+                | Op::Call2(_, a, b) => below(a) && below(b),
+                Op::Call3(_, a, b, c) => below(a) && below(b) && below(c),
+            };
+            assert!(ok, "tape instruction {k} reads a register not yet computed");
         }
+        let n = base + self.ops.len();
+        assert!(
+            self.outputs.iter().all(|&o| (o as usize) < n),
+            "tape output outside its register file"
+        );
     }
 
     /// A register file of the right size for [`Tape::eval`], with the constants in place;
@@ -134,9 +164,14 @@ impl Tape {
                 && out.len() >= self.outputs.len()
         );
         regs[..n_in].copy_from_slice(&inputs[..n_in]);
+        let p = regs.as_mut_ptr();
         for (k, op) in self.ops.iter().enumerate() {
             // Operands precede the operation (topological order).
-            let r = |i: u32| regs[i as usize];
+            // SAFETY: `check_layout`, run by `compile` (the only constructor), proved that
+            // every operand of instruction `k` is a register below `base + k`, and the
+            // assert above fixed `regs.len() == base + ops.len()`: every read and the
+            // write at `base + k` are inside `regs`. All accesses go through `p`.
+            let r = |i: u32| unsafe { *p.add(i as usize) };
             let v = match *op {
                 Op::Neg(a) => -r(a),
                 Op::Add(a, b) => r(a) + r(b),
@@ -148,7 +183,8 @@ impl Tape {
                 Op::Call2(f, a, b) => f.apply(r(a), r(b), 0.0),
                 Op::Call3(f, a, b, c) => f.apply(r(a), r(b), r(c)),
             };
-            regs[base + k] = v;
+            // SAFETY: `base + k < base + ops.len() == regs.len()` (see above).
+            unsafe { *p.add(base + k) = v };
         }
         for (o, &s) in out.iter_mut().zip(&self.outputs) {
             *o = regs[s as usize];
@@ -159,6 +195,35 @@ impl Tape {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The guard of the unchecked evaluation refuses an instruction that reads a register
+    /// computed after it (or outside the file).
+    #[test]
+    #[should_panic(expected = "reads a register not yet computed")]
+    fn layout_check_refuses_a_forward_read() {
+        let t = Tape {
+            // Inputs 0..2, no constants: instruction 0 is register 2 and may read 0 and 1.
+            ops: vec![Op::Add(0, 2)],
+            consts: Vec::new(),
+            outputs: vec![2],
+            n_inputs: 2,
+        };
+        t.check_layout();
+    }
+
+    #[test]
+    fn layout_check_accepts_compiled_tapes() {
+        let mut p = Pool::new();
+        let (x, y) = (p.var(0), p.var(1));
+        let a = p.mul(x, y);
+        let b = p.sub(a, x);
+        let t = Tape::compile(&p, &[b, a]);
+        t.check_layout();
+        let mut regs = t.registers();
+        let mut out = [0.0; 2];
+        t.eval(&[2.0, 5.0], &mut regs, &mut out);
+        assert_eq!(out, [8.0, 10.0]);
+    }
 
     #[test]
     fn tape_agrees_with_direct_evaluation() {
