@@ -7,7 +7,6 @@ use bgfdi_diagnosis::{
     calibrate, campaign, parse_record, CalibrationOptions, CampaignOptions, Decision,
     DecisionSettings, Diagnoser, ResidualSettings, RunOutcome, ScenarioMetrics, Thresholds,
 };
-use bgfdi_model::Diagnostics;
 use bgfdi_plot::{render, Figure, Format, Panel, Series};
 use serde_json::json;
 use std::io::IsTerminal;
@@ -57,12 +56,12 @@ pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Load
     match Diagnoser::from_model(&l.model, settings) {
         Ok(d) => {
             if !d.dbg.warnings.is_empty() {
-                print_diagnostics(&Diagnostics::new(&l.name, &l.src, d.dbg.warnings.clone()));
+                print_diagnostics(&l.model.diagnostics(d.dbg.warnings.clone()));
             }
             Ok(Some((l, d)))
         }
         Err(e) => {
-            print_diagnostics(&Diagnostics::new(&l.name, &l.src, e.problems));
+            print_diagnostics(&l.model.diagnostics(e.problems));
             Ok(None)
         }
     }
@@ -303,7 +302,12 @@ fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     let text = files::read_text_of(path, "thresholds files")?;
     let th = Thresholds::from_json(&text)
         .and_then(|th| th.check(d).map(|_| th))
-        .map_err(|e| anyhow::anyhow!("`{}`: {e}", path.display()))?;
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "`{}`: {e}\n  hint: `bgfdi calibrate MODEL --out FILE` writes thresholds for a model",
+                path.display()
+            )
+        })?;
     Ok(th)
 }
 

@@ -41,10 +41,8 @@ pub fn print_diagnostics(d: &Diagnostics) {
     }
 }
 
-/// A loaded model and its source (for located messages).
+/// A loaded model (it keeps its file name and source, for located messages).
 pub struct Loaded {
-    pub name: String,
-    pub src: String,
     pub model: Model,
 }
 
@@ -56,7 +54,7 @@ pub fn load(path: &Path) -> Result<Option<Loaded>> {
     match bgfdi_model::parse_model(&name, &src) {
         Ok(model) => {
             print_diagnostics(&model.warnings);
-            Ok(Some(Loaded { name, src, model }))
+            Ok(Some(Loaded { model }))
         }
         Err(d) => {
             print_diagnostics(&d);
@@ -66,7 +64,7 @@ pub fn load(path: &Path) -> Result<Option<Loaded>> {
 }
 
 fn problems_of(l: &Loaded, problems: Vec<Problem>) -> Diagnostics {
-    Diagnostics::new(&l.name, &l.src, problems)
+    l.model.diagnostics(problems)
 }
 
 fn bond_text(m: &Model, b: usize) -> String {

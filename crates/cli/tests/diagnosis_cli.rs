@@ -519,7 +519,8 @@ fn thresholds_of_another_model_or_settings_are_refused() {
         "{err}"
     );
     assert!(
-        err.contains("run `bgfdi calibrate` for this model"),
+        err.contains("calibrate thresholds for this model")
+            && err.contains("hint: `bgfdi calibrate MODEL --out FILE`"),
         "{err}"
     );
 
@@ -549,7 +550,7 @@ fn thresholds_of_another_model_or_settings_are_refused() {
     // Not a thresholds file at all.
     let err = refused(&["diagnose", EMA, "--thresholds", EMA]);
     assert!(
-        err.contains("not a thresholds file written by `bgfdi calibrate`"),
+        err.contains("not a thresholds file written by bgfdi's calibration"),
         "{err}"
     );
     let _ = std::fs::remove_dir_all(&dir);

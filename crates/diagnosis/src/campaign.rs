@@ -578,3 +578,19 @@ pub enum RunError {
     #[error("{0}")]
     Design(String),
 }
+
+impl miette::Diagnostic for RunError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        match self {
+            RunError::Sim(e) => e.code(),
+            RunError::Residual(e) => e.code(),
+            RunError::Design(_) => Some(Box::new("bgfdi::design")),
+        }
+    }
+    fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
+        match self {
+            RunError::Sim(e) => e.related(),
+            _ => None,
+        }
+    }
+}

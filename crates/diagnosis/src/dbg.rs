@@ -97,6 +97,17 @@ impl std::fmt::Display for DbgError {
 
 impl std::error::Error for DbgError {}
 
+/// Reported with `miette`, the error renders each problem located in the model's file
+/// ([`DiagnosticBondGraph::derive`] attaches the model's source).
+impl miette::Diagnostic for DbgError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::dbg"))
+    }
+    fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
+        bgfdi_model::related_problems(&self.problems)
+    }
+}
+
 /// Index helpers for the DBG pool's variables.
 #[derive(Clone, Copy, Debug)]
 pub struct Layout {
@@ -150,7 +161,11 @@ impl DiagnosticBondGraph {
         loop {
             match Self::attempt(model, &mut kept) {
                 Attempt::Done(d) => return Ok(*d),
-                Attempt::Refused(e) => return Err(e),
+                Attempt::Refused(e) => {
+                    return Err(DbgError {
+                        problems: model.locate(e.problems),
+                    })
+                }
                 Attempt::KeepIntegral(list) => {
                     for e in list {
                         kept.entry(e).or_insert(KeptWhy::NoDerivativeLaw);
@@ -565,7 +580,7 @@ impl DiagnosticBondGraph {
                     )
                     .label("compared directly")
                     .help(format!(
-                        "its residual r_{} is the measured {var} minus the computed one (a check of the sensor and of what imposes the {var}); `bgfdi dbg` prints it",
+                        "its residual r_{} is the measured {var} minus the computed one (a check of the sensor and of what imposes the {var}); the DBG's relations show it",
                         s.name
                     )),
                 );

@@ -15,11 +15,17 @@
 //! owns its result and hands it on: the [`Diagnoser`] holds the DBG, the FSM, the compiled
 //! residuals and one [`bgfdi_sim::Simulator`] per fault mode.
 //!
+//! Every error of these stages implements `miette::Diagnostic`, so `?` into
+//! `miette::Result` gives the same located report as the CLI (file, line, column, caret
+//! and help for a problem in the model), with no need to pass the source again.
+//!
 //! ```
 //! use bgfdi_diagnosis::{calibrate, CalibrationOptions, Diagnoser};
 //! use bgfdi_sim::SimOptions;
+//! use miette::IntoDiagnostic;
+//! # fn main() -> miette::Result<()> {
 //! # let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg");
-//! let src = std::fs::read_to_string(path)?;
+//! let src = std::fs::read_to_string(path).into_diagnostic()?;
 //! let model = bgfdi_model::parse_model("ema.bg", &src)?; // a located report on error
 //! let d = Diagnoser::from_model(&model, Default::default())?;
 //! // Thresholds from 4 fault-free runs of 1.5 s at 2 kHz with 1 % sensor noise.
@@ -33,7 +39,24 @@
 //! assert_eq!(decision.coherence, [0, 0, 1, 0]); // only r_v_r alarms
 //! assert_eq!(decision.candidates, ["M_r", "R_fr"]); // the rod's mass or its friction
 //! assert!(decision.detection_time.unwrap() > 1.0);
-//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! A model the method cannot use fails with a report that points into its file:
+//!
+//! ```
+//! // Two effort sources on one 0-junction: a causal conflict.
+//! let model = bgfdi_model::parse_model("two.bg", "Se U = 1\nSe V = 2\n0 n\nU -> n\nV -> n\n")?;
+//! let Err(err) = bgfdi_diagnosis::Diagnoser::from_model(&model, Default::default()) else {
+//!     unreachable!("a causal conflict has no DBG")
+//! };
+//! let mut report = String::new();
+//! miette::GraphicalReportHandler::new_themed(miette::GraphicalTheme::unicode_nocolor())
+//!     .render_report(&mut report, &err)
+//!     .unwrap();
+//! assert!(report.contains("two.bg:3:1"), "{report}"); // the junction `0 n`, line 3
+//! # Ok::<(), miette::Report>(())
 //! ```
 //!
 //! # The Fault Signature Matrix
@@ -683,6 +706,12 @@ impl std::fmt::Display for ThresholdMismatch {
 
 impl std::error::Error for ThresholdMismatch {}
 
+impl miette::Diagnostic for ThresholdMismatch {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::thresholds"))
+    }
+}
+
 /// The first `n` characters of `s` (never splits a character).
 fn prefix_chars(s: &str, n: usize) -> &str {
     match s.char_indices().nth(n) {
@@ -703,12 +732,12 @@ impl Thresholds {
     pub fn from_json(text: &str) -> Result<Thresholds, ThresholdMismatch> {
         let th: Thresholds = serde_json::from_str(text).map_err(|e| {
             let old = if text.contains("\"window_s\"") {
-                " (it comes from a version with moving-window residuals, which observer-corrected residuals replaced: run `bgfdi calibrate` again)"
+                " (it comes from a version with moving-window residuals, which observer-corrected residuals replaced: calibrate again)"
             } else {
                 ""
             };
             ThresholdMismatch(format!(
-                "not a thresholds file written by `bgfdi calibrate`{old}: {e}"
+                "not a thresholds file written by bgfdi's calibration{old}: {e}"
             ))
         })?;
         th.validate()?;
@@ -798,7 +827,7 @@ impl Thresholds {
     pub fn check(&self, d: &Diagnoser) -> Result<(), ThresholdMismatch> {
         if self.model != d.model.name || self.model_hash != d.model_hash {
             return Err(ThresholdMismatch(format!(
-                "these thresholds were calibrated for model `{}` (hash {}…), not for `{}` (hash {}…): run `bgfdi calibrate` for this model",
+                "these thresholds were calibrated for model `{}` (hash {}…), not for `{}` (hash {}…): calibrate thresholds for this model",
                 self.model,
                 prefix_chars(&self.model_hash, 12),
                 d.model.name,

@@ -47,6 +47,12 @@ impl fmt::Display for RecordError {
 
 impl std::error::Error for RecordError {}
 
+impl miette::Diagnostic for RecordError {
+    fn code<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::record"))
+    }
+}
+
 fn err(
     row: Option<usize>,
     column: Option<&str>,
@@ -174,7 +180,7 @@ pub fn parse_record_parquet(
             e.row.map(|r| r + 1),
             e.column.as_deref(),
             e.message,
-            "a measurement table in Parquet has one DOUBLE column `t` (seconds) and one per sensor, without nulls (as `bgfdi simulate --out run.parquet` writes)",
+            "a measurement table in Parquet has one DOUBLE column `t` (seconds) and one per sensor, without nulls (as bgfdi's own table writer writes)",
         )
     })?;
     let (_, _) = locate_columns(&table.names, sensors)?;

@@ -782,3 +782,9 @@ pub struct ResidualError {
     pub what: &'static str,
     pub cause: String,
 }
+
+impl miette::Diagnostic for ResidualError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::residual::non-finite"))
+    }
+}

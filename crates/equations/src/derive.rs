@@ -45,6 +45,17 @@ impl std::fmt::Display for EquationError {
 
 impl std::error::Error for EquationError {}
 
+/// Reported with `miette`, the error renders each problem located in the model's file
+/// (the public functions attach the model's source, [`bgfdi_model::Model::locate`]).
+impl miette::Diagnostic for EquationError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::equations"))
+    }
+    fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
+        bgfdi_model::related_problems(&self.problems)
+    }
+}
+
 /// Explicit state equations `dx/dt = f(x, u, θ)` and sensor outputs `y = g(x, u, θ)`.
 ///
 /// Expressions live in [`Equations::pool`]: variable `v < n_syms` is the model symbol
@@ -145,10 +156,11 @@ pub fn check_model(model: &Model, preference: bgfdi_structure::Preference) -> Mo
         problems,
     };
     if preference == bgfdi_structure::Preference::Integral && check.ok() {
-        if let Err(e) = derive_with_causality(model, &check.causality) {
+        if let Err(e) = derive_located(model, &check.causality) {
             check.problems.extend(e.problems);
         }
     }
+    check.problems = model.locate(check.problems);
     check
 }
 
@@ -429,6 +441,14 @@ fn constant_value(model: &Model, pool: &Pool, id: Id, theta: &[f64], lets: &[f64
 /// 3. otherwise the unknowns stay in [`Equations::unknowns`], and the compiled system
 ///    solves them by Newton's method at every evaluation ([`crate::Compiled`]).
 pub fn derive_with_causality(model: &Model, c: &Causality) -> Result<Equations, EquationError> {
+    derive_located(model, c).map_err(|e| EquationError {
+        problems: model.locate(e.problems),
+    })
+}
+
+/// [`derive_with_causality`] with problems not yet located (the caller attaches the
+/// source once, over all its problems).
+fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationError> {
     let problems: Vec<Problem> = causality_problems(model, c)
         .into_iter()
         .filter(|p| p.severity == bgfdi_model::Severity::Error)

@@ -189,6 +189,18 @@ impl Diagnostic for Problem {
     }
 }
 
+/// `problems` as the related diagnostics of an error that collects them (each renders
+/// with its own place and caret when its source is attached, see [`crate::Model::locate`]):
+/// the body of `miette::Diagnostic::related` for the library's problem-list errors.
+pub fn related_problems(
+    problems: &[Problem],
+) -> Option<Box<dyn Iterator<Item = &dyn Diagnostic> + '_>> {
+    if problems.is_empty() {
+        return None;
+    }
+    Some(Box::new(problems.iter().map(|p| p as &dyn Diagnostic)))
+}
+
 /// All problems of one model file, sorted by position, with the source attached so that
 /// each renders with its file name, line, column and caret.
 #[derive(Clone, Debug)]
@@ -359,6 +371,24 @@ impl fmt::Display for Diagnostics {
 }
 
 impl std::error::Error for Diagnostics {}
+
+/// Reported with `miette` (`miette::Report::new(diagnostics)`), every problem renders
+/// located, as the CLI prints them.
+impl Diagnostic for Diagnostics {
+    fn code<'a>(&'a self) -> Option<Box<dyn fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::model"))
+    }
+    fn severity(&self) -> Option<miette::Severity> {
+        Some(if self.has_errors() {
+            miette::Severity::Error
+        } else {
+            miette::Severity::Warning
+        })
+    }
+    fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn Diagnostic> + 'a>> {
+        related_problems(&self.problems)
+    }
+}
 
 /// `s` itself when it has at most `max` characters, else its beginning and its end around
 /// ` … `.

@@ -1573,7 +1573,7 @@ impl<'a> Cx<'a> {
                         "recorded inputs via csv() are not supported",
                     )
                     .label("a CSV signal")
-                    .help("write the recorded input as a piecewise-linear `table(t0: v0, t1: v1, ...)` signal; to diagnose recorded measurements, give them to the diagnosis as a measurement record (`bgfdi residuals`, or `bgfdi diagnose` with a measurement file)"),
+                    .help("write the recorded input as a piecewise-linear `table(t0: v0, t1: v1, ...)` signal; to diagnose recorded measurements, give them to the diagnosis as a measurement record (a CSV or Parquet table of `t` and the sensors)"),
                 );
                 None
             }

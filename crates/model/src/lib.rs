@@ -36,8 +36,8 @@ mod parser;
 pub mod ast;
 
 pub use diag::{
-    line_col, normalize_line_ends, Diagnostics, Problem, Severity, CLIP_WIDTH, MAX_LINE_BYTES,
-    MAX_PROBLEMS, MAX_RELATED, MAX_TEXT_CHARS,
+    line_col, normalize_line_ends, related_problems, Diagnostics, Problem, Severity, CLIP_WIDTH,
+    MAX_LINE_BYTES, MAX_PROBLEMS, MAX_RELATED, MAX_TEXT_CHARS,
 };
 pub use elaborate::MAX_ELEMENTS;
 pub use model::*;

@@ -489,6 +489,41 @@ impl Model {
         self.warnings.source_text()
     }
 
+    /// The file name this model was parsed under (as given to [`crate::parse_model`]).
+    pub fn file_name(&self) -> &str {
+        self.warnings.file_name()
+    }
+
+    /// `problems` found in this model by a later stage (causality, equations, the DBG),
+    /// with the model's source attached, so that each renders located (file, line,
+    /// column, caret) wherever it goes: a library user reports them with `miette` as
+    /// the CLI does, without passing the source again. Sorted by position, clipped as
+    /// [`Diagnostics::new`] does.
+    ///
+    /// ```
+    /// let src = "Se U = 1\nSe V = 2\n0 n\nU -> n\nV -> n\n";
+    /// let model = bgfdi_model::parse_model("two.bg", src).unwrap();
+    /// let p = bgfdi_model::Problem::error("bgfdi::example", 9..17, "the second source");
+    /// let located = model.locate(vec![p]);
+    /// let mut text = String::new();
+    /// miette::GraphicalReportHandler::new_themed(miette::GraphicalTheme::unicode_nocolor())
+    ///     .render_report(&mut text, &located[0])
+    ///     .unwrap();
+    /// assert!(text.contains("two.bg:2:1"), "{text}");
+    /// ```
+    pub fn locate(&self, problems: Vec<crate::Problem>) -> Vec<crate::Problem> {
+        if problems.is_empty() {
+            return problems;
+        }
+        self.diagnostics(problems).problems
+    }
+
+    /// `problems` found in this model as a [`Diagnostics`] of its file (see
+    /// [`Model::locate`]).
+    pub fn diagnostics(&self, problems: Vec<crate::Problem>) -> Diagnostics {
+        Diagnostics::new(self.file_name(), self.source(), problems)
+    }
+
     /// The pool variable standing for `sym`, if any expression uses it.
     pub fn sym_var(&self, sym: Sym) -> Option<u32> {
         self.syms.iter().position(|s| *s == sym).map(|k| k as u32)

@@ -85,6 +85,12 @@ impl std::fmt::Display for PlotError {
 
 impl std::error::Error for PlotError {}
 
+impl miette::Diagnostic for PlotError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::plot"))
+    }
+}
+
 static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 

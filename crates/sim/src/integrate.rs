@@ -5,6 +5,7 @@ use crate::sparse_ode::{SparseM, SparseOde, StateFn};
 use crate::{Phase, Prepared, SimError, SimOptions, SimStats};
 use bgfdi_expr::{Func, Id, Node, Pool, Tape};
 use bgfdi_model::SignalKind;
+use diffsol::error::DiffsolError;
 use diffsol::{
     FaerSparseLU, NalgebraLU, NalgebraMat, OdeBuilder, OdeEquations, OdeSolverMethod,
     OdeSolverStopReason, Vector,
@@ -570,7 +571,7 @@ fn segment(
             s.tape.eval(inp, &mut root_regs.borrow_mut(), g);
         }
     };
-    let built = |e: diffsol::error::DiffsolError| solver_error(a, x0, names, &e.to_string());
+    let built = |e: DiffsolError| solver_error(a, x0, names, &e);
     // The chosen method on a built problem, with linear solver `$ls`.
     macro_rules! solve {
         ($problem:expr, $ls:ty) => {{
@@ -604,7 +605,7 @@ fn segment(
             sw.map(|_| &root as StateFn),
             n_roots,
         )
-        .map_err(|m| solver_error(a, x0, names, &m))?;
+        .map_err(|m| solver_failure(a, x0, names, m, HINT_OTHER))?;
         let problem = OdeBuilder::<SparseM>::new()
             .t0(a)
             .rtol(opts.rtol)
@@ -711,18 +712,47 @@ pub(crate) fn regularize(
     }
 }
 
-fn solver_error(t: f64, x: &[f64], names: &[String], msg: &str) -> SimError {
-    let m = msg.to_ascii_lowercase();
-    let hint = if m.contains("nonlinear") || m.contains("newton") {
-        "Newton's method did not converge within a step: a law may have a jump or an infinite slope here (sign, abs, sqrt near 0), or a parameter makes the system very stiff; smooth the law, or check the fault's values"
-    } else if m.contains("step") {
-        "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try another integration method or looser tolerances, or check the parameters of the fault"
-    } else {
-        "check the model's parameters and the solver tolerances"
-    };
+/// What a failure of the solver most likely means, by its kind (diffsol's typed error).
+const HINT_NEWTON: &str = "Newton's method did not converge within a step: a law may have a jump or an infinite slope here (sign, abs, sqrt near 0), or a parameter makes the system very stiff; smooth the law, or check the fault's values";
+const HINT_STEP: &str = "the step size collapsed: the model may be too stiff for the tolerances, have a discontinuity the solver cannot cross, or a parameter that makes it blow up; try another integration method or looser tolerances, or check the parameters of the fault";
+const HINT_STEPS: &str = "the run needs more steps than the limit allows (`SimOptions::max_steps`): a fast oscillation or chattering law over a long run; raise the limit, shorten the run, or loosen the tolerances";
+const HINT_OTHER: &str = "check the model's parameters and the solver tolerances";
+
+/// The hint for a diffsol error, chosen by its variant (not by its text).
+fn solver_hint(e: &DiffsolError) -> &'static str {
+    use diffsol::error::{NonLinearSolverError as Nl, OdeSolverError as Ode};
+    match e {
+        DiffsolError::NonLinearSolverError(
+            Nl::NewtonMaxIterations
+            | Nl::NewtonDiverged
+            | Nl::LinesearchFailedMaxIterations
+            | Nl::LinesearchFailedMinStep
+            | Nl::InitialConditionDidNotConverge
+            | Nl::LuSolveFailed,
+        )
+        | DiffsolError::OdeSolverError(Ode::TooManyNonlinearSolverFailures { .. }) => HINT_NEWTON,
+        DiffsolError::OdeSolverError(
+            Ode::StepSizeTooSmall { .. } | Ode::TooManyErrorTestFailures { .. },
+        ) => HINT_STEP,
+        DiffsolError::OdeSolverError(Ode::TooManyTimesteps { .. }) => HINT_STEPS,
+        _ => HINT_OTHER,
+    }
+}
+
+fn solver_error(t: f64, x: &[f64], names: &[String], e: &DiffsolError) -> SimError {
+    solver_failure(t, x, names, e.to_string(), solver_hint(e))
+}
+
+fn solver_failure(
+    t: f64,
+    x: &[f64],
+    names: &[String],
+    message: String,
+    hint: &'static str,
+) -> SimError {
     SimError::Solver {
         time: t,
-        message: msg.to_string(),
+        message,
         state: state_text(names, x),
         hint: hint.to_string(),
     }
@@ -753,7 +783,7 @@ where
     let mut v = s.state().y.clone();
     let cur = |s: &S| -> Vec<f64> { (0..n).map(|i| s.state().y.get_index(i)).collect() };
     if let Err(e) = s.set_stop_time(b) {
-        return Err(solver_error(a, &cur(s), names, &e.to_string()));
+        return Err(solver_error(a, &cur(s), names, &e));
     }
     let start_steps = s.get_statistics().number_of_steps;
     let start_fail = s.get_statistics().number_of_error_test_failures;
@@ -762,7 +792,7 @@ where
             Ok(r) => r,
             Err(e) => {
                 let t = s.state().t;
-                break Err(solver_error(t, &cur(s), names, &e.to_string()));
+                break Err(solver_error(t, &cur(s), names, &e));
             }
         };
         let t_now = s.state().t;

@@ -205,7 +205,7 @@ impl SimResult {
 /// Why a simulation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("{0}")]
+    #[error(transparent)]
     Equations(#[from] EquationError),
     #[error("unknown fault mode `{name}`; the model's fault modes are: {known}")]
     UnknownFault { name: String, known: String },
@@ -232,6 +232,30 @@ pub enum SimError {
         state: String,
         hint: String,
     },
+}
+
+/// Reported with `miette`, a failure of the equations renders its problems located in
+/// the model's file; the others carry their time, state and hint in the message.
+impl miette::Diagnostic for SimError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        let code = match self {
+            SimError::Equations(_) => "bgfdi::equations",
+            SimError::UnknownFault { .. } => "bgfdi::unknown-fault",
+            SimError::Options(_) => "bgfdi::sim::options",
+            SimError::Noise(_) => "bgfdi::sim::noise",
+            SimError::CsvSignal(_) => "bgfdi::sim::csv-signal",
+            SimError::Solver { .. } => "bgfdi::sim::solver",
+            SimError::Sink(_) => "bgfdi::sim::sink",
+            SimError::NonFinite { .. } => "bgfdi::sim::non-finite",
+        };
+        Some(Box::new(code))
+    }
+    fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {
+        match self {
+            SimError::Equations(e) => miette::Diagnostic::related(e),
+            _ => None,
+        }
+    }
 }
 
 /// One prepared system: compiled equations, the parameter values in force, and the

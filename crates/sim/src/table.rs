@@ -327,6 +327,12 @@ impl std::fmt::Display for ParquetError {
 
 impl std::error::Error for ParquetError {}
 
+impl miette::Diagnostic for ParquetError {
+    fn code<'a>(&'a self) -> Option<Box<dyn std::fmt::Display + 'a>> {
+        Some(Box::new("bgfdi::parquet"))
+    }
+}
+
 thread_local! {
     static DECODING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
