@@ -1,6 +1,6 @@
 //! `bgfdi demo`: the EMA study of the paper, end to end, into a report folder.
 
-use crate::diagnose::{calibrate_thresholds, campaign_tables, residual_figure, run_campaign};
+use crate::diagnose::{calibrate_thresholds, residual_figure, run_campaign};
 use crate::files;
 use crate::simulate::sensor_figure;
 use anyhow::Result;
@@ -176,10 +176,10 @@ fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow])
 /// `bgfdi demo`.
 pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<ExitCode> {
     let started = Instant::now();
-    if runs > crate::diagnose::MAX_CAMPAIGN_RUNS {
+    if runs > bgfdi_diagnosis::MAX_CAMPAIGN_RUNS {
         crate::usage!(
             "--runs {runs} is more than the {} runs per scenario a campaign allows",
-            crate::diagnose::MAX_CAMPAIGN_RUNS
+            bgfdi_diagnosis::MAX_CAMPAIGN_RUNS
         );
     }
     let index = out.join("index.md");
@@ -338,7 +338,10 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
     } else {
         Vec::new()
     };
-    let (cmd, ccsv) = campaign_tables(&d, &metrics);
+    let bgfdi_diagnosis::CampaignTables {
+        markdown: cmd,
+        csv: ccsv,
+    } = bgfdi_diagnosis::campaign_tables(&metrics);
     write("campaign.md", cmd.as_bytes())?;
     write("campaign.csv", ccsv.as_bytes())?;
     write("fsm.md", d.fsm.to_markdown().as_bytes())?;

@@ -373,18 +373,10 @@ pub struct CalArgs {
     pub residual_design: Vec<String>,
 }
 
-/// Defaults of the calibration settings.
-pub const DEFAULT_MARGIN: f64 = 1.5;
-pub const DEFAULT_PERSISTENCE_S: f64 = 0.002;
-pub const DEFAULT_CAL_RUNS: usize = 20;
-/// The most calibration runs (`--runs`, `--cal-runs`) and campaign runs per scenario.
-pub const MAX_CAL_RUNS: usize = 100_000;
-pub const MAX_CAMPAIGN_RUNS: usize = 1_000_000;
-
 impl CalArgs {
     /// The number of calibration runs (`--cal-runs`, or `calibrate --runs`; default 20).
     pub fn runs(&self) -> usize {
-        self.runs.unwrap_or(DEFAULT_CAL_RUNS)
+        self.runs.unwrap_or(bgfdi_diagnosis::DEFAULT_CAL_RUNS)
     }
 
     /// With a thresholds file, the calibration settings are the file's: an option that
@@ -412,30 +404,32 @@ pub enum DesignArg {
     Default,
 }
 
+/// A library option refused, as a usage error naming the flag that set it.
+fn option_usage(e: bgfdi_diagnosis::OptionError) -> anyhow::Error {
+    let flag = match e.field {
+        "runs" => "--runs",
+        "margin" => "--margin",
+        "persistence_s" => "--persistence",
+        "noise" => "--noise",
+        "fixed" => "--residual-design",
+        "scenarios" => "--fault",
+        other => other,
+    };
+    anyhow::Error::new(crate::UsageError(format!("{flag} {}", e.message)))
+}
+
+/// The calibration options of the flags (the library's defaults where a flag is not
+/// given), checked by the library ([`CalibrationOptions::validate`]).
 fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<CalibrationOptions> {
-    let runs = c.runs();
-    if runs == 0 {
-        crate::usage!("--runs must be at least 1");
-    }
-    if runs > MAX_CAL_RUNS {
-        crate::usage!("--runs {runs} is more than the {MAX_CAL_RUNS} calibration runs bgfdi allows (the largest excursion converges long before)");
-    }
-    let margin = c.margin.unwrap_or(DEFAULT_MARGIN);
-    let persistence = c.persistence.unwrap_or(DEFAULT_PERSISTENCE_S);
-    if !(margin >= 1.0 && margin.is_finite()) {
-        crate::usage!("--margin must be >= 1, got {margin}");
-    }
-    if !(persistence >= 0.0 && persistence.is_finite()) {
-        crate::usage!("--persistence must be >= 0, got {persistence}");
-    }
-    Ok(CalibrationOptions {
-        runs,
+    let defaults = CalibrationOptions::default();
+    let o = CalibrationOptions {
+        runs: c.runs(),
         noise,
         t_end,
         rate,
-        margin,
+        margin: c.margin.unwrap_or(defaults.margin),
         decision: DecisionSettings {
-            persistence_s: persistence,
+            persistence_s: c.persistence.unwrap_or(defaults.decision.persistence_s),
         },
         auto_design: c.design.unwrap_or(DesignArg::Auto) == DesignArg::Auto,
         fixed: c
@@ -443,8 +437,10 @@ fn cal_options(c: &CalArgs, noise: f64, t_end: f64, rate: f64) -> Result<Calibra
             .iter()
             .map(|s| parse_design(s))
             .collect::<Result<_>>()?,
-        ..Default::default()
-    })
+        ..defaults
+    };
+    o.validate().map_err(option_usage)?;
+    Ok(o)
 }
 
 /// `NAME=FILTER_HZ:TAU_S`.
@@ -944,60 +940,6 @@ fn print_decision(
     Ok(())
 }
 
-/// Campaign tables: Markdown and CSV.
-pub fn campaign_tables(d: &Diagnoser, metrics: &[ScenarioMetrics]) -> (String, String) {
-    let _ = d;
-    let mut md = String::from("| scenario | runs | expected coherence | detection rate | false-alarm rate | mean delay [ms] | worst delay [ms] | correct coherence | correct isolation | ranked: correct, unique | ranked: correct among several | ranked: wrong |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-    let mut csv = String::from("scenario,runs,expected_coherence,detection_rate,false_alarm_rate,mean_delay_s,worst_delay_s,correct_coherence_rate,correct_isolation_rate\n");
-    let pct = |normal: bool, v: f64| {
-        if normal {
-            "-".to_string()
-        } else {
-            format!("{:.0} %", 100.0 * v)
-        }
-    };
-    let ms = |v: Option<f64>| {
-        v.map(|x| format!("{:.1}", 1e3 * x))
-            .unwrap_or_else(|| "-".into())
-    };
-    for m in metrics {
-        let coh: Vec<String> = m.expected_coherence.iter().map(|c| c.to_string()).collect();
-        let normal = m.scenario == "normal";
-        md.push_str(&format!(
-            "| {} | {} | [{}] | {} | {:.0} % | {} | {} | {:.0} % | {:.0} % | {} | {} | {} |\n",
-            m.scenario,
-            m.runs,
-            coh.join(","),
-            if normal {
-                "-".to_string()
-            } else {
-                format!("{:.0} %", 100.0 * m.detection_rate)
-            },
-            100.0 * m.false_alarm_rate,
-            ms(m.mean_delay_s),
-            ms(m.worst_delay_s),
-            100.0 * m.correct_coherence_rate,
-            100.0 * m.correct_isolation_rate,
-            pct(normal, m.correct_unique_rate),
-            pct(normal, m.correct_among_several_rate),
-            pct(normal, m.wrong_rate),
-        ));
-        csv.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{}\n",
-            m.scenario,
-            m.runs,
-            coh.join(""),
-            m.detection_rate,
-            m.false_alarm_rate,
-            m.mean_delay_s.map(|v| v.to_string()).unwrap_or_default(),
-            m.worst_delay_s.map(|v| v.to_string()).unwrap_or_default(),
-            m.correct_coherence_rate,
-            m.correct_isolation_rate
-        ));
-    }
-    (md, csv)
-}
-
 /// Run a campaign over the model's faults (or the given ones) plus normal operation.
 pub fn run_campaign(
     d: &Diagnoser,
@@ -1005,12 +947,8 @@ pub fn run_campaign(
     faults: &[String],
     o: &CampaignOptions,
 ) -> Result<(Vec<ScenarioMetrics>, Vec<RunOutcome>)> {
-    let mut scenarios: Vec<Option<String>> = vec![None];
-    if faults.is_empty() {
-        scenarios.extend(d.model.faults.iter().map(|f| Some(f.name.clone())));
-    } else {
-        scenarios.extend(faults.iter().map(|f| Some(f.clone())));
-    }
+    o.validate().map_err(option_usage)?;
+    let scenarios = bgfdi_diagnosis::scenarios(&d.model, faults).map_err(option_usage)?;
     let pb = progress_bar(scenarios.len() * o.runs, "campaign");
     let tick = || {
         if let Some(p) = &pb {
@@ -1023,66 +961,6 @@ pub fn run_campaign(
         p.finish_and_clear();
     }
     Ok((metrics, runs))
-}
-
-/// `runs.csv`: one row per campaign run — scenario, seed, coherence vector, candidates,
-/// detection delay after the fault, whether it alarmed before the fault, and whether the
-/// run is correct (its coherence vector is the expected one; no alarm for `normal`).
-pub fn runs_csv(metrics: &[ScenarioMetrics], runs: &[RunOutcome]) -> String {
-    let mut s = String::from(
-        "scenario,seed,coherence,candidates,detection_time_s,delay_s,false_alarm,correct,ranking,graded\n",
-    );
-    for r in runs {
-        let Some(m) = metrics.iter().find(|m| m.scenario == r.scenario) else {
-            continue;
-        };
-        let dec = &r.decision;
-        let coherence: String = dec.coherence.iter().map(|c| c.to_string()).collect();
-        let (delay, false_alarm) = match r.fault_time {
-            Some(tf) => (
-                dec.alarm_times
-                    .iter()
-                    .flatten()
-                    .copied()
-                    .filter(|&a| a >= tf)
-                    .reduce(f64::min)
-                    .map(|a| format!("{:.6}", a - tf))
-                    .unwrap_or_default(),
-                dec.alarm_times.iter().flatten().any(|&a| a < tf),
-            ),
-            None => (String::new(), dec.detection_time.is_some()),
-        };
-        let correct = match r.fault_time {
-            Some(_) => dec.coherence == m.expected_coherence,
-            None => dec.detection_time.is_none(),
-        };
-        let ranking: Vec<String> = dec
-            .ranking
-            .iter()
-            .filter(|c| c.consistent)
-            .take(5)
-            .map(|c| format!("{}:{:.3}", c.name, c.score))
-            .collect();
-        let graded = match r.fault_time {
-            Some(_) => match bgfdi_diagnosis::grade(&dec.ranking, &m.injected) {
-                bgfdi_diagnosis::Graded::CorrectUnique => "correct_unique",
-                bgfdi_diagnosis::Graded::CorrectAmongSeveral => "correct_among_several",
-                bgfdi_diagnosis::Graded::Wrong => "wrong",
-            },
-            None => "",
-        };
-        s.push_str(&format!(
-            "{},{},{coherence},{},{},{delay},{false_alarm},{correct},{},{graded}\n",
-            r.scenario,
-            r.seed,
-            dec.candidates.join(";"),
-            dec.detection_time
-                .map(|t| format!("{t:.6}"))
-                .unwrap_or_default(),
-            ranking.join(";"),
-        ));
-    }
-    s
 }
 
 /// `bgfdi campaign`.
@@ -1101,16 +979,15 @@ pub fn campaign_cmd(
     mismatch: bool,
     force: bool,
 ) -> Result<ExitCode> {
-    if runs == 0 {
-        crate::usage!("--runs must be at least 1");
-    }
-    if runs > MAX_CAMPAIGN_RUNS {
-        crate::usage!("--runs {runs} is more than the {MAX_CAMPAIGN_RUNS} runs per scenario a campaign allows");
-    }
-    let mut seen = std::collections::BTreeSet::new();
-    if let Some(f) = faults.iter().find(|f| !seen.insert(f.as_str())) {
-        crate::usage!("--fault {f} is given twice: each fault mode is one scenario, counted once");
-    }
+    let options = CampaignOptions {
+        runs,
+        noise,
+        t_end,
+        rate,
+        mismatch,
+        ..Default::default()
+    };
+    options.validate().map_err(option_usage)?;
     if thresholds.is_some() {
         ca.refuse_with_thresholds()?;
     }
@@ -1139,15 +1016,7 @@ pub fn campaign_cmd(
         1.0,
         crate::allow_large(),
     )?;
-    for f in faults {
-        if d.model.fault(f).is_none() {
-            let known: Vec<&str> = d.model.faults.iter().map(|f| f.name.as_str()).collect();
-            crate::usage!(
-                "unknown fault mode `{f}`; the model's fault modes are: {}",
-                known.join(", ")
-            );
-        }
-    }
+    bgfdi_diagnosis::scenarios(&d.model, faults).map_err(option_usage)?;
     if mismatch && !d.uncertain() {
         bail!("--mismatch draws each plant's parameters within their declared uncertainty, and `{}` declares none: add `+- 5%` (or an absolute `+- 0.2`) after a parameter's value and unit", path.display());
     }
@@ -1170,20 +1039,9 @@ pub fn campaign_cmd(
         None => calibrate_thresholds(&d, &cal_options(ca, noise, t_end, rate)?)?,
     };
     let started = std::time::Instant::now();
-    let (metrics, run_rows) = run_campaign(
-        &d,
-        &th,
-        faults,
-        &CampaignOptions {
-            runs,
-            noise,
-            t_end,
-            rate,
-            mismatch,
-            ..Default::default()
-        },
-    )?;
-    let (md, csv) = campaign_tables(&d, &metrics);
+    let (metrics, run_rows) = run_campaign(&d, &th, faults, &options)?;
+    let bgfdi_diagnosis::CampaignTables { markdown: md, csv } =
+        bgfdi_diagnosis::campaign_tables(&metrics);
     print!("{md}");
     eprintln!(
         "{} runs in {:.2} s",
@@ -1193,7 +1051,10 @@ pub fn campaign_cmd(
     if let (Some(dir), Some(staged)) = (out, staged) {
         staged.write("campaign.md", md.as_bytes())?;
         staged.write("campaign.csv", csv.as_bytes())?;
-        staged.write("runs.csv", runs_csv(&metrics, &run_rows).as_bytes())?;
+        staged.write(
+            "runs.csv",
+            bgfdi_diagnosis::runs_csv(&metrics, &run_rows).as_bytes(),
+        )?;
         staged.commit()?;
         eprintln!(
             "wrote {0}/campaign.md, {0}/campaign.csv and {0}/runs.csv (one row per run)",

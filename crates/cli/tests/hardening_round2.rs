@@ -333,7 +333,10 @@ fn a_fault_given_twice_to_a_campaign_is_refused_not_counted_twice() {
             "pump_wear",
         ],
     );
-    assert!(err.contains("--fault pump_wear is given twice"), "{err}");
+    assert!(
+        err.contains("--fault names the fault mode `pump_wear` twice"),
+        "{err}"
+    );
 }
 
 #[test]

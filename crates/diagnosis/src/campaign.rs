@@ -30,7 +30,7 @@ pub struct CalibrationOptions {
 impl Default for CalibrationOptions {
     fn default() -> Self {
         CalibrationOptions {
-            runs: 20,
+            runs: crate::DEFAULT_CAL_RUNS,
             noise: 0.01,
             t_end: 2.0,
             rate: 10_000.0,
@@ -208,6 +208,7 @@ pub fn calibrate(
     o: &CalibrationOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Thresholds, RunError> {
+    o.validate()?;
     // Runs shorter than the residuals' warm-up would calibrate thresholds from nothing.
     let w = d.slowest_design().warmup_s();
     if o.t_end.is_nan() || o.t_end < 2.0 * w {
@@ -439,6 +440,19 @@ pub fn campaign(
     o: &CampaignOptions,
     progress: &(dyn Fn() + Sync),
 ) -> Result<(Vec<ScenarioMetrics>, Vec<RunOutcome>), RunError> {
+    o.validate()?;
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(s) = scenarios.iter().find(|s| !seen.insert(s.as_deref())) {
+        return Err(crate::OptionError {
+            field: "scenarios",
+            message: format!(
+                "has {} twice: each scenario is run once over the seeds",
+                s.as_deref()
+                    .map_or("normal operation".to_string(), |f| format!("`{f}`"))
+            ),
+        }
+        .into());
+    }
     let jobs: Vec<(usize, u64)> = (0..scenarios.len())
         .flat_map(|s| (0..o.runs).map(move |i| (s, o.seed0 + i as u64)))
         .collect();
@@ -577,6 +591,8 @@ pub enum RunError {
     Residual(#[from] crate::ResidualError),
     #[error("{0}")]
     Design(String),
+    #[error(transparent)]
+    Options(#[from] crate::OptionError),
 }
 
 impl miette::Diagnostic for RunError {
@@ -585,6 +601,7 @@ impl miette::Diagnostic for RunError {
             RunError::Sim(e) => e.code(),
             RunError::Residual(e) => e.code(),
             RunError::Design(_) => Some(Box::new("bgfdi::design")),
+            RunError::Options(e) => e.code(),
         }
     }
     fn related<'a>(&'a self) -> Option<Box<dyn Iterator<Item = &'a dyn miette::Diagnostic> + 'a>> {

@@ -79,6 +79,7 @@ mod fsm;
 mod rank;
 mod record;
 mod residual;
+mod tables;
 
 pub use campaign::*;
 pub use dbg::*;
@@ -87,6 +88,7 @@ pub use fsm::*;
 pub use rank::*;
 pub use record::*;
 pub use residual::*;
+pub use tables::*;
 
 use bgfdi_model::{FaultChange, Model};
 use bgfdi_sim::{SimOptions, SimResult, Simulator};
