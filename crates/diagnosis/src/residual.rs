@@ -163,6 +163,10 @@ struct Observer {
     s: Vec<f64>,
     /// `∂rate_i/∂θ_j` at the previous sample.
     b: Vec<f64>,
+    /// The residual tape cut down to residual `k` ([`Tape::select`]): its Newton
+    /// iteration evaluates only what `r_k` needs, bit for bit as the full tape would.
+    tape: bgfdi_expr::Tape,
+    regs: Vec<f64>,
 }
 
 /// One filter-and-observer design evaluating the relations (every residual of a
@@ -223,12 +227,17 @@ impl Lane {
         } else {
             (0..ns)
                 .filter(|&k| c.integrates[k] && mine[k])
-                .map(|k| Observer {
-                    k,
-                    q: vec![0.0; nq],
-                    f: vec![0.0; nq],
-                    s: Vec::new(),
-                    b: Vec::new(),
+                .map(|k| {
+                    let tape = c.residuals.select(&[k]);
+                    Observer {
+                        k,
+                        q: vec![0.0; nq],
+                        f: vec![0.0; nq],
+                        s: Vec::new(),
+                        b: Vec::new(),
+                        regs: tape.registers(),
+                        tape,
+                    }
                 })
                 .collect()
         };
@@ -391,6 +400,26 @@ impl Lane {
             .eval(&self.inputs, &mut self.regs_res, &mut self.raw);
     }
 
+    /// The rates `fq` and observer `o`'s residual `raw[k]` at states `q` (the other
+    /// residuals are not evaluated): what its Newton iteration reads.
+    fn eval_observer_at(&mut self, o: usize, q: &[f64]) {
+        let nq = q.len();
+        let ns = self.c.n_sensors;
+        self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
+        if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
+            if !b.solve(&mut self.inputs, s) && self.failure.is_none() {
+                self.failure = Some((self.inputs[0], s.failure().unwrap_or_default()));
+            }
+        }
+        self.c
+            .rates
+            .eval(&self.inputs, &mut self.regs_rate, &mut self.fq);
+        let ob = &mut self.observers[o];
+        let mut rk = [0.0];
+        ob.tape.eval(&self.inputs, &mut ob.regs, &mut rk);
+        self.raw[ob.k] = rk[0];
+    }
+
     /// `∂rate/∂q` (row-major) and `∂r/∂q` at `q` into `jac_out`: exact tapes, or forward
     /// differences when numeric unknowns sit in between.
     fn jacobian_at(&mut self, q: &mut [f64]) {
@@ -456,7 +485,7 @@ impl Lane {
                 q[i] = qn[i] + h * self.observers[o].f[i];
             }
             for _ in 0..30 {
-                self.eval_at(&q, true);
+                self.eval_observer_at(o, &q);
                 let rk = self.raw[k];
                 for i in 0..nq {
                     self.d[i] = q[i] - qn[i] - 0.5 * h * (self.observers[o].f[i] + self.fq[i])
@@ -497,7 +526,7 @@ impl Lane {
             }
         }
         if converged {
-            self.eval_at(&q, true);
+            self.eval_observer_at(o, &q);
             ok = q.iter().all(|v| v.is_finite());
             let ob = &mut self.observers[o];
             ob.q.copy_from_slice(&q);

@@ -121,6 +121,107 @@ impl Tape {
         );
     }
 
+    /// The tape of only the outputs `keep` (output `j` of the new tape is output
+    /// `keep[j]` of this one): the instructions they do not need are dropped, the others
+    /// kept in their order, so each kept output is computed by the same operations on the
+    /// same values, bit for bit. The inputs are those of this tape (same layout), so a
+    /// caller evaluates both on one input vector. For a loop that needs one of several
+    /// outputs many times (the Newton iteration of one residual's observer).
+    ///
+    /// ```
+    /// # use bgfdi_expr::{Pool, Tape};
+    /// let mut p = Pool::new();
+    /// let (x, y) = (p.var(0), p.var(1));
+    /// let a = p.mul(x, y);
+    /// let b = p.sub(x, y);
+    /// let full = Tape::compile(&p, &[a, b]);
+    /// let only_b = full.select(&[1]);
+    /// assert_eq!((full.len(), only_b.len()), (2, 1));
+    /// let mut out = [0.0];
+    /// only_b.eval(&[5.0, 2.0], &mut only_b.registers(), &mut out);
+    /// assert_eq!(out, [3.0]);
+    /// ```
+    ///
+    /// # Panics
+    /// If an index of `keep` is not an output of this tape.
+    pub fn select(&self, keep: &[usize]) -> Tape {
+        let base = self.n_inputs + self.consts.len();
+        let n = base + self.ops.len();
+        let mut needed = vec![false; n];
+        for &k in keep {
+            needed[self.outputs[k] as usize] = true;
+        }
+        // Operands precede their instruction: one backward pass marks what is needed.
+        for k in (0..self.ops.len()).rev() {
+            if !needed[base + k] {
+                continue;
+            }
+            let mut mark = |i: u32| needed[i as usize] = true;
+            match self.ops[k] {
+                Op::Neg(a) | Op::Call1(_, a) => mark(a),
+                Op::Add(a, b)
+                | Op::Sub(a, b)
+                | Op::Mul(a, b)
+                | Op::Div(a, b)
+                | Op::Cmp(_, a, b)
+                | Op::Call2(_, a, b) => {
+                    mark(a);
+                    mark(b)
+                }
+                Op::Call3(_, a, b, c) => {
+                    mark(a);
+                    mark(b);
+                    mark(c)
+                }
+            }
+        }
+        // New registers: the inputs as they were, the constants needed, then the
+        // instructions kept, in order.
+        let mut new_of = vec![u32::MAX; n];
+        for (i, slot) in new_of.iter_mut().enumerate().take(self.n_inputs) {
+            *slot = i as u32;
+        }
+        let mut consts = Vec::new();
+        for (c, &v) in self.consts.iter().enumerate() {
+            if needed[self.n_inputs + c] {
+                new_of[self.n_inputs + c] = (self.n_inputs + consts.len()) as u32;
+                consts.push(v);
+            }
+        }
+        let new_base = self.n_inputs + consts.len();
+        let mut ops = Vec::new();
+        for (k, op) in self.ops.iter().enumerate() {
+            if !needed[base + k] {
+                continue;
+            }
+            let r = |i: u32| new_of[i as usize];
+            let op = match *op {
+                Op::Neg(a) => Op::Neg(r(a)),
+                Op::Add(a, b) => Op::Add(r(a), r(b)),
+                Op::Sub(a, b) => Op::Sub(r(a), r(b)),
+                Op::Mul(a, b) => Op::Mul(r(a), r(b)),
+                Op::Div(a, b) => Op::Div(r(a), r(b)),
+                Op::Cmp(c, a, b) => Op::Cmp(c, r(a), r(b)),
+                Op::Call1(f, a) => Op::Call1(f, r(a)),
+                Op::Call2(f, a, b) => Op::Call2(f, r(a), r(b)),
+                Op::Call3(f, a, b, c) => Op::Call3(f, r(a), r(b), r(c)),
+            };
+            new_of[base + k] = (new_base + ops.len()) as u32;
+            ops.push(op);
+        }
+        let tape = Tape {
+            ops,
+            consts,
+            outputs: keep
+                .iter()
+                .map(|&k| new_of[self.outputs[k] as usize])
+                .collect(),
+            n_inputs: self.n_inputs,
+        };
+        tape.check_layout();
+        tape
+    }
+
     /// A register file of the right size for [`Tape::eval`], with the constants in place;
     /// allocate it once and reuse it.
     pub fn registers(&self) -> Vec<f64> {
@@ -223,6 +324,38 @@ mod tests {
         let mut out = [0.0; 2];
         t.eval(&[2.0, 5.0], &mut regs, &mut out);
         assert_eq!(out, [8.0, 10.0]);
+    }
+
+    /// A selected tape computes its outputs bit for bit as the full tape does, with only
+    /// the instructions they need.
+    #[test]
+    fn select_keeps_the_outputs_bit_for_bit() {
+        let mut p = Pool::new();
+        let (x, y, z) = (p.var(0), p.var(1), p.var(2));
+        let s = p.call(Func::Sin, &[x]);
+        let a = p.mul(s, y);
+        let two = p.num(2.0);
+        let b = p.div(a, two);
+        let c = p.call(Func::Exp, &[z]);
+        let e = p.add(c, s);
+        let full = Tape::compile(&p, &[a, e, b, x]);
+        let mut regs = full.registers();
+        for keep in [vec![0], vec![1], vec![2, 0], vec![3], vec![1, 1]] {
+            let sub = full.select(&keep);
+            assert!(sub.len() <= full.len());
+            let mut sregs = sub.registers();
+            for inp in [[0.3, -2.0, 1.5], [1e3, 7.0, -40.0], [f64::NAN, 1.0, 0.0]] {
+                let mut all = [0.0; 4];
+                full.eval(&inp, &mut regs, &mut all);
+                let mut got = vec![0.0; keep.len()];
+                sub.eval(&inp, &mut sregs, &mut got);
+                for (j, &k) in keep.iter().enumerate() {
+                    assert_eq!(got[j].to_bits(), all[k].to_bits(), "output {k} of {keep:?}");
+                }
+            }
+        }
+        // The exponential is not needed for output 2 (sin x · y / 2).
+        assert_eq!(full.select(&[2]).len(), 3);
     }
 
     #[test]
