@@ -15,7 +15,7 @@ use bgfdi_equations::{
     ImplicitBlock, ImplicitLaws, Unknown, UnknownEq,
 };
 use bgfdi_expr::{Id, Pool, Tape};
-use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
+use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, Sensor, SensorId, Sym};
 use bgfdi_structure::{
     assign_causality_with, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
     StorageCausality, Var,
@@ -192,437 +192,53 @@ impl DiagnosticBondGraph {
         }
     }
 
+    /// One attempt at the DBG, with the storage in `kept` kept integral; storage found on a
+    /// differential loop is added to `kept`. The steps: assign the causality, refuse it
+    /// when it gives no residual, expand the rates of the integrated states and the
+    /// residuals, resolve the rates the derivative laws read, eliminate the unknowns of
+    /// torn loops and implicit laws, then gather the DBG and what to warn about.
     fn attempt(model: &Model, kept: &mut BTreeMap<ElementId, KeptWhy>) -> Attempt {
-        let options = CausalityOptions {
-            preference: Preference::Derivative,
-            invert_sensors: true,
-        };
-        // Storage that derivative causality would put on a differential loop (its derivative
-        // law would need its own derivative) stays integral: assign again with it kept
-        // integral, one element per loop at a time, until no loop is left or none can move.
-        // The first passes keep one element per loop (the fewest integrated states); later
-        // passes keep every derivative-law element of each remaining loop, so that a long
-        // unmeasured chain — one loop that loses one element per pass — does not cost a
-        // pass per element.
-        let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
-        let mut pass = 0;
-        let (causality, graph) = loop {
-            let causality = assign_causality_with(model, &options, &kept_integral);
-            let graph = CausalGraph::new(model, &causality);
-            let mut moved = false;
-            for storage in graph.differential_loops() {
-                let fresh = storage
-                    .iter()
-                    .copied()
-                    .filter(|e| !kept_integral.contains(e));
-                let take: Vec<ElementId> = if pass < 3 {
-                    fresh.take(1).collect()
-                } else {
-                    fresh.collect()
-                };
-                for e in take {
-                    kept_integral.insert(e);
-                    kept.entry(e).or_insert(KeptWhy::Loop);
-                    moved = true;
-                }
-            }
-            pass += 1;
-            if !moved {
-                break (causality, graph);
-            }
-        };
-        kept_integral.retain(|e| causality.storage.get(e) == Some(&StorageCausality::Integral));
-        let mut problems = Vec::new();
-        if model.sensors.is_empty() {
-            problems.push(
-                Problem::error(
-                    "bgfdi::no-sensors",
-                    0..0,
-                    "the model has no sensors, so there is no residual",
-                )
-                .label("no De or Df")
-                .help("add sensors: `Df v on some_1_junction`, `De p on some_0_junction`"),
-            );
-        }
-        for k in &causality.report.conflicts {
-            problems.push(
-                Problem::error(
-                    "bgfdi::dbg-conflict",
-                    model.elements[k.element].span.clone(),
-                    format!("causal conflict in the Diagnostic Bond Graph at `{}`: {}", model.elements[k.element].name, k.message),
-                )
-                .label("conflict with the inverted sensors")
-                .help("the sensors over-determine this part of the graph in a way the DBG cannot read as one residual per sensor: move or remove one of the sensors here"),
-            );
-        }
+        let (causality, graph, kept_integral) = assign_without_loops(model, kept);
+        let problems = causal_problems(model, &causality);
         if !problems.is_empty() {
             return Attempt::Refused(DbgError { problems });
         }
-        let ns = model.sensors.len();
-        let integral_elements: Vec<ElementId> = causality
-            .storage
-            .iter()
-            .filter(|(_, c)| **c == StorageCausality::Integral)
-            .map(|(e, _)| *e)
-            .collect();
-        let layout = Layout {
-            n_syms: model.syms.len(),
-            n_sensors: ns,
-            n_integral: integral_elements.len(),
-        };
-        let q_index: HashMap<ElementId, usize> = integral_elements
-            .iter()
-            .enumerate()
-            .map(|(i, e)| (*e, i))
-            .collect();
-        let leaf = |v: Var, pool: &mut Pool| match v {
-            Var::Measured(k) => Some(pool.var(layout.y(k))),
-            Var::State(el) => q_index.get(&el).map(|&i| pool.var(layout.q(i))),
-            Var::Sym(s) => Some(pool.var(s)),
-            _ => None,
-        };
-        // The chain rule of a derivative law needs the rates of the integrated states its
-        // input reads; they are written as placeholder variables `dq_i` (after every
-        // variable of the layout) and replaced by the rates once all are known, so that the
-        // order in which rates are expanded cannot matter.
-        let dq_base = (layout.du(0) as usize + model.signals.len()) as u32;
-        let mut ex = Expander::new(model, &graph, model.pool.clone());
-        // Algebraic loops are torn and laws used in their other causality without a
-        // closed-form inverse become unknowns: both solved after the expansion (in closed
-        // form when affine, by Newton's method in the residual generator otherwise).
-        let tear_base = dq_base + integral_elements.len() as u32;
-        ex.tearing = true;
-        ex.next_unknown = tear_base;
-        let mut implicit = ImplicitLaws {
-            next: tear_base + graph.relations.len() as u32 + 1,
-            laws: Vec::new(),
-            unknown_min: tear_base,
-        };
-        // Storage whose derivative law cannot be formed, and that could be kept integral
-        // (one already kept whose causality its neighbours fix is refused instead, so that
-        // every new attempt keeps one more element: the retries end).
-        let already: BTreeSet<ElementId> = kept.keys().copied().collect();
-        let mut no_law: Vec<ElementId> = Vec::new();
-        let mut kept_coupled = false;
-        let mut rule = |pool: &mut Pool,
-                        rel: &Relation,
-                        memo: &HashMap<Var, Id>|
-         -> Result<Id, Box<Problem>> {
-            if rel.rule == Rule::DerivativeLaw {
-                let r = derivative_law(model, pool, rel, memo, &layout, dq_base);
-                if r.is_err() {
-                    if let Some(e) = rel.element {
-                        // Storage whose state is coupled to other derivative-causality
-                        // storage through a torn loop (the ports of a field): keep one of
-                        // the coupled set integral per attempt, so that the others may
-                        // still take derivative causality once it is.
-                        let coupled = memo
-                            .get(&Var::State(e))
-                            .is_some_and(|&st| pool.vars(st).iter().any(|&v| v >= tear_base));
-                        let skip = already.contains(&e) || (coupled && kept_coupled);
-                        if !skip {
-                            no_law.push(e);
-                            kept_coupled |= coupled;
-                        }
-                    }
-                }
-                r
-            } else if rel.rule == Rule::StateOfLaw {
-                let r = derivative_state(model, pool, rel, memo);
-                if r.is_err() {
-                    if let Some(e) = rel.element {
-                        if !already.contains(&e) {
-                            no_law.push(e);
-                        }
-                    }
-                }
-                r
-            } else {
-                relation_expr_with(model, pool, rel, memo, Some(&mut implicit))
-            }
-        };
-        let mut rates: Vec<Id> = integral_elements
-            .iter()
-            .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
-            .collect();
-        let mut residuals = Vec::new();
-        for (k, s) in model.sensors.iter().enumerate() {
-            let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
-            residuals.push((k, s, expr));
+        let slots = Slots::new(model, &causality);
+        let mut exp = expand(model, &graph, &slots, kept);
+        if !exp.no_law.is_empty() {
+            return Attempt::KeepIntegral(exp.no_law);
         }
-        #[allow(clippy::drop_non_drop)]
-        drop(rule); // ends the closure's borrows of `implicit` and `no_law`
-                    // A law reading the state of storage in derivative causality (a field port, a
-                    // modulus): nothing defines that state here, so that storage is kept integral.
-                    // One per attempt: keeping one port of a field integral may let the others take
-                    // derivative causality.
-        if no_law.is_empty() {
-            let first = ex.undefined.iter().find_map(|v| match *v {
-                Var::State(e) if !already.contains(&e) => Some(e),
-                _ => None,
-            });
-            no_law.extend(first);
-        }
-        if !no_law.is_empty() {
-            return Attempt::KeepIntegral(no_law);
-        }
-        if !ex.errors.is_empty() {
+        if !exp.ex.errors.is_empty() {
             return Attempt::Refused(DbgError {
-                problems: ex.errors,
+                problems: exp.ex.errors,
             });
         }
-        let n_int = integral_elements.len() as u32;
-        let is_dq = |v: u32| v >= dq_base && v < dq_base + n_int;
-        // Which rates each rate reads through placeholders; resolve them in topological
-        // order (Kahn). A rate left over is on a cycle: it depends on its own derivative.
-        let deps: Vec<Vec<usize>> = rates
-            .iter()
-            .map(|&r| {
-                ex.pool
-                    .vars(r)
-                    .into_iter()
-                    .filter(|&v| is_dq(v))
-                    .map(|v| (v - dq_base) as usize)
-                    .collect()
-            })
-            .collect();
-        let mut users: Vec<Vec<usize>> = vec![Vec::new(); rates.len()];
-        let mut waiting: Vec<usize> = deps.iter().map(|d| d.len()).collect();
-        for (i, d) in deps.iter().enumerate() {
-            for &j in d {
-                users[j].push(i);
-            }
+        if let Err(e) = exp.resolve_rates(model, &slots) {
+            return Attempt::Refused(e);
         }
-        let mut ready: Vec<usize> = (0..rates.len()).filter(|&i| waiting[i] == 0).collect();
-        let mut resolved = vec![false; rates.len()];
-        while let Some(i) = ready.pop() {
-            if !deps[i].is_empty() {
-                let done = &rates;
-                let r = ex.pool.substitute(&[done[i]], |v| {
-                    is_dq(v).then(|| done[(v - dq_base) as usize])
-                })[0];
-                rates[i] = r;
-            }
-            resolved[i] = true;
-            for &u in &users[i] {
-                waiting[u] -= 1;
-                if waiting[u] == 0 {
-                    ready.push(u);
-                }
-            }
-        }
-        if let Some(i) = resolved.iter().position(|r| !r) {
-            let el = &model.elements[integral_elements[i]];
-            return Attempt::Refused(DbgError {
-                problems: vec![Problem::error(
-                    "bgfdi::differential-loop",
-                    el.span.clone(),
-                    format!("the rate of `{}` depends on its own time derivative through derivative-causality elements", el.name),
-                )
-                .label("integrated in the DBG")
-                .help("storage elements on this loop share a flow or effort that only their sum fixes, an implicit relation bgfdi does not solve: a sensor of that flow or effort resolves it")],
-            });
-        }
-        let roots: Vec<Id> = residuals.iter().map(|r| r.2).collect();
-        let resolved = ex
-            .pool
-            .substitute(&roots, |v| is_dq(v).then(|| rates[(v - dq_base) as usize]));
-        for (r, id) in residuals.iter_mut().zip(resolved) {
-            r.2 = id;
-        }
-        // The unknowns of torn loops and implicit laws, in residual form.
-        let mut eqs: Vec<UnknownEq> = Vec::new();
-        for (v, w, h) in std::mem::take(&mut ex.tears) {
-            let wv = ex.pool.var(w);
-            let g = ex.pool.sub(wv, h);
-            let element = graph.definition(v).and_then(|r| r.element);
-            let elements = causality
-                .report
-                .algebraic_loops
-                .iter()
-                .find(|l| element.is_some_and(|e| l.elements.contains(&e)))
-                .map(|l| l.elements.clone())
-                .unwrap_or_else(|| element.into_iter().collect());
-            eqs.push(UnknownEq {
-                var: w,
-                residual: g,
-                what: var_name(model, v),
-                elements,
-            });
-        }
-        for (w, g, e) in &implicit.laws {
-            eqs.push(UnknownEq {
-                var: *w,
-                residual: *g,
-                what: format!(
-                    "{}.{}",
-                    model.elements[*e].name,
-                    match model.elements[*e].law.as_ref().map(|l| l.output) {
-                        Some(PortVar::Effort) => "f",
-                        _ => "e",
-                    }
-                ),
-                elements: vec![*e],
-            });
-        }
-        for q in eqs.iter_mut() {
-            q.residual = ex.pool.substitute(&[q.residual], |v| {
-                is_dq(v).then(|| rates[(v - dq_base) as usize])
-            })[0];
-        }
-        let mut roots: Vec<Id> = rates.clone();
-        roots.extend(residuals.iter().map(|r| r.2));
-        let nr = rates.len();
-        let mut unknowns: Vec<Unknown> = Vec::new();
-        match eliminate(&mut ex.pool, &eqs, &mut roots, tear_base) {
-            Elimination::Solved { .. } => {}
-            Elimination::Numeric { unknowns: list } => {
-                // Numbered after the signal derivatives: the last slots of the tapes.
-                let ids: HashMap<u32, Id> = list
-                    .iter()
-                    .enumerate()
-                    .map(|(k, u)| (u.var, ex.pool.var(dq_base + k as u32)))
-                    .collect();
-                let mut all = roots.clone();
-                all.extend(list.iter().map(|u| u.residual));
-                let subst = ex.pool.substitute(&all, |v| ids.get(&v).copied());
-                roots = subst[..nr + residuals.len()].to_vec();
-                for (k, u) in list.into_iter().enumerate() {
-                    unknowns.push(Unknown {
-                        name: u.what,
-                        residual: subst[nr + residuals.len() + k],
-                        elements: u.elements,
-                    });
-                }
-            }
-            Elimination::Singular { elements } => {
-                let e = elements.first().copied().unwrap_or(0);
-                return Attempt::Refused(DbgError {
-                    problems: vec![Problem::error(
-                        "bgfdi::dbg-singular-loop",
-                        model.elements[e].span.clone(),
-                        format!(
-                            "the algebraic loop through {} in the Diagnostic Bond Graph is singular: its equations do not determine its variables",
-                            elements.iter().map(|&e| format!("`{}`", model.elements[e].name)).collect::<Vec<_>>().join(", ")
-                        ),
-                    )
-                    .label("on the singular loop")
-                    .help("with the sensors inverted, the loop's variables cancel out; move a sensor off the loop")],
-                });
-            }
-        }
-        rates.copy_from_slice(&roots[..nr]);
-        for (r, id) in residuals.iter_mut().zip(&roots[nr..]) {
-            r.2 = *id;
-        }
-        let integral: Vec<IntegralState> = integral_elements
-            .iter()
-            .zip(&rates)
-            .map(|(&e, &rate)| {
-                let el = &model.elements[e];
-                IntegralState {
-                    element: e,
-                    name: el.state.clone().unwrap_or_else(|| el.name.clone()),
-                    rate,
-                }
-            })
-            .collect();
-        let mut warnings = Vec::new();
+        let eqs = exp.unknown_eqs(model, &graph, &causality, &slots);
+        let unknowns = match exp.solve_unknowns(model, &eqs, &slots) {
+            Ok(unknowns) => unknowns,
+            Err(e) => return Attempt::Refused(e),
+        };
+        let integral = integral_states(model, &slots.integral, &exp.rates);
         let kept_integral: BTreeMap<ElementId, KeptWhy> = kept_integral
             .iter()
             .map(|&e| (e, kept.get(&e).copied().unwrap_or(KeptWhy::Loop)))
             .collect();
-        for (&e, &reason) in &kept_integral {
-            let el = &model.elements[e];
-            let measure = if el.kind == Kind::I { "flow" } else { "effort" };
-            let (why, hint) = match reason {
-                KeptWhy::NoDerivativeLaw => (
-                    "its derivative law cannot be formed (its law is not affine in its state, or it would need a second derivative of a measured signal)".to_string(),
-                    "derivative causality would have to invert its law".to_string(),
-                ),
-                KeptWhy::Loop => (
-                    "in derivative causality it would be on a differential loop (its derivative law would need its own derivative)".to_string(),
-                    format!("a sensor of its {measure} would let it take derivative causality"),
-                ),
-            };
-            warnings.push(
-                Problem::warning(
-                    "bgfdi::dbg-integral-storage",
-                    el.span.clone(),
-                    format!(
-                        "`{}` stays in integral causality in the Diagnostic Bond Graph: {why}",
-                        el.name
-                    ),
-                )
-                .label("kept integral")
-                .help(format!(
-                    "its state is integrated from measured signals (implicit trapezoid, observer-corrected per residual); {hint}"
-                )),
-            );
-        }
-        for (&j, sensors) in &causality.direct {
-            let junction = &model.elements[j];
-            let var = if junction.kind == Kind::Zero {
-                "effort"
-            } else {
-                "flow"
-            };
-            for &k in sensors {
-                let s = &model.sensors[k];
-                warnings.push(
-                    Problem::warning(
-                        "bgfdi::dbg-direct-sensor",
-                        s.span.clone(),
-                        format!(
-                            "sensor `{}` is not inverted: the Diagnostic Bond Graph fixes the {var} of junction `{}` without it",
-                            s.name, junction.name
-                        ),
-                    )
-                    .label("compared directly")
-                    .help(format!(
-                        "its residual r_{} is the measured {var} minus the computed one (a check of the sensor and of what imposes the {var}); the DBG's relations show it",
-                        s.name
-                    )),
-                );
-            }
-        }
-        let pool = ex.pool;
-        let q_vars: Vec<u32> = (0..integral.len()).map(|i| layout.q(i)).collect();
-        let residuals = residuals
-            .into_iter()
-            .map(|(k, s, expr)| {
-                let vars = pool.vars(expr);
-                let direct = causality.direct.contains_key(&s.junction);
-                let one = model.elements[s.junction].kind == Kind::One;
-                Residual {
-                    sensor: k,
-                    name: format!("r_{}", s.name),
-                    junction: s.junction,
-                    sink: if one != direct { "De*" } else { "Df*" },
-                    direct,
-                    expr,
-                    uses_integral: vars.iter().any(|v| q_vars.contains(v)),
-                }
-            })
-            .collect();
-        let mut names: Vec<String> = model
-            .syms
-            .iter()
-            .map(|s| model.sym_name(*s, None))
-            .collect();
-        names.extend(model.sensors.iter().map(|s| s.name.clone()));
-        names.extend(model.sensors.iter().map(|s| format!("d({})/dt", s.name)));
-        names.extend(integral.iter().map(|q| q.name.clone()));
-        names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
-        names.extend(unknowns.iter().map(|u| u.name.clone()));
+        let mut warnings = kept_integral_warnings(model, &kept_integral);
+        warnings.extend(direct_sensor_warnings(model, &causality));
+        let pool = exp.ex.pool;
+        let residuals = residual_relations(model, &causality, &pool, &slots.layout, exp.residuals);
+        let names = pool_names(model, &integral, &unknowns);
         Attempt::Done(Box::new(DiagnosticBondGraph {
             causality,
             warnings,
             kept_integral,
             graph,
             pool,
-            n_syms: layout.n_syms,
-            n_sensors: ns,
+            n_syms: slots.layout.n_syms,
+            n_sensors: slots.layout.n_sensors,
             integral,
             residuals,
             unknowns,
@@ -816,6 +432,602 @@ impl CompiledDbg {
             + 2 * self.n_signals
             + self.block.as_ref().map_or(0, |b| b.len())
     }
+}
+
+/// The causality of the DBG and its causal graph: sensors inverted, storage in preferred
+/// derivative causality but kept integral where `kept` says so or where derivative
+/// causality would put it on a differential loop (its derivative law would need its own
+/// derivative); the latter is added to `kept` as [`KeptWhy::Loop`]. Also gives the kept
+/// storage that the final causality leaves in integral causality.
+fn assign_without_loops(
+    model: &Model,
+    kept: &mut BTreeMap<ElementId, KeptWhy>,
+) -> (Causality, CausalGraph, BTreeSet<ElementId>) {
+    let options = CausalityOptions {
+        preference: Preference::Derivative,
+        invert_sensors: true,
+    };
+    // Assign again with the storage of each differential loop kept integral, one element
+    // per loop at a time, until no loop is left or none can move. The first passes keep
+    // one element per loop (the fewest integrated states); later passes keep every
+    // derivative-law element of each remaining loop, so that a long unmeasured chain — one
+    // loop that loses one element per pass — does not cost a pass per element.
+    let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
+    let mut pass = 0;
+    let (causality, graph) = loop {
+        let causality = assign_causality_with(model, &options, &kept_integral);
+        let graph = CausalGraph::new(model, &causality);
+        let mut moved = false;
+        for storage in graph.differential_loops() {
+            let fresh = storage
+                .iter()
+                .copied()
+                .filter(|e| !kept_integral.contains(e));
+            let take: Vec<ElementId> = if pass < 3 {
+                fresh.take(1).collect()
+            } else {
+                fresh.collect()
+            };
+            for e in take {
+                kept_integral.insert(e);
+                kept.entry(e).or_insert(KeptWhy::Loop);
+                moved = true;
+            }
+        }
+        pass += 1;
+        if !moved {
+            break (causality, graph);
+        }
+    };
+    kept_integral.retain(|e| causality.storage.get(e) == Some(&StorageCausality::Integral));
+    (causality, graph, kept_integral)
+}
+
+/// Why the DBG's causality gives no residuals: a model without sensors, or causal
+/// conflicts with the inverted sensors (one problem per conflict, in the report's order).
+/// Empty when the derivation can go on.
+fn causal_problems(model: &Model, causality: &Causality) -> Vec<Problem> {
+    let mut problems = Vec::new();
+    if model.sensors.is_empty() {
+        problems.push(
+            Problem::error(
+                "bgfdi::no-sensors",
+                0..0,
+                "the model has no sensors, so there is no residual",
+            )
+            .label("no De or Df")
+            .help("add sensors: `Df v on some_1_junction`, `De p on some_0_junction`"),
+        );
+    }
+    for k in &causality.report.conflicts {
+        problems.push(
+            Problem::error(
+                "bgfdi::dbg-conflict",
+                model.elements[k.element].span.clone(),
+                format!("causal conflict in the Diagnostic Bond Graph at `{}`: {}", model.elements[k.element].name, k.message),
+            )
+            .label("conflict with the inverted sensors")
+            .help("the sensors over-determine this part of the graph in a way the DBG cannot read as one residual per sensor: move or remove one of the sensors here"),
+        );
+    }
+    problems
+}
+
+/// Where one attempt's pool variables sit: the [`Layout`] (symbols, measured values and
+/// their derivatives, integrated states, signal derivatives), then the placeholders `dq_i`
+/// of the integrated states' rates, then the unknowns of torn loops and implicit laws.
+struct Slots {
+    /// The storage in integral causality, in the order of their states `q_i`.
+    integral: Vec<ElementId>,
+    /// The index `i` of each integrated state `q_i`.
+    q_index: HashMap<ElementId, usize>,
+    layout: Layout,
+    /// The placeholder `dq_0`. The chain rule of a derivative law needs the rates of the
+    /// integrated states its input reads; they are written as placeholder variables `dq_i`
+    /// (after every variable of the layout) and replaced by the rates once all are known,
+    /// so that the order in which rates are expanded cannot matter.
+    dq_base: u32,
+    /// The first unknown (torn loop variables, then the inputs of implicit laws).
+    tear_base: u32,
+}
+
+impl Slots {
+    /// The slots of the DBG of `model` with `causality`.
+    fn new(model: &Model, causality: &Causality) -> Slots {
+        let integral: Vec<ElementId> = causality
+            .storage
+            .iter()
+            .filter(|(_, c)| **c == StorageCausality::Integral)
+            .map(|(e, _)| *e)
+            .collect();
+        let layout = Layout {
+            n_syms: model.syms.len(),
+            n_sensors: model.sensors.len(),
+            n_integral: integral.len(),
+        };
+        let q_index: HashMap<ElementId, usize> =
+            integral.iter().enumerate().map(|(i, e)| (*e, i)).collect();
+        let dq_base = (layout.du(0) as usize + model.signals.len()) as u32;
+        let tear_base = dq_base + integral.len() as u32;
+        Slots {
+            integral,
+            q_index,
+            layout,
+            dq_base,
+            tear_base,
+        }
+    }
+
+    /// The expression of a variable no relation defines: a measured value `y_k`, an
+    /// integrated state `q_i` or a symbol; `None` for any other.
+    fn leaf(&self, v: Var, pool: &mut Pool) -> Option<Id> {
+        match v {
+            Var::Measured(k) => Some(pool.var(self.layout.y(k))),
+            Var::State(el) => self.q_index.get(&el).map(|&i| pool.var(self.layout.q(i))),
+            Var::Sym(s) => Some(pool.var(s)),
+            _ => None,
+        }
+    }
+
+    /// Whether pool variable `v` is a placeholder `dq_i`.
+    fn is_dq(&self, v: u32) -> bool {
+        v >= self.dq_base && v < self.dq_base + self.integral.len() as u32
+    }
+
+    /// `roots` with every placeholder `dq_i` replaced by `rates[i]`.
+    fn put_rates(&self, pool: &mut Pool, roots: &[Id], rates: &[Id]) -> Vec<Id> {
+        pool.substitute(roots, |v| {
+            self.is_dq(v).then(|| rates[(v - self.dq_base) as usize])
+        })
+    }
+}
+
+/// What [`expand`] gives: the expander (its pool, problems, torn loops and undefined
+/// variables), the implicit laws met, the rates of the integrated states and the residual
+/// of every sensor (both still reading the placeholders `dq_i`), and the storage to keep
+/// integral in a new attempt.
+struct Expansion<'g> {
+    ex: Expander<'g>,
+    implicit: ImplicitLaws,
+    rates: Vec<Id>,
+    residuals: Vec<(SensorId, &'g Sensor, Id)>,
+    no_law: Vec<ElementId>,
+}
+
+/// Expand the rate of every integrated state, then the residual of every sensor, over the
+/// DBG's causal graph. Algebraic loops are torn and laws used in their other causality
+/// without a closed-form inverse become unknowns: both solved after the expansion (in
+/// closed form when affine, by Newton's method in the residual generator otherwise).
+fn expand<'g>(
+    model: &'g Model,
+    graph: &'g CausalGraph,
+    slots: &Slots,
+    kept: &BTreeMap<ElementId, KeptWhy>,
+) -> Expansion<'g> {
+    let mut ex = Expander::new(model, graph, model.pool.clone());
+    ex.tearing = true;
+    ex.next_unknown = slots.tear_base;
+    let mut rules = Rules {
+        model,
+        slots,
+        already: kept.keys().copied().collect(),
+        implicit: ImplicitLaws {
+            next: slots.tear_base + graph.relations.len() as u32 + 1,
+            laws: Vec::new(),
+            unknown_min: slots.tear_base,
+        },
+        no_law: Vec::new(),
+        kept_coupled: false,
+    };
+    let leaf = |v: Var, pool: &mut Pool| slots.leaf(v, pool);
+    let mut rule = |pool: &mut Pool,
+                    rel: &Relation,
+                    memo: &HashMap<Var, Id>|
+     -> Result<Id, Box<Problem>> { rules.relation(pool, rel, memo) };
+    let rates: Vec<Id> = slots
+        .integral
+        .iter()
+        .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
+        .collect();
+    let mut residuals = Vec::new();
+    for (k, s) in model.sensors.iter().enumerate() {
+        let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
+        residuals.push((k, s, expr));
+    }
+    // A law reading the state of storage in derivative causality (a field port, a
+    // modulus): nothing defines that state here, so that storage is kept integral. One per
+    // attempt: keeping one port of a field integral may let the others take derivative
+    // causality.
+    if rules.no_law.is_empty() {
+        let first = ex.undefined.iter().find_map(|v| match *v {
+            Var::State(e) if !rules.already.contains(&e) => Some(e),
+            _ => None,
+        });
+        rules.no_law.extend(first);
+    }
+    Expansion {
+        ex,
+        implicit: rules.implicit,
+        rates,
+        residuals,
+        no_law: rules.no_law,
+    }
+}
+
+/// How [`expand`] builds the relations of the DBG, and what it notes on the way: the
+/// storage whose derivative law cannot be formed, and that could be kept integral (one
+/// already kept whose causality its neighbours fix is refused instead, so that every new
+/// attempt keeps one more element: the retries end), and the implicit laws.
+struct Rules<'a> {
+    model: &'a Model,
+    slots: &'a Slots,
+    /// The storage kept integral before this attempt.
+    already: BTreeSet<ElementId>,
+    implicit: ImplicitLaws,
+    no_law: Vec<ElementId>,
+    /// Whether `no_law` already holds storage coupled to other storage through a torn loop.
+    kept_coupled: bool,
+}
+
+impl Rules<'_> {
+    /// The expression of `rel`'s output: the derivative law or the state of storage in
+    /// derivative causality (see [`derivative_law`]), or the standard rule with laws that
+    /// have no closed-form inverse turned into unknowns. Storage whose derivative law fails
+    /// is noted in `no_law` (the failure is still returned, for the expander to record).
+    fn relation(
+        &mut self,
+        pool: &mut Pool,
+        rel: &Relation,
+        memo: &HashMap<Var, Id>,
+    ) -> Result<Id, Box<Problem>> {
+        let model = self.model;
+        if rel.rule == Rule::DerivativeLaw {
+            let r = derivative_law(
+                model,
+                pool,
+                rel,
+                memo,
+                &self.slots.layout,
+                self.slots.dq_base,
+            );
+            if r.is_err() {
+                if let Some(e) = rel.element {
+                    // Storage whose state is coupled to other derivative-causality
+                    // storage through a torn loop (the ports of a field): keep one of
+                    // the coupled set integral per attempt, so that the others may
+                    // still take derivative causality once it is.
+                    let tear_base = self.slots.tear_base;
+                    let coupled = memo
+                        .get(&Var::State(e))
+                        .is_some_and(|&st| pool.vars(st).iter().any(|&v| v >= tear_base));
+                    let skip = self.already.contains(&e) || (coupled && self.kept_coupled);
+                    if !skip {
+                        self.no_law.push(e);
+                        self.kept_coupled |= coupled;
+                    }
+                }
+            }
+            r
+        } else if rel.rule == Rule::StateOfLaw {
+            let r = derivative_state(model, pool, rel, memo);
+            if r.is_err() {
+                if let Some(e) = rel.element {
+                    if !self.already.contains(&e) {
+                        self.no_law.push(e);
+                    }
+                }
+            }
+            r
+        } else {
+            relation_expr_with(model, pool, rel, memo, Some(&mut self.implicit))
+        }
+    }
+}
+
+impl Expansion<'_> {
+    /// Replace the placeholders `dq_i` by the rates they stand for: in the rates first,
+    /// resolved in topological order (Kahn), then in the residuals. A rate left over is on
+    /// a cycle: it depends on its own derivative, and the DBG is refused.
+    fn resolve_rates(&mut self, model: &Model, slots: &Slots) -> Result<(), DbgError> {
+        let pool = &mut self.ex.pool;
+        let rates = &mut self.rates;
+        // Which rates each rate reads through placeholders.
+        let deps: Vec<Vec<usize>> = rates
+            .iter()
+            .map(|&r| {
+                pool.vars(r)
+                    .into_iter()
+                    .filter(|&v| slots.is_dq(v))
+                    .map(|v| (v - slots.dq_base) as usize)
+                    .collect()
+            })
+            .collect();
+        let mut users: Vec<Vec<usize>> = vec![Vec::new(); rates.len()];
+        let mut waiting: Vec<usize> = deps.iter().map(|d| d.len()).collect();
+        for (i, d) in deps.iter().enumerate() {
+            for &j in d {
+                users[j].push(i);
+            }
+        }
+        let mut ready: Vec<usize> = (0..rates.len()).filter(|&i| waiting[i] == 0).collect();
+        let mut resolved = vec![false; rates.len()];
+        while let Some(i) = ready.pop() {
+            if !deps[i].is_empty() {
+                let r = slots.put_rates(pool, &[rates[i]], rates)[0];
+                rates[i] = r;
+            }
+            resolved[i] = true;
+            for &u in &users[i] {
+                waiting[u] -= 1;
+                if waiting[u] == 0 {
+                    ready.push(u);
+                }
+            }
+        }
+        if let Some(i) = resolved.iter().position(|r| !r) {
+            let el = &model.elements[slots.integral[i]];
+            return Err(DbgError {
+                problems: vec![Problem::error(
+                    "bgfdi::differential-loop",
+                    el.span.clone(),
+                    format!("the rate of `{}` depends on its own time derivative through derivative-causality elements", el.name),
+                )
+                .label("integrated in the DBG")
+                .help("storage elements on this loop share a flow or effort that only their sum fixes, an implicit relation bgfdi does not solve: a sensor of that flow or effort resolves it")],
+            });
+        }
+        let roots: Vec<Id> = self.residuals.iter().map(|r| r.2).collect();
+        let resolved = slots.put_rates(pool, &roots, rates);
+        for (r, id) in self.residuals.iter_mut().zip(resolved) {
+            r.2 = id;
+        }
+        Ok(())
+    }
+
+    /// The unknowns of torn loops (taken from the expander) and of implicit laws, in
+    /// residual form with the placeholders `dq_i` replaced by the rates: each names what it
+    /// stands for and the elements it comes from (a torn variable's whole algebraic loop,
+    /// when the causality report has it).
+    fn unknown_eqs(
+        &mut self,
+        model: &Model,
+        graph: &CausalGraph,
+        causality: &Causality,
+        slots: &Slots,
+    ) -> Vec<UnknownEq> {
+        let ex = &mut self.ex;
+        let mut eqs: Vec<UnknownEq> = Vec::new();
+        for (v, w, h) in std::mem::take(&mut ex.tears) {
+            let wv = ex.pool.var(w);
+            let g = ex.pool.sub(wv, h);
+            let element = graph.definition(v).and_then(|r| r.element);
+            let elements = causality
+                .report
+                .algebraic_loops
+                .iter()
+                .find(|l| element.is_some_and(|e| l.elements.contains(&e)))
+                .map(|l| l.elements.clone())
+                .unwrap_or_else(|| element.into_iter().collect());
+            eqs.push(UnknownEq {
+                var: w,
+                residual: g,
+                what: var_name(model, v),
+                elements,
+            });
+        }
+        for (w, g, e) in &self.implicit.laws {
+            eqs.push(UnknownEq {
+                var: *w,
+                residual: *g,
+                what: format!(
+                    "{}.{}",
+                    model.elements[*e].name,
+                    match model.elements[*e].law.as_ref().map(|l| l.output) {
+                        Some(PortVar::Effort) => "f",
+                        _ => "e",
+                    }
+                ),
+                elements: vec![*e],
+            });
+        }
+        for q in eqs.iter_mut() {
+            q.residual = slots.put_rates(&mut ex.pool, &[q.residual], &self.rates)[0];
+        }
+        eqs
+    }
+
+    /// Eliminate the unknowns `eqs` from the rates and the residuals: in closed form when
+    /// affine; otherwise they stay unknowns solved numerically with every sample, returned
+    /// in residual form. A singular algebraic loop refuses the DBG.
+    fn solve_unknowns(
+        &mut self,
+        model: &Model,
+        eqs: &[UnknownEq],
+        slots: &Slots,
+    ) -> Result<Vec<Unknown>, DbgError> {
+        let pool = &mut self.ex.pool;
+        let (rates, residuals) = (&mut self.rates, &mut self.residuals);
+        let mut roots: Vec<Id> = rates.clone();
+        roots.extend(residuals.iter().map(|r| r.2));
+        let nr = rates.len();
+        let mut unknowns: Vec<Unknown> = Vec::new();
+        match eliminate(pool, eqs, &mut roots, slots.tear_base) {
+            Elimination::Solved { .. } => {}
+            Elimination::Numeric { unknowns: list } => {
+                // Numbered after the signal derivatives: the last slots of the tapes.
+                let ids: HashMap<u32, Id> = list
+                    .iter()
+                    .enumerate()
+                    .map(|(k, u)| (u.var, pool.var(slots.dq_base + k as u32)))
+                    .collect();
+                let mut all = roots.clone();
+                all.extend(list.iter().map(|u| u.residual));
+                let subst = pool.substitute(&all, |v| ids.get(&v).copied());
+                roots = subst[..nr + residuals.len()].to_vec();
+                for (k, u) in list.into_iter().enumerate() {
+                    unknowns.push(Unknown {
+                        name: u.what,
+                        residual: subst[nr + residuals.len() + k],
+                        elements: u.elements,
+                    });
+                }
+            }
+            Elimination::Singular { elements } => {
+                let e = elements.first().copied().unwrap_or(0);
+                return Err(DbgError {
+                    problems: vec![Problem::error(
+                        "bgfdi::dbg-singular-loop",
+                        model.elements[e].span.clone(),
+                        format!(
+                            "the algebraic loop through {} in the Diagnostic Bond Graph is singular: its equations do not determine its variables",
+                            elements.iter().map(|&e| format!("`{}`", model.elements[e].name)).collect::<Vec<_>>().join(", ")
+                        ),
+                    )
+                    .label("on the singular loop")
+                    .help("with the sensors inverted, the loop's variables cancel out; move a sensor off the loop")],
+                });
+            }
+        }
+        rates.copy_from_slice(&roots[..nr]);
+        for (r, id) in residuals.iter_mut().zip(&roots[nr..]) {
+            r.2 = *id;
+        }
+        Ok(unknowns)
+    }
+}
+
+/// The integrated states: each storage element in integral causality, named after its
+/// state (or itself when the state has no name), with its rate.
+fn integral_states(model: &Model, elements: &[ElementId], rates: &[Id]) -> Vec<IntegralState> {
+    elements
+        .iter()
+        .zip(rates)
+        .map(|(&e, &rate)| {
+            let el = &model.elements[e];
+            IntegralState {
+                element: e,
+                name: el.state.clone().unwrap_or_else(|| el.name.clone()),
+                rate,
+            }
+        })
+        .collect()
+}
+
+/// One warning per storage element kept integral although derivative causality is
+/// preferred, saying why and what would let it take derivative causality.
+fn kept_integral_warnings(
+    model: &Model,
+    kept_integral: &BTreeMap<ElementId, KeptWhy>,
+) -> Vec<Problem> {
+    let mut warnings = Vec::new();
+    for (&e, &reason) in kept_integral {
+        let el = &model.elements[e];
+        let measure = if el.kind == Kind::I { "flow" } else { "effort" };
+        let (why, hint) = match reason {
+            KeptWhy::NoDerivativeLaw => (
+                "its derivative law cannot be formed (its law is not affine in its state, or it would need a second derivative of a measured signal)".to_string(),
+                "derivative causality would have to invert its law".to_string(),
+            ),
+            KeptWhy::Loop => (
+                "in derivative causality it would be on a differential loop (its derivative law would need its own derivative)".to_string(),
+                format!("a sensor of its {measure} would let it take derivative causality"),
+            ),
+        };
+        warnings.push(
+            Problem::warning(
+                "bgfdi::dbg-integral-storage",
+                el.span.clone(),
+                format!(
+                    "`{}` stays in integral causality in the Diagnostic Bond Graph: {why}",
+                    el.name
+                ),
+            )
+            .label("kept integral")
+            .help(format!(
+                "its state is integrated from measured signals (implicit trapezoid, observer-corrected per residual); {hint}"
+            )),
+        );
+    }
+    warnings
+}
+
+/// One warning per sensor compared directly rather than inverted (the causality already
+/// imposes its variable), junction by junction.
+fn direct_sensor_warnings(model: &Model, causality: &Causality) -> Vec<Problem> {
+    let mut warnings = Vec::new();
+    for (&j, sensors) in &causality.direct {
+        let junction = &model.elements[j];
+        let var = if junction.kind == Kind::Zero {
+            "effort"
+        } else {
+            "flow"
+        };
+        for &k in sensors {
+            let s = &model.sensors[k];
+            warnings.push(
+                Problem::warning(
+                    "bgfdi::dbg-direct-sensor",
+                    s.span.clone(),
+                    format!(
+                        "sensor `{}` is not inverted: the Diagnostic Bond Graph fixes the {var} of junction `{}` without it",
+                        s.name, junction.name
+                    ),
+                )
+                .label("compared directly")
+                .help(format!(
+                    "its residual r_{} is the measured {var} minus the computed one (a check of the sensor and of what imposes the {var}); the DBG's relations show it",
+                    s.name
+                )),
+            );
+        }
+    }
+    warnings
+}
+
+/// The residual relations, one per sensor in order: its virtual detector (see
+/// [`Residual::sink`]), whether it is compared directly, and whether it reads an
+/// integrated state.
+fn residual_relations(
+    model: &Model,
+    causality: &Causality,
+    pool: &Pool,
+    layout: &Layout,
+    residuals: Vec<(SensorId, &Sensor, Id)>,
+) -> Vec<Residual> {
+    let q_vars: Vec<u32> = (0..layout.n_integral).map(|i| layout.q(i)).collect();
+    residuals
+        .into_iter()
+        .map(|(k, s, expr)| {
+            let vars = pool.vars(expr);
+            let direct = causality.direct.contains_key(&s.junction);
+            let one = model.elements[s.junction].kind == Kind::One;
+            Residual {
+                sensor: k,
+                name: format!("r_{}", s.name),
+                junction: s.junction,
+                sink: if one != direct { "De*" } else { "Df*" },
+                direct,
+                expr,
+                uses_integral: vars.iter().any(|v| q_vars.contains(v)),
+            }
+        })
+        .collect()
+}
+
+/// The names of the DBG pool's variables, for printing: the symbols, the measured values,
+/// their derivatives, the integrated states, the signal derivatives, then the unknowns.
+fn pool_names(model: &Model, integral: &[IntegralState], unknowns: &[Unknown]) -> Vec<String> {
+    let mut names: Vec<String> = model
+        .syms
+        .iter()
+        .map(|s| model.sym_name(*s, None))
+        .collect();
+    names.extend(model.sensors.iter().map(|s| s.name.clone()));
+    names.extend(model.sensors.iter().map(|s| format!("d({})/dt", s.name)));
+    names.extend(integral.iter().map(|q| q.name.clone()));
+    names.extend(model.signals.iter().map(|s| format!("d({})/dt", s.name)));
+    names.extend(unknowns.iter().map(|u| u.name.clone()));
+    names
 }
 
 /// `d/dt` of a storage element's state in derivative causality: the law inverted for the
