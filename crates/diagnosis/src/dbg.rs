@@ -1045,11 +1045,7 @@ fn derivative_law(
     let e = rel.element.expect("derivative law belongs to an element");
     let el = &model.elements[e];
     let law = el.law.as_ref().expect("validated storage has a law");
-    let s = if model.bonds[el.bonds[0]].to == e {
-        1.0
-    } else {
-        -1.0
-    };
+    let s = model.bonds[el.bonds[0]].sign_at(e);
     let fail = |msg: String, help: &str| {
         Box::new(
             Problem::error("bgfdi::dbg-derivative", el.span.clone(), msg)
@@ -1079,7 +1075,7 @@ fn derivative_state(
     let el = &model.elements[e];
     let law = el.law.as_ref().expect("validated storage has a law");
     let b = el.bonds[0];
-    let s = if model.bonds[b].to == e { 1.0 } else { -1.0 };
+    let s = model.bonds[b].sign_at(e);
     let fail = |msg: String, help: &str| {
         Box::new(
             Problem::error("bgfdi::dbg-derivative", el.span.clone(), msg)

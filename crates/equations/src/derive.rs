@@ -1172,11 +1172,7 @@ fn dependent_rate(
 /// Sign of an element's own flow relative to its bond: +1 when the half-arrow points into
 /// the element (power-in convention of R, C, I laws).
 fn own_sign(model: &Model, el: ElementId, bond: usize) -> f64 {
-    if model.bonds[bond].to == el {
-        1.0
-    } else {
-        -1.0
-    }
+    model.bonds[bond].sign_at(el)
 }
 
 /// Expands causal relations into expressions: a memoized, iterative (explicit stack)
@@ -1456,13 +1452,9 @@ pub fn relation_expr_with(
             }
             let zero = pool.num(0.0);
             let y = known.unwrap_or(zero);
-            let affine = pool.is_affine_in(expr, uv);
-            let a = pool.diff(expr, uv);
-            let solved = if affine && pool.as_num(a) != Some(0.0) {
-                let b0 = pool.substitute(&[expr], |v| if v == uv { Some(zero) } else { None })[0];
-                let num = pool.sub(y, b0);
-                pool.div(num, a)
-            } else if let Some(s) = {
+            // Affine laws first (`(y - g(0)) / g'`), then the closed forms: the one
+            // inversion rule of `Pool::solve_for`, shared with the DBG.
+            let solved = if let Some(s) = {
                 // Inside a torn loop (its input reads an unknown) a law whose inverse
                 // saturates or has a bounded domain (atanh, log, the square of sqrt) is
                 // solved numerically: Newton iterates stay defined and well conditioned.

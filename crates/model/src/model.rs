@@ -369,6 +369,23 @@ pub struct Bond {
 }
 
 impl Bond {
+    /// The power sign of the bond at its end `e`: +1 when the half-arrow points into `e`
+    /// (power positive into it), −1 when it points out. The one rule behind the signs of
+    /// junction sums, of element laws written in the element's convention, and of the
+    /// DBG's derivative laws.
+    ///
+    /// ```
+    /// let b = bgfdi_model::Bond { from: 0, to: 1, span: 0..0 };
+    /// assert_eq!((b.sign_at(1), b.sign_at(0)), (1.0, -1.0));
+    /// ```
+    pub fn sign_at(&self, e: ElementId) -> f64 {
+        if self.to == e {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
     /// The other end of the bond, seen from `e`.
     pub fn other(&self, e: ElementId) -> ElementId {
         if self.from == e {

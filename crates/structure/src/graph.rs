@@ -88,11 +88,7 @@ pub struct CausalGraph {
 
 /// Sign of a bond at a junction: +1 when the half-arrow points into it.
 pub fn sign_at(model: &Model, junction: ElementId, bond: BondId) -> f64 {
-    if model.bonds[bond].to == junction {
-        1.0
-    } else {
-        -1.0
-    }
+    model.bonds[bond].sign_at(junction)
 }
 
 fn law_inputs(model: &Model, expr: bgfdi_expr::Id, bond: BondId, el: ElementId) -> Vec<Var> {
