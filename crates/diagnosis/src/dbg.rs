@@ -293,51 +293,33 @@ impl DiagnosticBondGraph {
         let base_u = base_theta + np;
         let base_du = base_u + nsig;
         let mut target = Pool::new();
-        let mut let_ids: Vec<Id> = Vec::new();
-        let map = |t: &mut Pool, v: u32, let_ids: &[Id]| -> Id {
-            let v = v as usize;
-            if v < lay.n_syms {
-                return match model.syms[v] {
-                    Sym::Time => t.var(0),
-                    Sym::Param(j) => t.var((base_theta + j) as u32),
-                    Sym::Signal(j) => t.var((base_u + j) as u32),
-                    Sym::Pi => t.num(std::f64::consts::PI),
-                    Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
-                    Sym::Local(_)
-                    | Sym::Sensor(_)
-                    | Sym::State(_)
-                    | Sym::Effort(_)
-                    | Sym::Flow(_) => t.num(f64::NAN),
-                };
-            }
-            // y, dy and q sit in that order right after t; the signal derivatives at the end.
-            let r = v - lay.n_syms;
+        // Past the symbols: y, dy and q in that order right after t; the signal
+        // derivatives at the end.
+        let other = |t: &mut Pool, r: usize| -> Id {
             if r < 2 * ns + nq {
                 t.var((1 + r) as u32)
             } else {
                 t.var((base_du + (r - 2 * ns - nq)) as u32)
             }
         };
-        for l in &model.lets {
-            let id = model
-                .pool
-                .export(&[l.expr], &mut target, |t, v| map(t, v, &let_ids))[0];
-            let_ids.push(id);
-        }
+        debug_assert_eq!(model.syms.len(), lay.n_syms);
+        let mut inputs = bgfdi_equations::TapeInputs::new(
+            &model.syms,
+            0,
+            base_theta as u32,
+            base_u as u32,
+            &other,
+        );
+        let lets: Vec<Id> = model.lets.iter().map(|l| l.expr).collect();
+        inputs.export_lets(&model.pool, &lets, &mut target);
         let res: Vec<Id> = self.residuals.iter().map(|r| r.expr).collect();
         let rates: Vec<Id> = self.integral.iter().map(|q| q.rate).collect();
-        let res_t = self
-            .pool
-            .export(&res, &mut target, |t, v| map(t, v, &let_ids));
-        let rate_t = self
-            .pool
-            .export(&rates, &mut target, |t, v| map(t, v, &let_ids));
+        let res_t = inputs.export(&self.pool, &res, &mut target);
+        let rate_t = inputs.export(&self.pool, &rates, &mut target);
         let m = self.unknowns.len();
         let block = (m > 0).then(|| {
             let g: Vec<Id> = self.unknowns.iter().map(|u| u.residual).collect();
-            let g_t = self
-                .pool
-                .export(&g, &mut target, |t, v| map(t, v, &let_ids));
+            let g_t = inputs.export(&self.pool, &g, &mut target);
             let w0 = (base_du + nsig) as u32;
             ImplicitBlock::new(
                 &mut target,

@@ -18,6 +18,91 @@ use crate::Equations;
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::Sym;
 
+/// The variable-to-tape layout every compiled tape shares (the behavioural equations'
+/// and the DBG's residuals): model symbols go to fixed input slots (time, parameters in
+/// model order, signals in model order), `pi` becomes a constant, lets are inlined
+/// (exported once, in order, from the symbols and earlier lets), a symbol with no value
+/// in a tape (a local, sensor or bond variable, all substituted during derivation) reads
+/// NaN; the variables past the symbols (states, measured signals, unknowns, ...) are
+/// placed by the caller's rule `other`, given their index past the symbols.
+///
+/// ```
+/// use bgfdi_equations::TapeInputs;
+/// use bgfdi_expr::Pool;
+/// use bgfdi_model::Sym;
+/// let syms = [Sym::Time, Sym::Param(0), Sym::Pi];
+/// // Time at input 0, the parameters from input 3; variable 3 (the first past the
+/// // symbols) at input 1.
+/// let inputs = TapeInputs::new(&syms, 0, 3, 4, &|t: &mut Pool, r: usize| t.var(1 + r as u32));
+/// let mut src = Pool::new();
+/// let (p0, x) = (src.var(1), src.var(3));
+/// let e = src.mul(p0, x);
+/// let mut tape_pool = Pool::new();
+/// let root = inputs.export(&src, &[e], &mut tape_pool)[0];
+/// assert_eq!(tape_pool.vars(root), [1, 3]);
+/// ```
+pub struct TapeInputs<'s> {
+    syms: &'s [Sym],
+    time: u32,
+    params: u32,
+    signals: u32,
+    lets: Vec<Id>,
+    other: &'s dyn Fn(&mut Pool, usize) -> Id,
+}
+
+impl<'s> TapeInputs<'s> {
+    /// The layout of `syms` with time at input `time`, parameter `j` at `params + j`,
+    /// signal `k` at `signals + k`, and variable `syms.len() + r` wherever `other(r)`
+    /// puts it. No let is known until [`TapeInputs::export_lets`].
+    pub fn new(
+        syms: &'s [Sym],
+        time: u32,
+        params: u32,
+        signals: u32,
+        other: &'s dyn Fn(&mut Pool, usize) -> Id,
+    ) -> TapeInputs<'s> {
+        TapeInputs {
+            syms,
+            time,
+            params,
+            signals,
+            lets: Vec::new(),
+            other,
+        }
+    }
+
+    /// Export the lets' expressions `lets` of `pool` (in model order: each may read the
+    /// earlier ones) into `target`, to be inlined wherever a later export reads them.
+    pub fn export_lets(&mut self, pool: &Pool, lets: &[Id], target: &mut Pool) {
+        for &e in lets {
+            let id = self.export(pool, &[e], target)[0];
+            self.lets.push(id);
+        }
+    }
+
+    /// `roots` of `pool`, exported into `target` with this layout.
+    pub fn export(&self, pool: &Pool, roots: &[Id], target: &mut Pool) -> Vec<Id> {
+        pool.export(roots, target, |t, v| self.var(t, v))
+    }
+
+    fn var(&self, t: &mut Pool, v: u32) -> Id {
+        let v = v as usize;
+        let Some(&sym) = self.syms.get(v) else {
+            return (self.other)(t, v - self.syms.len());
+        };
+        match sym {
+            Sym::Time => t.var(self.time),
+            Sym::Param(j) => t.var(self.params + j as u32),
+            Sym::Signal(k) => t.var(self.signals + k as u32),
+            Sym::Pi => t.num(std::f64::consts::PI),
+            Sym::Let(i) => self.lets.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
+            Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => {
+                t.num(f64::NAN)
+            }
+        }
+    }
+}
+
 /// Compiled right-hand side, Jacobian and outputs of a system.
 #[derive(Clone, Debug)]
 pub struct Compiled {
@@ -107,51 +192,28 @@ impl Equations {
         let ns = self.n_signals;
         let m = self.unknowns.len();
         let mut target = Pool::new();
-        let pi = std::f64::consts::PI;
-        // Lets first (they only use parameters, pi and earlier lets).
-        let mut let_ids: Vec<Id> = Vec::with_capacity(self.lets.len());
-        let map_var = |t: &mut Pool, v: u32, let_ids: &[Id], syms: &[Sym], n_syms: usize| -> Id {
-            let v = v as usize;
-            if v >= n_syms + n {
-                // Unknown k.
-                return t.var((1 + n + np + ns + (v - n_syms - n)) as u32);
-            }
-            if v >= n_syms {
-                return t.var((1 + (v - n_syms)) as u32);
-            }
-            match syms[v] {
-                Sym::Time => t.var(0),
-                Sym::Param(j) => t.var((1 + n + j) as u32),
-                Sym::Signal(k) => t.var((1 + n + np + k) as u32),
-                Sym::Pi => t.num(pi),
-                Sym::Let(i) => let_ids.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
-                // Locals and sensors are substituted during derivation.
-                Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => {
-                    t.num(f64::NAN)
-                }
+        // Past the symbols: the states (inputs 1..=n), then the unknowns after the
+        // parameters and signals.
+        let other = |t: &mut Pool, r: usize| -> Id {
+            if r >= n {
+                t.var((1 + n + np + ns + (r - n)) as u32)
+            } else {
+                t.var((1 + r) as u32)
             }
         };
-        for (_, e) in &self.lets {
-            let id = self.pool.export(&[*e], &mut target, |t, v| {
-                map_var(t, v, &let_ids, &self.syms, self.n_syms)
-            })[0];
-            let_ids.push(id);
-        }
-        let rate_roots = self.pool.export(&self.rates, &mut target, |t, v| {
-            map_var(t, v, &let_ids, &self.syms, self.n_syms)
-        });
-        let coenergy_roots = self.pool.export(&self.coenergy, &mut target, |t, v| {
-            map_var(t, v, &let_ids, &self.syms, self.n_syms)
-        });
+        debug_assert_eq!(self.syms.len(), self.n_syms);
+        let mut inputs =
+            TapeInputs::new(&self.syms, 0, (1 + n) as u32, (1 + n + np) as u32, &other);
+        // Lets first (they only use parameters, pi and earlier lets).
+        let lets: Vec<Id> = self.lets.iter().map(|(_, e)| *e).collect();
+        inputs.export_lets(&self.pool, &lets, &mut target);
+        let rate_roots = inputs.export(&self.pool, &self.rates, &mut target);
+        let coenergy_roots = inputs.export(&self.pool, &self.coenergy, &mut target);
         let out_exprs: Vec<Id> = self.outputs.iter().map(|o| o.expr).collect();
-        let output_roots = self.pool.export(&out_exprs, &mut target, |t, v| {
-            map_var(t, v, &let_ids, &self.syms, self.n_syms)
-        });
+        let output_roots = inputs.export(&self.pool, &out_exprs, &mut target);
 
         let res_exprs: Vec<Id> = self.unknowns.iter().map(|u| u.residual).collect();
-        let res_roots = self.pool.export(&res_exprs, &mut target, |t, v| {
-            map_var(t, v, &let_ids, &self.syms, self.n_syms)
-        });
+        let res_roots = inputs.export(&self.pool, &res_exprs, &mut target);
         let w0 = (1 + n + np + ns) as u32;
         let is_state = |v: u32| v >= 1 && (v as usize) <= n;
         let is_w = |v: u32| v >= w0 && v < w0 + m as u32;

@@ -28,6 +28,6 @@ mod compile;
 mod derive;
 
 pub use compile::{
-    lu_apply_into, lu_factor_into, BlockScratch, Compiled, ImplicitBlock, Workspace,
+    lu_apply_into, lu_factor_into, BlockScratch, Compiled, ImplicitBlock, TapeInputs, Workspace,
 };
 pub use derive::*;
