@@ -232,140 +232,22 @@ pub fn elaborate(
                 unit,
                 uncertainty,
                 description,
-            } => {
-                if !cx.declare_global(&mut globals_seen, name, "parameter") {
-                    continue;
-                }
-                let v = cx.const_value(value, "a parameter value");
-                if let Some(v) = v {
-                    if !v.is_finite() {
-                        cx.problems.push(
-                            Problem::error(
-                                "bgfdi::bad-value",
-                                value.span(),
-                                format!("parameter `{}` is {}", name.text, describe_nonfinite(v)),
-                            )
-                            .label("this value is not a finite number")
-                            .help("give a finite nominal value"),
-                        );
-                    }
-                }
-                let unc = uncertainty.as_ref().and_then(|(e, relative)| {
-                    let d = cx.const_value(e, "an uncertainty")?;
-                    if !(d.is_finite() && d >= 0.0) || (*relative && d >= 100.0) {
-                        cx.problems.push(
-                            Problem::error(
-                                "bgfdi::bad-value",
-                                e.span(),
-                                format!("the uncertainty of parameter `{}` is {d}", name.text),
-                            )
-                            .label("not a valid uncertainty")
-                            .help("write `+- 15%` (a percentage from 0 to below 100) or `+- 0.2` (a finite half-width >= 0, in the parameter's unit)"),
-                        );
-                        return None;
-                    }
-                    Some(if *relative {
-                        Uncertainty::Relative(d / 100.0)
-                    } else {
-                        Uncertainty::Absolute(d)
-                    })
-                });
-                let id = cx.params.len();
-                cx.param_index.insert(name.text.clone(), id);
-                cx.params.push(Parameter {
-                    name: name.text.clone(),
-                    value: v.unwrap_or(f64::NAN),
-                    unit: unit.clone(),
-                    uncertainty: unc,
-                    description: description.clone(),
-                    span: name.span.clone(),
-                });
-            }
-            Stmt::Let { name, expr } => {
-                if !cx.declare_global(&mut globals_seen, name, "name") {
-                    continue;
-                }
-                let ctx = Ctx {
-                    locals: &[],
-                    output: None,
-                    env: None,
-                    prefix: "",
-                    time: false,
-                    sensors: false,
-                    graph: false,
-                    what: "a `let` definition",
-                };
-                let before = cx.problems.len();
-                let converted = cx.convert(expr, &ctx);
-                let reported = cx.problems.len() > before;
-                let id = converted.unwrap_or_else(|| cx.pool.num(f64::NAN));
-                let value = cx.nominal(id).unwrap_or(f64::NAN);
-                // Every let has a finite value at the nominal parameters, as every
-                // parameter does (one whose expression was refused, or that reads a
-                // parameter or let already reported, is silent).
-                if !value.is_finite() && !reported && !cx.uses_bad_param(id) && !cx.uses_bad_let(id)
-                {
-                    cx.problems.push(
-                        Problem::error(
-                            "bgfdi::bad-value",
-                            expr.span(),
-                            format!(
-                                "let `{}` is {} at the nominal parameter values",
-                                name.text,
-                                describe_nonfinite(value)
-                            ),
-                        )
-                        .label("not a finite number")
-                        .help("a let is a derived quantity of the parameters: check for a division by zero, or a function outside its domain (sqrt or log of a negative number)"),
-                    );
-                }
-                let lid = cx.lets.len();
-                cx.let_index.insert(name.text.clone(), lid);
-                cx.let_values.push(value);
-                cx.lets.push(Let {
-                    name: name.text.clone(),
-                    expr: id,
-                    span: name.span.clone(),
-                });
-            }
+            } => cx.declare_param(
+                &mut globals_seen,
+                name,
+                value,
+                unit,
+                uncertainty,
+                description,
+            ),
+            Stmt::Let { name, expr } => cx.declare_let(&mut globals_seen, name, expr),
             Stmt::Signal {
                 name,
                 kind,
                 args,
                 span,
-            } => {
-                if !cx.declare_global(&mut globals_seen, name, "signal") {
-                    continue;
-                }
-                let k = cx.signal_kind(kind, args, span);
-                let sid = cx.signals.len();
-                cx.signal_index.insert(name.text.clone(), sid);
-                cx.signals.push(Signal {
-                    name: name.text.clone(),
-                    kind: k.unwrap_or(SignalKind::Constant(0.0)),
-                    span: name.span.clone(),
-                });
-            }
-            Stmt::Submodel { name, .. } => {
-                if let Some(prev) = cx.submodels.get(&name.text) {
-                    let first = match prev {
-                        Stmt::Submodel { name, .. } => name.span.clone(),
-                        _ => 0..0,
-                    };
-                    cx.problems.push(
-                        Problem::error(
-                            "bgfdi::duplicate",
-                            name.span.clone(),
-                            format!("submodel `{}` is defined twice", name.text),
-                        )
-                        .label("second definition")
-                        .also(first, "first defined here"),
-                    );
-                } else {
-                    cx.submodels.insert(name.text.clone(), s);
-                    cx.check_formals(s);
-                }
-            }
+            } => cx.declare_signal(&mut globals_seen, name, kind, args, span),
+            Stmt::Submodel { name, .. } => cx.define_submodel(s, name),
             Stmt::Fault { .. } => faults.push(s),
             other => body.push(other),
         }
@@ -383,18 +265,7 @@ pub fn elaborate(
     cx.instantiate(&body, "", &HashMap::new(), &mut stack, true);
 
     // Laws, moduli and initial values, now that every sensor, element and bond is known.
-    let pending = std::mem::take(&mut cx.pending);
-    for p in pending {
-        cx.convert_law(p.element, p.law, Some(&p.env), &p.prefix, false);
-    }
-    let pm = std::mem::take(&mut cx.pending_modulus);
-    for (el, expr, env) in pm {
-        cx.convert_modulus(el, expr, &env);
-    }
-    let pi = std::mem::take(&mut cx.pending_init);
-    for (el, expr, env) in pi {
-        cx.convert_init(el, expr, &env);
-    }
+    cx.convert_pending();
 
     cx.check_graph();
     cx.check_field_reciprocity();
@@ -522,6 +393,185 @@ impl<'a> Cx<'a> {
             }
         };
         self.pool.var(k)
+    }
+
+    /// Declare top-level parameter `name` with its nominal value and uncertainty (both
+    /// constant expressions). A value that is not a finite number is reported, and the
+    /// parameter still declared (as NaN), so that its uses are follow-ons.
+    fn declare_param(
+        &mut self,
+        globals_seen: &mut HashMap<String, Range<usize>>,
+        name: &Name,
+        value: &ast::Expr,
+        unit: &Option<String>,
+        uncertainty: &Option<(ast::Expr, bool)>,
+        description: &Option<String>,
+    ) {
+        if !self.declare_global(globals_seen, name, "parameter") {
+            return;
+        }
+        let v = self.const_value(value, "a parameter value");
+        if let Some(v) = v {
+            if !v.is_finite() {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-value",
+                        value.span(),
+                        format!("parameter `{}` is {}", name.text, describe_nonfinite(v)),
+                    )
+                    .label("this value is not a finite number")
+                    .help("give a finite nominal value"),
+                );
+            }
+        }
+        let unc = uncertainty.as_ref().and_then(|(e, relative)| {
+                    let d = self.const_value(e, "an uncertainty")?;
+                    if !(d.is_finite() && d >= 0.0) || (*relative && d >= 100.0) {
+                        self.problems.push(
+                            Problem::error(
+                                "bgfdi::bad-value",
+                                e.span(),
+                                format!("the uncertainty of parameter `{}` is {d}", name.text),
+                            )
+                            .label("not a valid uncertainty")
+                            .help("write `+- 15%` (a percentage from 0 to below 100) or `+- 0.2` (a finite half-width >= 0, in the parameter's unit)"),
+                        );
+                        return None;
+                    }
+                    Some(if *relative {
+                        Uncertainty::Relative(d / 100.0)
+                    } else {
+                        Uncertainty::Absolute(d)
+                    })
+                });
+        let id = self.params.len();
+        self.param_index.insert(name.text.clone(), id);
+        self.params.push(Parameter {
+            name: name.text.clone(),
+            value: v.unwrap_or(f64::NAN),
+            unit: unit.clone(),
+            uncertainty: unc,
+            description: description.clone(),
+            span: name.span.clone(),
+        });
+    }
+
+    /// Declare top-level let `name`, converted and evaluated at the nominal parameters: a
+    /// let whose value is not finite is reported (unless its expression was refused, or it
+    /// reads a parameter or let already reported).
+    fn declare_let(
+        &mut self,
+        globals_seen: &mut HashMap<String, Range<usize>>,
+        name: &Name,
+        expr: &ast::Expr,
+    ) {
+        if !self.declare_global(globals_seen, name, "name") {
+            return;
+        }
+        let ctx = Ctx {
+            locals: &[],
+            output: None,
+            env: None,
+            prefix: "",
+            time: false,
+            sensors: false,
+            graph: false,
+            what: "a `let` definition",
+        };
+        let before = self.problems.len();
+        let converted = self.convert(expr, &ctx);
+        let reported = self.problems.len() > before;
+        let id = converted.unwrap_or_else(|| self.pool.num(f64::NAN));
+        let value = self.nominal(id).unwrap_or(f64::NAN);
+        // Every let has a finite value at the nominal parameters, as every
+        // parameter does (one whose expression was refused, or that reads a
+        // parameter or let already reported, is silent).
+        if !value.is_finite() && !reported && !self.uses_bad_param(id) && !self.uses_bad_let(id) {
+            self.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-value",
+                            expr.span(),
+                            format!(
+                                "let `{}` is {} at the nominal parameter values",
+                                name.text,
+                                describe_nonfinite(value)
+                            ),
+                        )
+                        .label("not a finite number")
+                        .help("a let is a derived quantity of the parameters: check for a division by zero, or a function outside its domain (sqrt or log of a negative number)"),
+                    );
+        }
+        let lid = self.lets.len();
+        self.let_index.insert(name.text.clone(), lid);
+        self.let_values.push(value);
+        self.lets.push(Let {
+            name: name.text.clone(),
+            expr: id,
+            span: name.span.clone(),
+        });
+    }
+
+    /// Declare top-level signal `name` (a signal whose kind or arguments are refused is
+    /// still declared, as a constant 0, so that its uses are follow-ons).
+    fn declare_signal(
+        &mut self,
+        globals_seen: &mut HashMap<String, Range<usize>>,
+        name: &Name,
+        kind: &Name,
+        args: &[SigArg],
+        span: &Range<usize>,
+    ) {
+        if !self.declare_global(globals_seen, name, "signal") {
+            return;
+        }
+        let k = self.signal_kind(kind, args, span);
+        let sid = self.signals.len();
+        self.signal_index.insert(name.text.clone(), sid);
+        self.signals.push(Signal {
+            name: name.text.clone(),
+            kind: k.unwrap_or(SignalKind::Constant(0.0)),
+            span: name.span.clone(),
+        });
+    }
+
+    /// Record the definition `s` of submodel `name` (instantiated by `use`), and check its
+    /// formal arguments; a second definition of the name is reported.
+    fn define_submodel(&mut self, s: &'a Stmt, name: &Name) {
+        if let Some(prev) = self.submodels.get(&name.text) {
+            let first = match prev {
+                Stmt::Submodel { name, .. } => name.span.clone(),
+                _ => 0..0,
+            };
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::duplicate",
+                    name.span.clone(),
+                    format!("submodel `{}` is defined twice", name.text),
+                )
+                .label("second definition")
+                .also(first, "first defined here"),
+            );
+        } else {
+            self.submodels.insert(name.text.clone(), s);
+            self.check_formals(s);
+        }
+    }
+
+    /// Convert the laws, moduli and initial values queued while instantiating, now that
+    /// every sensor, element and bond is known.
+    fn convert_pending(&mut self) {
+        let pending = std::mem::take(&mut self.pending);
+        for p in pending {
+            self.convert_law(p.element, p.law, Some(&p.env), &p.prefix, false);
+        }
+        let pm = std::mem::take(&mut self.pending_modulus);
+        for (el, expr, env) in pm {
+            self.convert_modulus(el, expr, &env);
+        }
+        let pi = std::mem::take(&mut self.pending_init);
+        for (el, expr, env) in pi {
+            self.convert_init(el, expr, &env);
+        }
     }
 
     fn declare_global(
@@ -1017,35 +1067,7 @@ impl<'a> Cx<'a> {
             return None;
         }
         if let (true, Some(els)) = (ctx.graph, &state_els) {
-            // Where a state could be read, a state name that is also something else is
-            // ambiguous: refused rather than silently one of the two.
-            let other = if self.param_index.contains_key(text) {
-                Some("parameter")
-            } else if self.let_index.contains_key(text) {
-                Some("let")
-            } else if self.signal_index.contains_key(text) {
-                Some("signal")
-            } else if self.sensor_index.contains_key(&qualified)
-                || self.sensor_index.contains_key(text)
-            {
-                Some("sensor")
-            } else {
-                None
-            };
-            if let Some(o) = other {
-                self.problems.push(
-                    Problem::error(
-                        "bgfdi::ambiguous-name",
-                        n.span.clone(),
-                        format!(
-                            "`{text}` in {} is both a {o} and the state of `{}`",
-                            ctx.what, self.elements[els[0]].name
-                        ),
-                    )
-                    .label("ambiguous name")
-                    .also(self.elements[els[0]].span.clone(), "the storage element")
-                    .help(format!("rename the state (`state NAME`) or the {o}")),
-                );
+            if self.ambiguous_state_name(n, ctx, &qualified, els) {
                 return None;
             }
         }
@@ -1101,42 +1123,101 @@ impl<'a> Cx<'a> {
             return Some(self.sym(Sym::Sensor(i)));
         }
         if let Some(els) = state_els {
-            let owner = self.elements[els[0]].name.clone();
-            if !ctx.graph {
-                self.problems.push(
-                    Problem::error(
-                        "bgfdi::graph-read",
-                        n.span.clone(),
-                        format!(
-                            "{} cannot read the state `{text}` (of `{owner}`)",
-                            capitalize(ctx.what)
-                        ),
-                    )
-                    .label("a state of the bond graph")
-                    .help(GRAPH_READ_HELP),
-                );
-                return None;
-            }
-            if els.len() > 1 {
-                let mut p = Problem::error(
+            return self.read_state(n, ctx, els);
+        }
+        if self.report_stateless_read(n, ctx) {
+            return None;
+        }
+        self.report_unknown_name(n, ctx);
+        None
+    }
+
+    /// Where a state could be read, a state name that is also something else (a
+    /// parameter, let, signal or sensor) is ambiguous: refused rather than silently one of
+    /// the two. Whether it was (and reported).
+    fn ambiguous_state_name(
+        &mut self,
+        n: &Name,
+        ctx: &Ctx,
+        qualified: &str,
+        els: &[ElementId],
+    ) -> bool {
+        let text = n.text.as_str();
+        let other = if self.param_index.contains_key(text) {
+            Some("parameter")
+        } else if self.let_index.contains_key(text) {
+            Some("let")
+        } else if self.signal_index.contains_key(text) {
+            Some("signal")
+        } else if self.sensor_index.contains_key(qualified) || self.sensor_index.contains_key(text)
+        {
+            Some("sensor")
+        } else {
+            None
+        };
+        if let Some(o) = other {
+            self.problems.push(
+                Problem::error(
                     "bgfdi::ambiguous-name",
                     n.span.clone(),
-                    format!("state name `{text}` in {} names several elements", ctx.what),
+                    format!(
+                        "`{text}` in {} is both a {o} and the state of `{}`",
+                        ctx.what, self.elements[els[0]].name
+                    ),
                 )
-                .label("ambiguous state");
-                for &e in &els {
-                    p = p.also(
-                        self.elements[e].span.clone(),
-                        format!("`{}` has this state name", self.elements[e].name),
-                    );
-                }
-                self.problems
-                    .push(p.help("give each storage element its own state name (`state NAME`)"));
-                return None;
-            }
-            return Some(self.sym(Sym::State(els[0])));
+                .label("ambiguous name")
+                .also(self.elements[els[0]].span.clone(), "the storage element")
+                .help(format!("rename the state (`state NAME`) or the {o}")),
+            );
+            return true;
         }
-        // `ELEMENT.q` / `ELEMENT.p` of an element that has no such state.
+        false
+    }
+
+    /// A read of the state of storage element(s) `els`, where the graph may be read and
+    /// the state name names one element.
+    fn read_state(&mut self, n: &Name, ctx: &Ctx, els: Vec<ElementId>) -> Option<Id> {
+        let text = n.text.as_str();
+        let owner = self.elements[els[0]].name.clone();
+        if !ctx.graph {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::graph-read",
+                    n.span.clone(),
+                    format!(
+                        "{} cannot read the state `{text}` (of `{owner}`)",
+                        capitalize(ctx.what)
+                    ),
+                )
+                .label("a state of the bond graph")
+                .help(GRAPH_READ_HELP),
+            );
+            return None;
+        }
+        if els.len() > 1 {
+            let mut p = Problem::error(
+                "bgfdi::ambiguous-name",
+                n.span.clone(),
+                format!("state name `{text}` in {} names several elements", ctx.what),
+            )
+            .label("ambiguous state");
+            for &e in &els {
+                p = p.also(
+                    self.elements[e].span.clone(),
+                    format!("`{}` has this state name", self.elements[e].name),
+                );
+            }
+            self.problems
+                .push(p.help("give each storage element its own state name (`state NAME`)"));
+            return None;
+        }
+        Some(self.sym(Sym::State(els[0])))
+    }
+
+    /// `ELEMENT.q` / `ELEMENT.p` of an element that has no such state: reported (the state's
+    /// real name, or how to read a junction or a bond). Whether it was.
+    fn report_stateless_read(&mut self, n: &Name, ctx: &Ctx) -> bool {
+        let text = n.text.as_str();
         if let Some((stem, suffix)) = text.rsplit_once('.') {
             let el = self
                 .element_index
@@ -1184,10 +1265,15 @@ impl<'a> Cx<'a> {
                         .label(label)
                         .help(help),
                 );
-                return None;
+                return true;
             }
         }
-        // Unknown: suggest.
+        false
+    }
+
+    /// Report an unknown name, suggesting the nearest name this expression may read.
+    fn report_unknown_name(&mut self, n: &Name, ctx: &Ctx) {
+        let text = n.text.as_str();
         let mut cands: Vec<&str> = self.param_index.keys().map(|s| s.as_str()).collect();
         cands.extend(self.let_index.keys().map(|s| s.as_str()));
         if ctx.time {
@@ -1233,7 +1319,6 @@ impl<'a> Cx<'a> {
             .label("not a parameter, let, signal or local variable")
             .help(help),
         );
-        None
     }
 
     /// `effort(X)` / `flow(X)`: the effort or flow of the bond of one-port element `X`
@@ -1663,385 +1748,21 @@ impl<'a> Cx<'a> {
                     state,
                     initial,
                     field,
-                } => {
-                    let Some(k) = Kind::from_keyword(&kind.text) else {
-                        let kw = [
-                            "Se", "Sf", "MSe", "MSf", "R", "C", "I", "TF", "MTF", "GY", "MGY",
-                            "De", "Df",
-                        ];
-                        let sug = suggest(&kind.text, kw.into_iter());
-                        let kws = [
-                            "param", "let", "signal", "submodel", "fault", "port", "use", "model",
-                        ];
-                        let kw_sug = suggest(&kind.text, kws.into_iter());
-                        let dist = |o: &Option<String>| {
-                            o.as_deref()
-                                .map(|x| distance(&kind.text, x))
-                                .unwrap_or(usize::MAX)
-                        };
-                        scope.failed.insert(name.text.clone());
-                        let help = if let (Some(k), true) = (&kw_sug, dist(&kw_sug) < dist(&sug)) {
-                            format!("did you mean the keyword `{k}`?")
-                        } else if let Some(s) = sug {
-                            format!(
-                                "did you mean `{s}`? Element kinds: {}",
-                                Kind::ELEMENT_KEYWORDS
-                            )
-                        } else {
-                            format!("element kinds: {}; sensors: De, Df", Kind::ELEMENT_KEYWORDS)
-                        };
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::unknown-element",
-                                kind.span.clone(),
-                                format!("unknown element kind `{}`", kind.text),
-                            )
-                            .label("not an element kind")
-                            .help(help),
-                        );
-                        continue;
-                    };
-                    if !k.is_storage() {
-                        if let Some(st) = state {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::bad-attribute",
-                                    st.span.clone(),
-                                    format!(
-                                        "`{}` is {} and has no state",
-                                        name.text,
-                                        with_article(k)
-                                    ),
-                                )
-                                .label("`state` is only for C and I elements"),
-                            );
-                        }
-                        if let Some(i) = initial {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::bad-attribute",
-                                    i.span(),
-                                    format!(
-                                        "`{}` is {} and has no initial value",
-                                        name.text,
-                                        with_article(k)
-                                    ),
-                                )
-                                .label("`init` is only for C and I elements"),
-                            );
-                        }
-                    }
-                    let el = Element {
-                        name: format!("{prefix}{}", name.text),
-                        kind: k,
-                        law: None,
-                        modulus: None,
-                        state: if k.is_storage() {
-                            Some(match state {
-                                Some(s) => format!("{prefix}{}", s.text),
-                                None => format!(
-                                    "{prefix}{}.{}",
-                                    name.text,
-                                    if k == Kind::C { "q" } else { "p" }
-                                ),
-                            })
-                        } else {
-                            None
-                        },
-                        initial: 0.0,
-                        initial_expr: None,
-                        field: field.as_ref().map(|f| format!("{prefix}{}", f.text)),
-                        bonds: Vec::new(),
-                        subsystem: subsystem.clone(),
-                        span: name.span.clone(),
-                    };
-                    if let Some(st) = el.state.clone() {
-                        let span = state.as_ref().map_or(name.span.clone(), |s| s.span.clone());
-                        // A field port's state (`NAME.q_a`) is named by the parser.
-                        let local = state.as_ref().filter(|_| field.is_none());
-                        let ename = el.name.clone();
-                        self.declare_state(&st, local, span, &ename);
-                    }
-                    let Some(id) = self.add_node(&mut scope, prefix, name, el) else {
-                        continue;
-                    };
-                    match (k.is_two_port(), law) {
-                        (_, None) => {
-                            let example = match k {
-                                Kind::Se | Kind::MSe => {
-                                    "`Se U = U_0 * on` (or `Se U : e = U_0 * on`)"
-                                }
-                                Kind::Sf | Kind::MSf => {
-                                    "`Sf Q = Q_0 * on` (or `Sf Q : f = Q_0 * on`)"
-                                }
-                                Kind::R => {
-                                    "`R r1 = R_1` (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`"
-                                }
-                                Kind::C => {
-                                    "`C c1 = C_1` (linear, e = q / C_1) or `C c1 : e = k * q`"
-                                }
-                                Kind::I => {
-                                    "`I m1 = M_1` (linear, f = p / M_1) or `I m1 : f = p / M_1`"
-                                }
-                                _ => "`TF screw = n` (the modulus)",
-                            };
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::missing-law",
-                                    name.span.clone(),
-                                    format!(
-                                        "{} `{}` needs a {}",
-                                        k.keyword(),
-                                        name.text,
-                                        if k.is_two_port() {
-                                            "modulus"
-                                        } else {
-                                            "constitutive law"
-                                        }
-                                    ),
-                                )
-                                .label("no law given")
-                                .help(format!("for example {example}")),
-                            );
-                        }
-                        (true, Some(l)) => {
-                            if let Some(o) = &l.output {
-                                self.problems.push(
-                                    Problem::error(
-                                        "bgfdi::bad-law",
-                                        o.span.clone(),
-                                        format!(
-                                            "{} `{}` takes a modulus, not a law",
-                                            k.keyword(),
-                                            name.text
-                                        ),
-                                    )
-                                    .label("explicit law on a two-port")
-                                    .help(format!(
-                                        "write `{} {} = MODULUS`",
-                                        k.keyword(),
-                                        name.text
-                                    )),
-                                );
-                            } else {
-                                self.pending_modulus.push((id, &l.expr, env.clone()));
-                            }
-                        }
-                        (false, Some(l)) => self.pending.push(Pending {
-                            element: id,
-                            law: l,
-                            env: env.clone(),
-                            prefix: prefix.to_string(),
-                        }),
-                    }
-                    if let Some(i) = initial {
-                        if k.is_storage() {
-                            self.pending_init.push((id, i, env.clone()));
-                        }
-                    }
-                }
+                } => self.declare_element(
+                    &mut scope, prefix, &subsystem, env, kind, name, law, state, initial, field,
+                ),
                 Stmt::Junction { one, name, span } => {
-                    let el = Element {
-                        name: format!("{prefix}{}", name.text),
-                        kind: if *one { Kind::One } else { Kind::Zero },
-                        law: None,
-                        modulus: None,
-                        state: None,
-                        initial: 0.0,
-                        initial_expr: None,
-                        field: None,
-                        bonds: Vec::new(),
-                        subsystem: subsystem.clone(),
-                        span: span.clone(),
-                    };
-                    self.add_node(&mut scope, prefix, name, el);
+                    self.declare_junction(&mut scope, prefix, &subsystem, *one, name, span)
                 }
                 Stmt::Use {
                     name,
                     submodel,
                     args,
-                } => {
-                    if scope.nodes.contains_key(&name.text)
-                        || scope.instances.contains_key(&name.text)
-                    {
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::duplicate",
-                                name.span.clone(),
-                                format!("`{}` is declared twice", name.text),
-                            )
-                            .label("second declaration")
-                            .help("instance names must be unique within a model or submodel"),
-                        );
-                        continue;
-                    }
-                    // Until it is instantiated, references to it are follow-ons.
-                    scope.failed.insert(name.text.clone());
-                    let Some(def) = self.submodels.get(&submodel.text).copied() else {
-                        let sug =
-                            suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::unknown-submodel",
-                                submodel.span.clone(),
-                                format!("unknown submodel `{}`", submodel.text),
-                            )
-                            .label("no submodel of this name")
-                            .help(match sug {
-                                Some(s) => format!("did you mean `{s}`?"),
-                                None => format!(
-                                    "defined submodels: {}",
-                                    list(self.submodels.keys().cloned())
-                                ),
-                            }),
-                        );
-                        continue;
-                    };
-                    let Stmt::Submodel {
-                        formals,
-                        body: sbody,
-                        ..
-                    } = def
-                    else {
-                        continue;
-                    };
-                    if stack.len() >= MAX_NESTING {
-                        self.problems.push(
-                            Problem::error("bgfdi::nesting", submodel.span.clone(), format!("submodels nested more than {MAX_NESTING} levels deep"))
-                                .label("too deep")
-                                .help("flatten the hierarchy: a model this deep is most likely generated by mistake"),
-                        );
-                        continue;
-                    }
-                    if stack.contains(&submodel.text) {
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::recursive-submodel",
-                                submodel.span.clone(),
-                                format!("submodel `{}` contains itself", submodel.text),
-                            )
-                            .label("recursive use")
-                            .help(format!(
-                                "instantiation chain: {} -> {}",
-                                stack.join(" -> "),
-                                submodel.text
-                            )),
-                        );
-                        continue;
-                    }
-                    // Arguments, evaluated in the current scope.
-                    let mut new_env = HashMap::new();
-                    let mut seen_args = HashSet::new();
-                    for (an, ae) in args {
-                        if !formals.iter().any(|f| f.text == an.text) {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::port-mismatch",
-                                    an.span.clone(),
-                                    format!(
-                                        "submodel `{}` has no argument `{}`",
-                                        submodel.text, an.text
-                                    ),
-                                )
-                                .label("unknown argument")
-                                .help(format!(
-                                    "its arguments are: {}",
-                                    list(formals.iter().map(|f| f.text.clone()))
-                                )),
-                            );
-                            continue;
-                        }
-                        if !seen_args.insert(an.text.clone()) {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::duplicate",
-                                    an.span.clone(),
-                                    format!("argument `{}` given twice", an.text),
-                                )
-                                .label("second value"),
-                            );
-                            continue;
-                        }
-                        let ctx = Ctx {
-                            locals: &[],
-                            output: None,
-                            env: Some(env),
-                            prefix,
-                            time: true,
-                            sensors: false,
-                            graph: false,
-                            what: "a submodel argument",
-                        };
-                        if let Some(id) = self.convert(ae, &ctx) {
-                            new_env.insert(an.text.clone(), id);
-                        }
-                    }
-                    let missing: Vec<String> = formals
-                        .iter()
-                        .filter(|f| !seen_args.contains(&f.text))
-                        .map(|f| f.text.clone())
-                        .collect();
-                    if !missing.is_empty() {
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::port-mismatch",
-                                name.span.clone(),
-                                format!(
-                                    "instance `{}` of `{}` lacks argument(s) {}",
-                                    name.text,
-                                    submodel.text,
-                                    missing.join(", ")
-                                ),
-                            )
-                            .label("missing arguments")
-                            .help(format!(
-                                "write `use {} = {}({})`",
-                                name.text,
-                                submodel.text,
-                                formals
-                                    .iter()
-                                    .map(|f| format!("{} = ...", f.text))
-                                    .collect::<Vec<_>>()
-                                    .join(", ")
-                            )),
-                        );
-                        continue;
-                    }
-                    let refs: Vec<&'a Stmt> = sbody.iter().collect();
-                    stack.push(submodel.text.clone());
-                    let inner = self.instantiate(
-                        &refs,
-                        &format!("{prefix}{}.", name.text),
-                        &new_env,
-                        stack,
-                        false,
-                    );
-                    stack.pop();
-                    scope.failed.remove(&name.text);
-                    scope
-                        .instances
-                        .insert(name.text.clone(), (inner.ports, name.span.clone()));
-                }
+                } => self.instantiate_use(&mut scope, prefix, env, stack, name, submodel, args),
                 Stmt::Param { name, .. } | Stmt::Let { name, .. } | Stmt::Signal { name, .. } => {
-                    self.problems.push(
-                        Problem::error("bgfdi::misplaced", name.span.clone(), format!("`{}` is declared inside a submodel", name.text))
-                            .label("only allowed at top level")
-                            .help("declare parameters, lets and signals at top level, or pass them as submodel arguments"),
-                    );
+                    self.refuse_nested_global(name)
                 }
-                Stmt::Submodel { name, .. } => {
-                    self.problems.push(
-                        Problem::error(
-                            "bgfdi::misplaced",
-                            name.span.clone(),
-                            "submodels cannot be defined inside submodels",
-                        )
-                        .label("nested definition")
-                        .help(
-                            "define every submodel at top level; use it inside another with `use`",
-                        ),
-                    );
-                }
+                Stmt::Submodel { name, .. } => self.refuse_nested_submodel(name),
                 _ => {}
             }
         }
@@ -2049,158 +1770,632 @@ impl<'a> Cx<'a> {
         for s in body {
             match s {
                 Stmt::Port { name, target } => {
-                    if top {
-                        self.problems.push(
-                            Problem::error("bgfdi::misplaced", name.span.clone(), "ports belong in submodels")
-                                .label("`port` at top level")
-                                .help("a port names the inner node an instance connects through; the top level has none"),
-                        );
-                        continue;
-                    }
-                    if let Some(id) = self.resolve_node(&scope, target, prefix, false) {
-                        if scope.ports.insert(name.text.clone(), id).is_some() {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::duplicate",
-                                    name.span.clone(),
-                                    format!("port `{}` is declared twice", name.text),
-                                )
-                                .label("second declaration"),
-                            );
-                        }
-                    }
+                    self.declare_port(&mut scope, prefix, top, name, target)
                 }
                 Stmt::Sensor {
                     kind,
                     name,
                     target,
                     noise,
-                } => {
-                    let qualified = format!("{prefix}{}", name.text);
-                    if let Some(first) = scope.sensors.get(&name.text) {
-                        self.problems.push(
+                } => self.declare_sensor(&mut scope, prefix, &subsystem, kind, name, target, noise),
+                Stmt::Bonds { from, to } => self.connect_bonds(&scope, prefix, from, to),
+                _ => {}
+            }
+        }
+        scope
+    }
+
+    /// Declare an element of this scope (its node, its state name) and queue its law or
+    /// modulus and its initial value for conversion once every node and sensor is known.
+    /// An unknown kind is reported and its name marked failed, so that bonds naming it are
+    /// follow-ons.
+    #[allow(clippy::too_many_arguments)]
+    fn declare_element(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        subsystem: &str,
+        env: &HashMap<String, Id>,
+        kind: &Name,
+        name: &Name,
+        law: &'a Option<LawAst>,
+        state: &Option<Name>,
+        initial: &'a Option<ast::Expr>,
+        field: &Option<Name>,
+    ) {
+        let Some(k) = Kind::from_keyword(&kind.text) else {
+            self.report_unknown_kind(scope, kind, name);
+            return;
+        };
+        if !k.is_storage() {
+            if let Some(st) = state {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-attribute",
+                        st.span.clone(),
+                        format!("`{}` is {} and has no state", name.text, with_article(k)),
+                    )
+                    .label("`state` is only for C and I elements"),
+                );
+            }
+            if let Some(i) = initial {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-attribute",
+                        i.span(),
+                        format!(
+                            "`{}` is {} and has no initial value",
+                            name.text,
+                            with_article(k)
+                        ),
+                    )
+                    .label("`init` is only for C and I elements"),
+                );
+            }
+        }
+        let el = Element {
+            name: format!("{prefix}{}", name.text),
+            kind: k,
+            law: None,
+            modulus: None,
+            state: if k.is_storage() {
+                Some(match state {
+                    Some(s) => format!("{prefix}{}", s.text),
+                    None => format!(
+                        "{prefix}{}.{}",
+                        name.text,
+                        if k == Kind::C { "q" } else { "p" }
+                    ),
+                })
+            } else {
+                None
+            },
+            initial: 0.0,
+            initial_expr: None,
+            field: field.as_ref().map(|f| format!("{prefix}{}", f.text)),
+            bonds: Vec::new(),
+            subsystem: subsystem.to_string(),
+            span: name.span.clone(),
+        };
+        if let Some(st) = el.state.clone() {
+            let span = state.as_ref().map_or(name.span.clone(), |s| s.span.clone());
+            // A field port's state (`NAME.q_a`) is named by the parser.
+            let local = state.as_ref().filter(|_| field.is_none());
+            let ename = el.name.clone();
+            self.declare_state(&st, local, span, &ename);
+        }
+        let Some(id) = self.add_node(scope, prefix, name, el) else {
+            return;
+        };
+        self.queue_law(id, k, name, law, env, prefix);
+        if let Some(i) = initial {
+            if k.is_storage() {
+                self.pending_init.push((id, i, env.clone()));
+            }
+        }
+    }
+
+    /// Report an element kind that is not one (suggesting the nearest kind, or the keyword
+    /// the line most likely meant), and mark the element's name failed.
+    fn report_unknown_kind(&mut self, scope: &mut Scope, kind: &Name, name: &Name) {
+        let kw = [
+            "Se", "Sf", "MSe", "MSf", "R", "C", "I", "TF", "MTF", "GY", "MGY", "De", "Df",
+        ];
+        let sug = suggest(&kind.text, kw.into_iter());
+        let kws = [
+            "param", "let", "signal", "submodel", "fault", "port", "use", "model",
+        ];
+        let kw_sug = suggest(&kind.text, kws.into_iter());
+        let dist = |o: &Option<String>| {
+            o.as_deref()
+                .map(|x| distance(&kind.text, x))
+                .unwrap_or(usize::MAX)
+        };
+        scope.failed.insert(name.text.clone());
+        let help = if let (Some(k), true) = (&kw_sug, dist(&kw_sug) < dist(&sug)) {
+            format!("did you mean the keyword `{k}`?")
+        } else if let Some(s) = sug {
+            format!(
+                "did you mean `{s}`? Element kinds: {}",
+                Kind::ELEMENT_KEYWORDS
+            )
+        } else {
+            format!("element kinds: {}; sensors: De, Df", Kind::ELEMENT_KEYWORDS)
+        };
+        self.problems.push(
+            Problem::error(
+                "bgfdi::unknown-element",
+                kind.span.clone(),
+                format!("unknown element kind `{}`", kind.text),
+            )
+            .label("not an element kind")
+            .help(help),
+        );
+    }
+
+    /// Queue an element's law (a one-port) or modulus (a two-port) for conversion once
+    /// every node and sensor is known; a missing law, or a law written on a two-port, is
+    /// reported instead.
+    fn queue_law(
+        &mut self,
+        id: ElementId,
+        k: Kind,
+        name: &Name,
+        law: &'a Option<LawAst>,
+        env: &HashMap<String, Id>,
+        prefix: &str,
+    ) {
+        match (k.is_two_port(), law) {
+            (_, None) => {
+                let example = match k {
+                    Kind::Se | Kind::MSe => "`Se U = U_0 * on` (or `Se U : e = U_0 * on`)",
+                    Kind::Sf | Kind::MSf => "`Sf Q = Q_0 * on` (or `Sf Q : f = Q_0 * on`)",
+                    Kind::R => "`R r1 = R_1` (linear, e = R_1 f) or `R r1 : e = R_1 * f^3`",
+                    Kind::C => "`C c1 = C_1` (linear, e = q / C_1) or `C c1 : e = k * q`",
+                    Kind::I => "`I m1 = M_1` (linear, f = p / M_1) or `I m1 : f = p / M_1`",
+                    _ => "`TF screw = n` (the modulus)",
+                };
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::missing-law",
+                        name.span.clone(),
+                        format!(
+                            "{} `{}` needs a {}",
+                            k.keyword(),
+                            name.text,
+                            if k.is_two_port() {
+                                "modulus"
+                            } else {
+                                "constitutive law"
+                            }
+                        ),
+                    )
+                    .label("no law given")
+                    .help(format!("for example {example}")),
+                );
+            }
+            (true, Some(l)) => {
+                if let Some(o) = &l.output {
+                    self.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-law",
+                            o.span.clone(),
+                            format!("{} `{}` takes a modulus, not a law", k.keyword(), name.text),
+                        )
+                        .label("explicit law on a two-port")
+                        .help(format!(
+                            "write `{} {} = MODULUS`",
+                            k.keyword(),
+                            name.text
+                        )),
+                    );
+                } else {
+                    self.pending_modulus.push((id, &l.expr, env.clone()));
+                }
+            }
+            (false, Some(l)) => self.pending.push(Pending {
+                element: id,
+                law: l,
+                env: env.clone(),
+                prefix: prefix.to_string(),
+            }),
+        }
+    }
+
+    /// Declare a 0- or 1-junction of this scope.
+    fn declare_junction(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        subsystem: &str,
+        one: bool,
+        name: &Name,
+        span: &Range<usize>,
+    ) {
+        let el = Element {
+            name: format!("{prefix}{}", name.text),
+            kind: if one { Kind::One } else { Kind::Zero },
+            law: None,
+            modulus: None,
+            state: None,
+            initial: 0.0,
+            initial_expr: None,
+            field: None,
+            bonds: Vec::new(),
+            subsystem: subsystem.to_string(),
+            span: span.clone(),
+        };
+        self.add_node(scope, prefix, name, el);
+    }
+
+    /// Instantiate submodel `use NAME = SUBMODEL(ARGS)` in this scope: its body is
+    /// instantiated (recursively) under the prefix `NAME.`, and its ports become the
+    /// instance's. A duplicate name, an unknown submodel, too deep or recursive nesting and
+    /// wrong arguments are reported, and the instance then stays failed (references to it
+    /// are follow-ons).
+    #[allow(clippy::too_many_arguments)]
+    fn instantiate_use(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        env: &HashMap<String, Id>,
+        stack: &mut Vec<String>,
+        name: &Name,
+        submodel: &Name,
+        args: &[(Name, ast::Expr)],
+    ) {
+        if scope.nodes.contains_key(&name.text) || scope.instances.contains_key(&name.text) {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::duplicate",
+                    name.span.clone(),
+                    format!("`{}` is declared twice", name.text),
+                )
+                .label("second declaration")
+                .help("instance names must be unique within a model or submodel"),
+            );
+            return;
+        }
+        // Until it is instantiated, references to it are follow-ons.
+        scope.failed.insert(name.text.clone());
+        let Some(def) = self.submodels.get(&submodel.text).copied() else {
+            let sug = suggest(&submodel.text, self.submodels.keys().map(|s| s.as_str()));
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::unknown-submodel",
+                    submodel.span.clone(),
+                    format!("unknown submodel `{}`", submodel.text),
+                )
+                .label("no submodel of this name")
+                .help(match sug {
+                    Some(s) => format!("did you mean `{s}`?"),
+                    None => format!(
+                        "defined submodels: {}",
+                        list(self.submodels.keys().cloned())
+                    ),
+                }),
+            );
+            return;
+        };
+        let Stmt::Submodel {
+            formals,
+            body: sbody,
+            ..
+        } = def
+        else {
+            return;
+        };
+        if stack.len() >= MAX_NESTING {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::nesting",
+                    submodel.span.clone(),
+                    format!("submodels nested more than {MAX_NESTING} levels deep"),
+                )
+                .label("too deep")
+                .help(
+                    "flatten the hierarchy: a model this deep is most likely generated by mistake",
+                ),
+            );
+            return;
+        }
+        if stack.contains(&submodel.text) {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::recursive-submodel",
+                    submodel.span.clone(),
+                    format!("submodel `{}` contains itself", submodel.text),
+                )
+                .label("recursive use")
+                .help(format!(
+                    "instantiation chain: {} -> {}",
+                    stack.join(" -> "),
+                    submodel.text
+                )),
+            );
+            return;
+        }
+        let Some(new_env) = self.submodel_arguments(name, submodel, formals, args, env, prefix)
+        else {
+            return;
+        };
+        let refs: Vec<&'a Stmt> = sbody.iter().collect();
+        stack.push(submodel.text.clone());
+        let inner = self.instantiate(
+            &refs,
+            &format!("{prefix}{}.", name.text),
+            &new_env,
+            stack,
+            false,
+        );
+        stack.pop();
+        scope.failed.remove(&name.text);
+        scope
+            .instances
+            .insert(name.text.clone(), (inner.ports, name.span.clone()));
+    }
+
+    /// The arguments of instance `name` of `submodel`, evaluated in the current scope:
+    /// formal name -> expression. Unknown and repeated arguments are reported and skipped;
+    /// with a formal left without a value, the instance is refused (`None`).
+    fn submodel_arguments(
+        &mut self,
+        name: &Name,
+        submodel: &Name,
+        formals: &[Name],
+        args: &[(Name, ast::Expr)],
+        env: &HashMap<String, Id>,
+        prefix: &str,
+    ) -> Option<HashMap<String, Id>> {
+        let mut new_env = HashMap::new();
+        let mut seen_args = HashSet::new();
+        for (an, ae) in args {
+            if !formals.iter().any(|f| f.text == an.text) {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::port-mismatch",
+                        an.span.clone(),
+                        format!("submodel `{}` has no argument `{}`", submodel.text, an.text),
+                    )
+                    .label("unknown argument")
+                    .help(format!(
+                        "its arguments are: {}",
+                        list(formals.iter().map(|f| f.text.clone()))
+                    )),
+                );
+                continue;
+            }
+            if !seen_args.insert(an.text.clone()) {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::duplicate",
+                        an.span.clone(),
+                        format!("argument `{}` given twice", an.text),
+                    )
+                    .label("second value"),
+                );
+                continue;
+            }
+            let ctx = Ctx {
+                locals: &[],
+                output: None,
+                env: Some(env),
+                prefix,
+                time: true,
+                sensors: false,
+                graph: false,
+                what: "a submodel argument",
+            };
+            if let Some(id) = self.convert(ae, &ctx) {
+                new_env.insert(an.text.clone(), id);
+            }
+        }
+        let missing: Vec<String> = formals
+            .iter()
+            .filter(|f| !seen_args.contains(&f.text))
+            .map(|f| f.text.clone())
+            .collect();
+        if !missing.is_empty() {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::port-mismatch",
+                    name.span.clone(),
+                    format!(
+                        "instance `{}` of `{}` lacks argument(s) {}",
+                        name.text,
+                        submodel.text,
+                        missing.join(", ")
+                    ),
+                )
+                .label("missing arguments")
+                .help(format!(
+                    "write `use {} = {}({})`",
+                    name.text,
+                    submodel.text,
+                    formals
+                        .iter()
+                        .map(|f| format!("{} = ...", f.text))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )),
+            );
+            return None;
+        }
+        Some(new_env)
+    }
+
+    /// Refuse a parameter, let or signal declared inside a submodel body.
+    fn refuse_nested_global(&mut self, name: &Name) {
+        self.problems.push(
+                        Problem::error("bgfdi::misplaced", name.span.clone(), format!("`{}` is declared inside a submodel", name.text))
+                            .label("only allowed at top level")
+                            .help("declare parameters, lets and signals at top level, or pass them as submodel arguments"),
+                    );
+    }
+
+    /// Refuse a submodel defined inside a submodel body.
+    fn refuse_nested_submodel(&mut self, name: &Name) {
+        self.problems.push(
+            Problem::error(
+                "bgfdi::misplaced",
+                name.span.clone(),
+                "submodels cannot be defined inside submodels",
+            )
+            .label("nested definition")
+            .help("define every submodel at top level; use it inside another with `use`"),
+        );
+    }
+
+    /// Declare port `name` of this submodel scope as its node `target` (ports are refused
+    /// at top level).
+    fn declare_port(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        top: bool,
+        name: &Name,
+        target: &Name,
+    ) {
+        if top {
+            self.problems.push(
+                            Problem::error("bgfdi::misplaced", name.span.clone(), "ports belong in submodels")
+                                .label("`port` at top level")
+                                .help("a port names the inner node an instance connects through; the top level has none"),
+                        );
+            return;
+        }
+        if let Some(id) = self.resolve_node(scope, target, prefix, false) {
+            if scope.ports.insert(name.text.clone(), id).is_some() {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::duplicate",
+                        name.span.clone(),
+                        format!("port `{}` is declared twice", name.text),
+                    )
+                    .label("second declaration"),
+                );
+            }
+        }
+    }
+
+    /// Declare sensor `name` (De on a 0-junction, Df on a 1-junction) with its noise
+    /// level. Its name must be unique, and neither a global name nor a state name: it is
+    /// read by laws (feedback) and names an output column and a row of the fault tables.
+    #[allow(clippy::too_many_arguments)]
+    fn declare_sensor(
+        &mut self,
+        scope: &mut Scope,
+        prefix: &str,
+        subsystem: &str,
+        kind: &Name,
+        name: &Name,
+        target: &Name,
+        noise: &Option<ast::Expr>,
+    ) {
+        let qualified = format!("{prefix}{}", name.text);
+        if let Some(first) = scope.sensors.get(&name.text) {
+            self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{}` is declared twice", name.text))
                                 .label("second declaration")
                                 .also(first.clone(), "first declared here")
                                 .help("every sensor needs its own name: it names the measured signal and its residual"),
                         );
-                        continue;
-                    }
-                    if let Some(&first) = self.sensor_index.get(&qualified) {
-                        let first = self.sensors[first].span.clone();
-                        self.problems.push(
+            return;
+        }
+        if let Some(&first) = self.sensor_index.get(&qualified) {
+            let first = self.sensors[first].span.clone();
+            self.problems.push(
                             Problem::error("bgfdi::duplicate", name.span.clone(), format!("sensor `{qualified}` is declared twice"))
                                 .label("second declaration")
                                 .also(first, "first declared here")
                                 .help("every sensor needs its own name: it names the measured signal and its residual"),
                         );
-                        continue;
-                    }
-                    scope.sensors.insert(name.text.clone(), name.span.clone());
-                    // The sensor's name is read by laws (feedback) and names an output
-                    // column and a row of the fault tables: it may be nothing else.
-                    if !self.reserved_name(name, "sensor") {
-                        let what = "a sensor".to_string();
-                        if let Some(g) = self.global_decl(&name.text) {
-                            self.clash(&name.text, (what.clone(), name.span.clone()), g);
-                        }
-                        if let Some((sp, w)) = self.state_decls.get(&qualified).cloned() {
-                            self.clash(&qualified, (what, name.span.clone()), (w, sp));
-                            self.clashed_states.insert(qualified.clone());
-                        }
-                    }
-                    let sk = if kind.text == "De" {
-                        SensorKind::De
-                    } else {
-                        SensorKind::Df
-                    };
-                    let Some(j) = self.resolve_node(&scope, target, prefix, true) else {
-                        continue;
-                    };
-                    let jk = self.elements[j].kind;
-                    let ok = matches!(
-                        (sk, jk),
-                        (SensorKind::De, Kind::Zero) | (SensorKind::Df, Kind::One)
-                    );
-                    if !ok {
-                        let (want, reads) = match sk {
-                            SensorKind::De => ("a 0-junction", "the common effort"),
-                            SensorKind::Df => ("a 1-junction", "the common flow"),
-                        };
-                        self.problems.push(
+            return;
+        }
+        scope.sensors.insert(name.text.clone(), name.span.clone());
+        // The sensor's name is read by laws (feedback) and names an output
+        // column and a row of the fault tables: it may be nothing else.
+        if !self.reserved_name(name, "sensor") {
+            let what = "a sensor".to_string();
+            if let Some(g) = self.global_decl(&name.text) {
+                self.clash(&name.text, (what.clone(), name.span.clone()), g);
+            }
+            if let Some((sp, w)) = self.state_decls.get(&qualified).cloned() {
+                self.clash(&qualified, (what, name.span.clone()), (w, sp));
+                self.clashed_states.insert(qualified.clone());
+            }
+        }
+        let sk = if kind.text == "De" {
+            SensorKind::De
+        } else {
+            SensorKind::Df
+        };
+        let Some(j) = self.resolve_node(scope, target, prefix, true) else {
+            return;
+        };
+        let jk = self.elements[j].kind;
+        let ok = matches!(
+            (sk, jk),
+            (SensorKind::De, Kind::Zero) | (SensorKind::Df, Kind::One)
+        );
+        if !ok {
+            let (want, reads) = match sk {
+                SensorKind::De => ("a 0-junction", "the common effort"),
+                SensorKind::Df => ("a 1-junction", "the common flow"),
+            };
+            self.problems.push(
                             Problem::error("bgfdi::sensor-placement", target.span.clone(), format!("{} sensor `{}` must sit on {want}, but `{}` is a {}", kind.text, name.text, target.text, describe_kind(jk)))
                                 .label("wrong place for this sensor")
                                 .help(format!("a {} reads {reads} of {want}; insert such a junction where the variable is measured", kind.text)),
                         );
-                        continue;
-                    }
-                    let sid = self.sensors.len();
-                    self.sensor_index.insert(qualified.clone(), sid);
-                    let noise = match noise {
-                        None => None,
-                        Some(e) => {
-                            let v = self.const_value(e, "a sensor noise level");
-                            match v {
-                                Some(v) if v.is_finite() && v >= 0.0 => Some(v),
-                                Some(v) => {
-                                    self.problems.push(
+            return;
+        }
+        let sid = self.sensors.len();
+        self.sensor_index.insert(qualified.clone(), sid);
+        let noise = match noise {
+            None => None,
+            Some(e) => {
+                let v = self.const_value(e, "a sensor noise level");
+                match v {
+                    Some(v) if v.is_finite() && v >= 0.0 => Some(v),
+                    Some(v) => {
+                        self.problems.push(
                                         Problem::error("bgfdi::bad-value", e.span(), format!("the noise of sensor `{}` is {v}", name.text))
                                             .label("not a valid standard deviation")
                                             .help("give the noise's standard deviation in the sensor's unit: a finite number >= 0"),
                                     );
-                                    continue;
-                                }
-                                None => continue,
-                            }
-                        }
-                    };
-                    self.sensors.push(Sensor {
-                        name: qualified,
-                        kind: sk,
-                        junction: j,
-                        noise,
-                        subsystem: subsystem.clone(),
-                        span: name.span.clone(),
-                    });
-                }
-                Stmt::Bonds { from, to } => {
-                    let a = self.resolve_node(&scope, from, prefix, false);
-                    for t in to {
-                        let b = self.resolve_node(&scope, t, prefix, false);
-                        let (Some(a), Some(b)) = (a, b) else {
-                            // The bond is dropped: its other end is not also reported as
-                            // unconnected.
-                            for e in [a, b].into_iter().flatten() {
-                                self.tainted.insert(e);
-                            }
-                            self.dropped_bond = true;
-                            continue;
-                        };
-                        if a == b {
-                            self.problems.push(
-                                Problem::error(
-                                    "bgfdi::bad-bond",
-                                    from.span.start..t.span.end,
-                                    format!("bond from `{}` to itself", from.text),
-                                )
-                                .label("both ends are the same node"),
-                            );
-                            continue;
-                        }
-                        let bid = self.bonds.len();
-                        self.bonds.push(Bond {
-                            from: a,
-                            to: b,
-                            span: from.span.start..t.span.end,
-                        });
-                        self.elements[a].bonds.push(bid);
-                        self.elements[b].bonds.push(bid);
+                        return;
                     }
+                    None => return,
                 }
-                _ => {}
             }
+        };
+        self.sensors.push(Sensor {
+            name: qualified,
+            kind: sk,
+            junction: j,
+            noise,
+            subsystem: subsystem.to_string(),
+            span: name.span.clone(),
+        });
+    }
+
+    /// Add the bonds `from -> to...` between nodes of this scope. A bond with an unknown
+    /// end is dropped, and its known end is tainted so that it is not also reported as
+    /// unconnected; a bond from a node to itself is refused.
+    fn connect_bonds(&mut self, scope: &Scope, prefix: &str, from: &Name, to: &[Name]) {
+        let a = self.resolve_node(scope, from, prefix, false);
+        for t in to {
+            let b = self.resolve_node(scope, t, prefix, false);
+            let (Some(a), Some(b)) = (a, b) else {
+                // The bond is dropped: its other end is not also reported as
+                // unconnected.
+                for e in [a, b].into_iter().flatten() {
+                    self.tainted.insert(e);
+                }
+                self.dropped_bond = true;
+                continue;
+            };
+            if a == b {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-bond",
+                        from.span.start..t.span.end,
+                        format!("bond from `{}` to itself", from.text),
+                    )
+                    .label("both ends are the same node"),
+                );
+                continue;
+            }
+            let bid = self.bonds.len();
+            self.bonds.push(Bond {
+                from: a,
+                to: b,
+                span: from.span.start..t.span.end,
+            });
+            self.elements[a].bonds.push(bid);
+            self.elements[b].bonds.push(bid);
         }
-        scope
     }
 
     /// Resolve a node path in a scope: a local node, or `instance.port`. With `deep`, also a
@@ -2714,178 +2909,27 @@ impl<'a> Cx<'a> {
             }
         };
         for c in changes {
-            match c {
+            let change = match c {
                 FaultStmt::Set { param, value }
                 | FaultStmt::Scale {
                     param,
                     factor: value,
                 } => {
                     let scale = matches!(c, FaultStmt::Scale { .. });
-                    let Some(&pid) = self.param_index.get(&param.text) else {
-                        let sug = suggest(&param.text, self.param_index.keys().map(|s| s.as_str()));
-                        self.problems.push(
-                            Problem::error("bgfdi::unknown-name", param.span.clone(), format!("fault `{}` changes unknown parameter `{}`", name.text, param.text))
-                                .label("not a parameter")
-                                .help(match sug {
-                                    Some(s) => format!("did you mean `{s}`?"),
-                                    None => "faults change declared parameters (`param`), replace a law (`law ELEMENT : e = ...`) or fault a sensor (`sensor NAME bias 0.1`)".into(),
-                                }),
-                        );
-                        continue;
-                    };
-                    let Some(v) = self.const_value(value, "a fault value") else {
-                        continue;
-                    };
-                    if !v.is_finite() {
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::bad-value",
-                                value.span(),
-                                format!("fault value is {}", describe_nonfinite(v)),
-                            )
-                            .label("not a finite number"),
-                        );
-                        continue;
-                    }
-                    spans.push(span_of(c));
-                    out.push(if scale {
-                        FaultChange::ScaleParam {
-                            param: pid,
-                            factor: v,
-                        }
-                    } else {
-                        FaultChange::SetParam {
-                            param: pid,
-                            value: v,
-                        }
-                    });
+                    self.fault_param_change(name, param, value, scale)
                 }
                 FaultStmt::Law { element, law } => {
-                    let Some(&el) = self.element_index.get(&element.text) else {
-                        let sug =
-                            suggest(&element.text, self.element_index.keys().map(|s| s.as_str()));
-                        self.problems.push(
-                            Problem::error("bgfdi::unknown-node", element.span.clone(), format!("fault `{}` replaces the law of unknown element `{}`", name.text, element.text))
-                                .label("no such element")
-                                .help(match sug {
-                                    Some(s) => format!("did you mean `{s}`? (elements inside instances are named `instance.element`)"),
-                                    None => "elements inside instances are named `instance.element`".into(),
-                                }),
-                        );
-                        continue;
-                    };
-                    if !self.elements[el].kind.is_one_port() {
-                        self.problems.push(
-                            Problem::error("bgfdi::bad-law", element.span.clone(), format!("`{}` is a {} and has no law to replace", element.text, describe_kind(self.elements[el].kind)))
-                                .label("not a one-port element")
-                                .help("to change a modulus, make it a parameter and change the parameter in the fault"),
-                        );
-                        continue;
-                    }
-                    let before = self.value_checks.len();
-                    let converted = self.convert_law(el, law, None, "", true);
-                    law_checks.extend(self.value_checks.drain(before..));
-                    if let Some(l) = converted {
-                        spans.push(span_of(c));
-                        out.push(FaultChange::ReplaceLaw {
-                            element: el,
-                            law: l,
-                        });
-                    }
+                    self.fault_law_change(name, element, law, &mut law_checks)
                 }
                 FaultStmt::Sensor {
                     sensor,
                     kind,
                     value,
-                } => {
-                    let Some(&sid) = self.sensor_index.get(&sensor.text) else {
-                        let sug =
-                            suggest(&sensor.text, self.sensor_index.keys().map(|s| s.as_str()));
-                        self.problems.push(
-                            Problem::error(
-                                "bgfdi::unknown-name",
-                                sensor.span.clone(),
-                                format!("unknown sensor `{}`", sensor.text),
-                            )
-                            .label("no sensor of this name")
-                            .help(match sug {
-                                Some(s) => format!("did you mean `{s}`?"),
-                                None => {
-                                    format!("sensors: {}", list(self.sensor_index.keys().cloned()))
-                                }
-                            }),
-                        );
-                        continue;
-                    };
-                    let v = match value {
-                        Some(e) => match self.const_value(e, "a sensor fault value") {
-                            Some(v) if v.is_finite() => Some(v),
-                            Some(v) => {
-                                self.problems.push(
-                                    Problem::error(
-                                        "bgfdi::bad-value",
-                                        e.span(),
-                                        format!("sensor fault value is {}", describe_nonfinite(v)),
-                                    )
-                                    .label("not a finite number"),
-                                );
-                                continue;
-                            }
-                            None => continue,
-                        },
-                        None => None,
-                    };
-                    let need = |cx: &mut Cx, v: Option<f64>| -> Option<f64> {
-                        if v.is_none() {
-                            cx.problems.push(
-                                Problem::error(
-                                    "bgfdi::bad-fault",
-                                    kind.span.clone(),
-                                    format!("sensor fault `{}` needs a value", kind.text),
-                                )
-                                .label("value missing")
-                                .help(format!("e.g. `sensor {} {} 0.05`", sensor.text, kind.text)),
-                            );
-                        }
-                        v
-                    };
-                    let f = match kind.text.as_str() {
-                        "bias" => need(self, v).map(SensorFault::Bias),
-                        "gain" => need(self, v).map(SensorFault::Gain),
-                        "drift" => need(self, v).map(SensorFault::Drift),
-                        "stuck" => Some(SensorFault::Stuck(v)),
-                        "noise" => match need(self, v) {
-                            Some(s) if s >= 0.0 => Some(SensorFault::Noise(s)),
-                            Some(s) => {
-                                self.problems.push(
-                                    Problem::error(
-                                        "bgfdi::bad-value",
-                                        kind.span.clone(),
-                                        format!("noise standard deviation {s} is negative"),
-                                    )
-                                    .label("must be >= 0"),
-                                );
-                                None
-                            }
-                            None => None,
-                        },
-                        other => {
-                            self.problems.push(
-                                Problem::error("bgfdi::bad-fault", kind.span.clone(), format!("unknown sensor fault `{other}`"))
-                                    .label("not a sensor fault")
-                                    .help("sensor faults: bias B, gain G, drift RATE, stuck [VALUE], noise SIGMA"),
-                            );
-                            None
-                        }
-                    };
-                    if let Some(f) = f {
-                        spans.push(span_of(c));
-                        out.push(FaultChange::Sensor {
-                            sensor: sid,
-                            fault: f,
-                        });
-                    }
-                }
+                } => self.fault_sensor_change(sensor, kind, value),
+            };
+            if let Some(change) = change {
+                spans.push(span_of(c));
+                out.push(change);
             }
         }
         if changes.is_empty() {
@@ -2921,6 +2965,188 @@ impl<'a> Cx<'a> {
             change_spans: spans,
             keep,
             span: name.span.clone(),
+        })
+    }
+
+    /// The change `PARAM = VALUE` (or, with `scale`, `PARAM *= FACTOR`) of fault `name`: the
+    /// parameter must be declared, the value a finite constant.
+    fn fault_param_change(
+        &mut self,
+        name: &Name,
+        param: &Name,
+        value: &ast::Expr,
+        scale: bool,
+    ) -> Option<FaultChange> {
+        let Some(&pid) = self.param_index.get(&param.text) else {
+            let sug = suggest(&param.text, self.param_index.keys().map(|s| s.as_str()));
+            self.problems.push(
+                            Problem::error("bgfdi::unknown-name", param.span.clone(), format!("fault `{}` changes unknown parameter `{}`", name.text, param.text))
+                                .label("not a parameter")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`?"),
+                                    None => "faults change declared parameters (`param`), replace a law (`law ELEMENT : e = ...`) or fault a sensor (`sensor NAME bias 0.1`)".into(),
+                                }),
+                        );
+            return None;
+        };
+        let v = self.const_value(value, "a fault value")?;
+        if !v.is_finite() {
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::bad-value",
+                    value.span(),
+                    format!("fault value is {}", describe_nonfinite(v)),
+                )
+                .label("not a finite number"),
+            );
+            return None;
+        }
+        Some(if scale {
+            FaultChange::ScaleParam {
+                param: pid,
+                factor: v,
+            }
+        } else {
+            FaultChange::SetParam {
+                param: pid,
+                value: v,
+            }
+        })
+    }
+
+    /// The change `law ELEMENT : ...` of fault `name`: the law of a one-port element,
+    /// converted as a replacement. The checks of its coefficient go to `law_checks` (to be
+    /// applied at the fault's values) even when the law is refused.
+    fn fault_law_change(
+        &mut self,
+        name: &Name,
+        element: &Name,
+        law: &LawAst,
+        law_checks: &mut Vec<ValueCheck>,
+    ) -> Option<FaultChange> {
+        let Some(&el) = self.element_index.get(&element.text) else {
+            let sug = suggest(&element.text, self.element_index.keys().map(|s| s.as_str()));
+            self.problems.push(
+                            Problem::error("bgfdi::unknown-node", element.span.clone(), format!("fault `{}` replaces the law of unknown element `{}`", name.text, element.text))
+                                .label("no such element")
+                                .help(match sug {
+                                    Some(s) => format!("did you mean `{s}`? (elements inside instances are named `instance.element`)"),
+                                    None => "elements inside instances are named `instance.element`".into(),
+                                }),
+                        );
+            return None;
+        };
+        if !self.elements[el].kind.is_one_port() {
+            self.problems.push(
+                            Problem::error("bgfdi::bad-law", element.span.clone(), format!("`{}` is a {} and has no law to replace", element.text, describe_kind(self.elements[el].kind)))
+                                .label("not a one-port element")
+                                .help("to change a modulus, make it a parameter and change the parameter in the fault"),
+                        );
+            return None;
+        }
+        let before = self.value_checks.len();
+        let converted = self.convert_law(el, law, None, "", true);
+        law_checks.extend(self.value_checks.drain(before..));
+        Some(FaultChange::ReplaceLaw {
+            element: el,
+            law: converted?,
+        })
+    }
+
+    /// The change `sensor NAME KIND [VALUE]` of a fault: a bias, gain, drift, stuck value or
+    /// noise of a declared sensor.
+    fn fault_sensor_change(
+        &mut self,
+        sensor: &Name,
+        kind: &Name,
+        value: &Option<ast::Expr>,
+    ) -> Option<FaultChange> {
+        let Some(&sid) = self.sensor_index.get(&sensor.text) else {
+            let sug = suggest(&sensor.text, self.sensor_index.keys().map(|s| s.as_str()));
+            self.problems.push(
+                Problem::error(
+                    "bgfdi::unknown-name",
+                    sensor.span.clone(),
+                    format!("unknown sensor `{}`", sensor.text),
+                )
+                .label("no sensor of this name")
+                .help(match sug {
+                    Some(s) => format!("did you mean `{s}`?"),
+                    None => {
+                        format!("sensors: {}", list(self.sensor_index.keys().cloned()))
+                    }
+                }),
+            );
+            return None;
+        };
+        let v = match value {
+            Some(e) => match self.const_value(e, "a sensor fault value") {
+                Some(v) if v.is_finite() => Some(v),
+                Some(v) => {
+                    self.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-value",
+                            e.span(),
+                            format!("sensor fault value is {}", describe_nonfinite(v)),
+                        )
+                        .label("not a finite number"),
+                    );
+                    return None;
+                }
+                None => return None,
+            },
+            None => None,
+        };
+        let need = |cx: &mut Cx, v: Option<f64>| -> Option<f64> {
+            if v.is_none() {
+                cx.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-fault",
+                        kind.span.clone(),
+                        format!("sensor fault `{}` needs a value", kind.text),
+                    )
+                    .label("value missing")
+                    .help(format!("e.g. `sensor {} {} 0.05`", sensor.text, kind.text)),
+                );
+            }
+            v
+        };
+        let f = match kind.text.as_str() {
+            "bias" => need(self, v).map(SensorFault::Bias),
+            "gain" => need(self, v).map(SensorFault::Gain),
+            "drift" => need(self, v).map(SensorFault::Drift),
+            "stuck" => Some(SensorFault::Stuck(v)),
+            "noise" => match need(self, v) {
+                Some(s) if s >= 0.0 => Some(SensorFault::Noise(s)),
+                Some(s) => {
+                    self.problems.push(
+                        Problem::error(
+                            "bgfdi::bad-value",
+                            kind.span.clone(),
+                            format!("noise standard deviation {s} is negative"),
+                        )
+                        .label("must be >= 0"),
+                    );
+                    None
+                }
+                None => None,
+            },
+            other => {
+                self.problems.push(
+                    Problem::error(
+                        "bgfdi::bad-fault",
+                        kind.span.clone(),
+                        format!("unknown sensor fault `{other}`"),
+                    )
+                    .label("not a sensor fault")
+                    .help("sensor faults: bias B, gain G, drift RATE, stuck [VALUE], noise SIGMA"),
+                );
+                None
+            }
+        };
+        Some(FaultChange::Sensor {
+            sensor: sid,
+            fault: f?,
         })
     }
 
