@@ -19,16 +19,19 @@ fn a_closed_stdout_ends_the_command_quietly() {
         &["equations", "models/ema.bg", "--format", "json"],
         &["check", "models/ema.bg", "--format", "json"],
     ] {
+        // The read end is closed before the command starts: every write it makes fails
+        // (closing it after the spawn raced with a fast command, whose whole output
+        // could fit in the pipe's buffer first).
+        let (reader, writer) = std::io::pipe().expect("a pipe");
+        drop(reader);
         let mut child = Command::new(env!("CARGO_BIN_EXE_bgfdi"))
             .args(args)
             .current_dir(common::root())
             .env("NO_COLOR", "1")
-            .stdout(Stdio::piped())
+            .stdout(writer)
             .stderr(Stdio::piped())
             .spawn()
             .expect("run bgfdi");
-        // Close the read end before the command has derived anything to print.
-        drop(child.stdout.take());
         let mut err = String::new();
         child
             .stderr

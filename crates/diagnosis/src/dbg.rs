@@ -69,7 +69,6 @@ pub struct DiagnosticBondGraph {
     /// Storage kept in integral causality although derivative causality is preferred, and
     /// why.
     pub kept_integral: BTreeMap<ElementId, KeptWhy>,
-    pub graph: CausalGraph,
     pub pool: Pool,
     pub n_syms: usize,
     pub n_sensors: usize,
@@ -150,6 +149,11 @@ enum Attempt {
 }
 
 impl DiagnosticBondGraph {
+    /// The DBG's causal graph (its causality's, built once by the assignment).
+    pub fn graph(&self) -> &CausalGraph {
+        self.causality.graph()
+    }
+
     /// Derive the DBG of `model`.
     ///
     /// Storage elements prefer derivative causality; one whose derivative law cannot be
@@ -198,13 +202,14 @@ impl DiagnosticBondGraph {
     /// residuals, resolve the rates the derivative laws read, eliminate the unknowns of
     /// torn loops and implicit laws, then gather the DBG and what to warn about.
     fn attempt(model: &Model, kept: &mut BTreeMap<ElementId, KeptWhy>) -> Attempt {
-        let (causality, graph, kept_integral) = assign_without_loops(model, kept);
+        let (causality, kept_integral) = assign_without_loops(model, kept);
+        let graph = causality.graph();
         let problems = causal_problems(model, &causality);
         if !problems.is_empty() {
             return Attempt::Refused(DbgError { problems });
         }
         let slots = Slots::new(model, &causality);
-        let mut exp = expand(model, &graph, &slots, kept);
+        let mut exp = expand(model, graph, &slots, kept);
         if !exp.no_law.is_empty() {
             return Attempt::KeepIntegral(exp.no_law);
         }
@@ -216,7 +221,7 @@ impl DiagnosticBondGraph {
         if let Err(e) = exp.resolve_rates(model, &slots) {
             return Attempt::Refused(e);
         }
-        let eqs = exp.unknown_eqs(model, &graph, &causality, &slots);
+        let eqs = exp.unknown_eqs(model, graph, &causality, &slots);
         let unknowns = match exp.solve_unknowns(model, &eqs, &slots) {
             Ok(unknowns) => unknowns,
             Err(e) => return Attempt::Refused(e),
@@ -235,7 +240,6 @@ impl DiagnosticBondGraph {
             causality,
             warnings,
             kept_integral,
-            graph,
             pool,
             n_syms: slots.layout.n_syms,
             n_sensors: slots.layout.n_sensors,
@@ -424,7 +428,7 @@ impl CompiledDbg {
 fn assign_without_loops(
     model: &Model,
     kept: &mut BTreeMap<ElementId, KeptWhy>,
-) -> (Causality, CausalGraph, BTreeSet<ElementId>) {
+) -> (Causality, BTreeSet<ElementId>) {
     let options = CausalityOptions {
         preference: Preference::Derivative,
         invert_sensors: true,
@@ -436,11 +440,10 @@ fn assign_without_loops(
     // loop that loses one element per pass — does not cost a pass per element.
     let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
     let mut pass = 0;
-    let (causality, graph) = loop {
+    let causality = loop {
         let causality = assign_causality_with(model, &options, &kept_integral);
-        let graph = CausalGraph::new(model, &causality);
         let mut moved = false;
-        for storage in graph.differential_loops() {
+        for storage in causality.graph().differential_loops() {
             let fresh = storage
                 .iter()
                 .copied()
@@ -458,11 +461,11 @@ fn assign_without_loops(
         }
         pass += 1;
         if !moved {
-            break (causality, graph);
+            break causality;
         }
     };
     kept_integral.retain(|e| causality.storage.get(e) == Some(&StorageCausality::Integral));
-    (causality, graph, kept_integral)
+    (causality, kept_integral)
 }
 
 /// Why the DBG's causality gives no residuals: a model without sensors, or causal

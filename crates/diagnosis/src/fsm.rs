@@ -44,7 +44,7 @@ pub struct FaultSignatureMatrix {
 impl FaultSignatureMatrix {
     /// Derive the FSM of a model from its DBG.
     pub fn derive(model: &Model, dbg: &DiagnosticBondGraph) -> FaultSignatureMatrix {
-        let g = &dbg.graph;
+        let g = dbg.graph();
         let ancestors: Vec<HashSet<Var>> = (0..model.sensors.len())
             .map(|k| g.ancestors(&[Var::Residual(k)]).into_iter().collect())
             .collect();
@@ -224,7 +224,7 @@ impl Users {
     fn new(dbg: &DiagnosticBondGraph) -> Users {
         let mut element: HashMap<Var, usize> = HashMap::new();
         let mut lets: HashMap<Var, Vec<Var>> = HashMap::new();
-        for r in &dbg.graph.relations {
+        for r in &dbg.graph().relations {
             for &v in &r.inputs {
                 match r.element {
                     Some(e) => {

@@ -186,7 +186,7 @@ pub fn causality_problems(model: &Model, c: &Causality) -> Vec<Problem> {
     if c.options.preference == bgfdi_structure::Preference::Integral
         && !c.report.non_preferred.is_empty()
     {
-        let graph = CausalGraph::new(model, c);
+        let graph = c.graph();
         for &e in &c.report.non_preferred {
             let el = &model.elements[e];
             // The storage elements whose states fix this one's input, by causal paths.
@@ -456,7 +456,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
     if !problems.is_empty() {
         return Err(EquationError { problems });
     }
-    let graph = CausalGraph::new(model, c);
+    let graph = c.graph();
     let n_syms = model.syms.len();
     let pool = model.pool.clone();
 

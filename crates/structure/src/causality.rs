@@ -109,9 +109,19 @@ pub struct Causality {
     pub direct: BTreeMap<ElementId, Vec<SensorId>>,
     pub options: CausalityOptions,
     pub report: CausalityReport,
+    /// The signal-flow graph of this causality, built once by the assignment (it also
+    /// finds the algebraic loops of the report) and shared by every stage that follows:
+    /// the equations, their checks, the DBG. Clones share it.
+    graph: std::sync::Arc<CausalGraph>,
 }
 
 impl Causality {
+    /// The causal graph of this causality as assigned ([`CausalGraph::new`] of it, built
+    /// once). A caller that edits the public fields afterwards builds its own.
+    pub fn graph(&self) -> &CausalGraph {
+        &self.graph
+    }
+
     /// True when `element` receives effort on `bond`.
     pub fn receives_effort(&self, element: ElementId, bond: BondId) -> bool {
         self.effort_receiver[bond] == element
@@ -639,8 +649,10 @@ pub fn assign_causality_with(
             algebraic_loops: Vec::new(),
             arbitrary,
         },
+        graph: std::sync::Arc::new(CausalGraph::empty()),
     };
     let graph = CausalGraph::new(model, &causality);
     causality.report.algebraic_loops = graph.algebraic_loops(model);
+    causality.graph = std::sync::Arc::new(graph);
     causality
 }

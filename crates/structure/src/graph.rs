@@ -127,6 +127,17 @@ fn sym_inputs(model: &Model, expr: bgfdi_expr::Id) -> Vec<Var> {
 
 impl CausalGraph {
     /// Read every relation of `model` in the causality `c`.
+    /// A graph with no relation (a placeholder while a causality is assigned).
+    pub(crate) fn empty() -> CausalGraph {
+        CausalGraph {
+            relations: Vec::new(),
+            nodes: Vec::new(),
+            index: HashMap::default(),
+            succ: Vec::new(),
+            pred: Vec::new(),
+        }
+    }
+
     pub fn new(model: &Model, c: &Causality) -> CausalGraph {
         let mut rel: Vec<Relation> = Vec::new();
         let mut push = |output: Var,
