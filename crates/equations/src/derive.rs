@@ -490,7 +490,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
     let tear_base = layout.rate_base + n as u32;
     let law_base = tear_base + graph.relations.len() as u32 + 1;
 
-    let mut ex = Expander::new(model, &graph, pool);
+    let mut ex = Expander::new(model, graph, pool);
     ex.tearing = true;
     ex.next_unknown = tear_base;
     let mut implicit = ImplicitLaws {
@@ -515,7 +515,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
         // Dependent storage whose states read each other would need a joint solve:
         // refused up front, naming them. (Otherwise each state is the `StateOfLaw`
         // relation of the causal graph, expanded where a law reads it.)
-        dependent_order(model, &graph, &dependent)?;
+        dependent_order(model, graph, &dependent)?;
         let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
         roots.extend((0..model.sensors.len()).map(Var::Measured));
         roots.extend(states.iter().map(|s| coenergy_var(model, s.element)));
