@@ -225,6 +225,50 @@ const NONE: usize = usize::MAX;
 
 fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
     let n = model.elements.len();
+    let bb = backbone(model);
+    let half: Vec<(f64, f64)> = (0..n).map(|e| node_half(model, e)).collect();
+    let mut cols = columns(model, &bb);
+    let tracks = tracks(model, &cols);
+    let sensor_half = sensor_halves(model, inverted);
+    let fans = fans(model, &bb, &cols, &tracks, &half, &sensor_half);
+    let xs = column_xs(&mut cols, &fans.cell);
+    let ys = track_ys(&cols, &tracks, &fans.cell, xs.len());
+    let pos = positions(model, &bb.host, &cols, &tracks, &xs, &ys, &fans.elem_off);
+    let sensor_pos = sensor_positions(model, &pos, &fans);
+    let bond_offset = bond_offsets(model);
+    let (groups, bbox) = frames(model, &pos, &half, &sensor_pos, &sensor_half);
+
+    Layout {
+        pos,
+        half,
+        sensor_pos,
+        sensor_half,
+        bond_offset,
+        groups,
+        bbox,
+    }
+}
+
+/// The backbone of the drawing and the one-ports attached to it (see the module
+/// documentation).
+struct Backbone {
+    /// The backbone node each attachment hangs off; `None` for backbone nodes.
+    host: Vec<Option<usize>>,
+    /// Whether each element is on the backbone.
+    backbone: Vec<bool>,
+    /// The attachments of each backbone node, by element id.
+    attach: Vec<Vec<usize>>,
+    /// The backbone neighbours of each backbone node, sorted, without duplicates.
+    badj: Vec<Vec<usize>>,
+}
+
+/// Splits the elements into the backbone and its attachments, and collects the bonds
+/// between backbone nodes, which are all the later phases walk.
+///
+/// One-ports with a single bond to another node are attachments of that node, unless
+/// that node is itself such a one-port (two one-ports bonded together).
+fn backbone(model: &Model) -> Backbone {
+    let n = model.elements.len();
 
     // Adjacency over the bonds with valid ends: (bond, other end).
     let mut adj: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
@@ -236,10 +280,7 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             }
         }
     }
-    let half: Vec<(f64, f64)> = (0..n).map(|e| node_half(model, e)).collect();
 
-    // One-ports with a single bond to another node are attachments of that node, unless
-    // that node is itself such a one-port (two one-ports bonded together).
     let cand: Vec<Option<usize>> = (0..n)
         .map(|e| {
             let el = &model.elements[e];
@@ -275,200 +316,391 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             badj[e].dedup();
         }
     }
+    Backbone {
+        host,
+        backbone,
+        attach,
+        badj,
+    }
+}
 
-    // ---- columns -------------------------------------------------------------------------
-    let mut col = vec![0usize; n];
-    let mut parent = vec![NONE; n];
-    let mut order: Vec<usize> = Vec::new();
-    let mut comps: Vec<(usize, usize)> = Vec::new(); // ranges of `order`
-    let mut boundary: Vec<bool> = Vec::new(); // column starts a new part
-    let mut comp_of = vec![NONE; n];
-    let mut part_of = vec![NONE; n];
-    let mut placed = vec![false; n];
-    let mut depth = vec![0usize; n];
+/// The columns of the backbone nodes and the breadth-first spanning forest they come from.
+struct Columns {
+    /// Column of each backbone node.
+    col: Vec<usize>,
+    /// Parent of each backbone node in the spanning forest; `NONE` for roots.
+    parent: Vec<usize>,
+    /// The backbone nodes in the order they were placed, component after component.
+    order: Vec<usize>,
+    /// The range of `order` that holds each connected component of the backbone.
+    comps: Vec<(usize, usize)>,
+    /// Whether a column starts a new part (and gets the extra `PART_GAP`).
+    boundary: Vec<bool>,
+}
+
+/// Per-node working state of the column phase, shared by all components.
+struct ColumnScratch {
+    /// Component index of each backbone node found so far.
+    comp_of: Vec<usize>,
+    /// Part index (within the current component) of each of its nodes.
+    part_of: Vec<usize>,
+    /// Whether a node has been placed in a column.
+    placed: Vec<bool>,
+    /// Breadth-first depth of a node within its part.
+    depth: Vec<usize>,
+}
+
+/// One connected component of the backbone, cut into parts, ready to be placed.
+struct Component {
+    /// Index of the component in `Columns::comps`.
+    index: usize,
+    /// The node where the power enters (see `power_entry`).
+    start: usize,
+    /// The parts, each sorted by element id.
+    parts: Vec<Vec<usize>>,
+    /// The parts in the order they take the columns (see `part_order`).
+    sorted: Vec<usize>,
+}
+
+/// Gives every backbone node its column: the components one after the other, each cut
+/// into parts that take consecutive column ranges, so that an instance's frame does not
+/// overlap another's.
+fn columns(model: &Model, bb: &Backbone) -> Columns {
+    let n = model.elements.len();
+    let mut cols = Columns {
+        col: vec![0usize; n],
+        parent: vec![NONE; n],
+        order: Vec::new(),
+        comps: Vec::new(),
+        boundary: Vec::new(),
+    };
+    let mut scratch = ColumnScratch {
+        comp_of: vec![NONE; n],
+        part_of: vec![NONE; n],
+        placed: vec![false; n],
+        depth: vec![0usize; n],
+    };
 
     for s in 0..n {
-        if !backbone[s] || comp_of[s] != NONE {
+        if !bb.backbone[s] || scratch.comp_of[s] != NONE {
             continue;
         }
-        let ci = comps.len();
-        // The component.
-        let mut nodes = vec![s];
-        comp_of[s] = ci;
-        let mut k = 0;
-        while k < nodes.len() {
-            let v = nodes[k];
-            k += 1;
-            for &u in &badj[v] {
-                if comp_of[u] == NONE {
-                    comp_of[u] = ci;
-                    nodes.push(u);
-                }
-            }
-        }
-        nodes.sort_unstable();
-
-        // Start: the node carrying the first source (by element id), else the first node.
-        let mut start = nodes[0];
-        let mut best = usize::MAX;
-        for &v in &nodes {
-            if model.elements[v].kind.is_source() && v < best {
-                best = v;
-                start = v;
-            }
-            for &a in &attach[v] {
-                if model.elements[a].kind.is_source() && a < best {
-                    best = a;
-                    start = v;
-                }
-            }
-        }
-
-        // Parts: connected pieces within one subsystem.
-        let mut parts: Vec<Vec<usize>> = Vec::new();
-        for &v in &nodes {
-            if part_of[v] != NONE {
-                continue;
-            }
-            let pi = parts.len();
-            let sub = &model.elements[v].subsystem;
-            let mut pn = vec![v];
-            part_of[v] = pi;
-            let mut k = 0;
-            while k < pn.len() {
-                let w = pn[k];
-                k += 1;
-                for &u in &badj[w] {
-                    if part_of[u] == NONE && model.elements[u].subsystem == *sub {
-                        part_of[u] = pi;
-                        pn.push(u);
-                    }
-                }
-            }
-            pn.sort_unstable();
-            parts.push(pn);
-        }
-        // Discover parts breadth first from the start's part.
-        let mut disc = vec![NONE; parts.len()];
-        let mut pq = VecDeque::new();
-        let mut nd = 0;
-        disc[part_of[start]] = nd;
-        nd += 1;
-        pq.push_back(part_of[start]);
-        while let Some(p) = pq.pop_front() {
-            for &v in &parts[p] {
-                for &u in &badj[v] {
-                    let q = part_of[u];
-                    if disc[q] == NONE {
-                        disc[q] = nd;
-                        nd += 1;
-                        pq.push_back(q);
-                    }
-                }
-            }
-        }
-        // Keep nested instances together: sort by the first discovery of each prefix.
-        let mut by_disc: Vec<usize> = (0..parts.len()).collect();
-        by_disc.sort_by_key(|&p| disc[p]);
-        let mut first: BTreeMap<&str, usize> = BTreeMap::new();
-        let mut keys: Vec<Vec<usize>> = vec![Vec::new(); parts.len()];
-        for &p in &by_disc {
-            let path = model.elements[parts[p][0]].subsystem.as_str();
-            let mut key = Vec::new();
-            if !path.is_empty() {
-                for (i, ch) in path.char_indices() {
-                    if ch == '.' {
-                        key.push(*first.entry(&path[..i]).or_insert(disc[p]));
-                    }
-                }
-                key.push(*first.entry(path).or_insert(disc[p]));
-            }
-            key.push(disc[p]);
-            keys[p] = key;
-        }
-        let mut sorted: Vec<usize> = (0..parts.len()).collect();
-        sorted.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
-
-        // Columns: breadth first within each part from its entries.
-        let begin = order.len();
-        let mut offset = 0usize;
-        let mut prev_sub: Option<&str> = None;
-        for &p in &sorted {
-            let sub = model.elements[parts[p][0]].subsystem.as_str();
-            let mut queue = VecDeque::new();
-            for &v in &parts[p] {
-                let mut best: Option<usize> = None;
-                for &u in &badj[v] {
-                    if placed[u] {
-                        match best {
-                            Some(b) if col[b] >= col[u] => {}
-                            _ => best = Some(u),
-                        }
-                    }
-                }
-                if let Some(u) = best {
-                    parent[v] = u;
-                    depth[v] = 0;
-                    queue.push_back(v);
-                }
-            }
-            if queue.is_empty() {
-                let root = if part_of[start] == p {
-                    start
-                } else {
-                    parts[p][0]
-                };
-                depth[root] = 0;
-                queue.push_back(root);
-            }
-            let mut seen: Vec<usize> = queue.iter().copied().collect();
-            for &v in &seen {
-                placed[v] = true;
-            }
-            let mut width = 0;
-            while let Some(v) = queue.pop_front() {
-                width = width.max(depth[v] + 1);
-                for &u in &badj[v] {
-                    if !placed[u] && part_of[u] == p && comp_of[u] == ci {
-                        placed[u] = true;
-                        parent[u] = v;
-                        depth[u] = depth[v] + 1;
-                        seen.push(u);
-                        queue.push_back(u);
-                    }
-                }
-            }
-            for &v in &seen {
-                col[v] = offset + depth[v];
-            }
-            order.extend_from_slice(&seen);
-            if boundary.len() < offset + width {
-                boundary.resize(offset + width, false);
-            }
-            if prev_sub.is_some_and(|ps| ps != sub) {
-                boundary[offset] = true;
-            }
-            prev_sub = Some(sub);
-            offset += width;
-        }
-        comps.push((begin, order.len()));
+        let ci = cols.comps.len();
+        let nodes = component(&bb.badj, s, ci, &mut scratch.comp_of);
+        let start = power_entry(model, &bb.attach, &nodes);
+        let parts = split_parts(model, &bb.badj, &nodes, &mut scratch.part_of);
+        let sorted = part_order(model, &bb.badj, &parts, &scratch.part_of, start);
+        let comp = Component {
+            index: ci,
+            start,
+            parts,
+            sorted,
+        };
+        let begin = cols.order.len();
+        place_parts(model, &bb.badj, &comp, &mut scratch, &mut cols);
+        cols.comps.push((begin, cols.order.len()));
         // Part ids are per component: clear them for the next one.
         for &v in &nodes {
-            part_of[v] = NONE;
+            scratch.part_of[v] = NONE;
         }
     }
+    cols
+}
 
-    // ---- tracks --------------------------------------------------------------------------
-    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for &v in &order {
-        if parent[v] != NONE {
-            children[parent[v]].push(v);
+/// The backbone component of `s`, found breadth first, sorted by element id; its nodes
+/// are marked with component index `ci` in `comp_of`.
+fn component(badj: &[Vec<usize>], s: usize, ci: usize, comp_of: &mut [usize]) -> Vec<usize> {
+    let mut nodes = vec![s];
+    comp_of[s] = ci;
+    let mut k = 0;
+    while k < nodes.len() {
+        let v = nodes[k];
+        k += 1;
+        for &u in &badj[v] {
+            if comp_of[u] == NONE {
+                comp_of[u] = ci;
+                nodes.push(u);
+            }
         }
     }
-    let mut reach = col.clone();
+    nodes.sort_unstable();
+    nodes
+}
+
+/// Where the power enters a component: the node carrying the first source (by element
+/// id), itself or as an attachment, else the first node. The columns count from there.
+fn power_entry(model: &Model, attach: &[Vec<usize>], nodes: &[usize]) -> usize {
+    let mut start = nodes[0];
+    let mut best = usize::MAX;
+    for &v in nodes {
+        if model.elements[v].kind.is_source() && v < best {
+            best = v;
+            start = v;
+        }
+        for &a in &attach[v] {
+            if model.elements[a].kind.is_source() && a < best {
+                best = a;
+                start = v;
+            }
+        }
+    }
+    start
+}
+
+/// Cuts a component into parts: connected pieces within one subsystem, each sorted by
+/// element id, so that every submodel instance can be given a contiguous block of
+/// columns. Marks each node with its part index in `part_of`.
+fn split_parts(
+    model: &Model,
+    badj: &[Vec<usize>],
+    nodes: &[usize],
+    part_of: &mut [usize],
+) -> Vec<Vec<usize>> {
+    let mut parts: Vec<Vec<usize>> = Vec::new();
+    for &v in nodes {
+        if part_of[v] != NONE {
+            continue;
+        }
+        let pi = parts.len();
+        let sub = &model.elements[v].subsystem;
+        let mut pn = vec![v];
+        part_of[v] = pi;
+        let mut k = 0;
+        while k < pn.len() {
+            let w = pn[k];
+            k += 1;
+            for &u in &badj[w] {
+                if part_of[u] == NONE && model.elements[u].subsystem == *sub {
+                    part_of[u] = pi;
+                    pn.push(u);
+                }
+            }
+        }
+        pn.sort_unstable();
+        parts.push(pn);
+    }
+    parts
+}
+
+/// The order in which a component's parts take the columns: breadth first from the part
+/// of `start`, then grouped by the first discovery of each prefix of their instance path,
+/// so that nested instances stay together.
+fn part_order(
+    model: &Model,
+    badj: &[Vec<usize>],
+    parts: &[Vec<usize>],
+    part_of: &[usize],
+    start: usize,
+) -> Vec<usize> {
+    // Discover parts breadth first from the start's part.
+    let mut disc = vec![NONE; parts.len()];
+    let mut pq = VecDeque::new();
+    let mut nd = 0;
+    disc[part_of[start]] = nd;
+    nd += 1;
+    pq.push_back(part_of[start]);
+    while let Some(p) = pq.pop_front() {
+        for &v in &parts[p] {
+            for &u in &badj[v] {
+                let q = part_of[u];
+                if disc[q] == NONE {
+                    disc[q] = nd;
+                    nd += 1;
+                    pq.push_back(q);
+                }
+            }
+        }
+    }
+    // Keep nested instances together: sort by the first discovery of each prefix.
+    let mut by_disc: Vec<usize> = (0..parts.len()).collect();
+    by_disc.sort_by_key(|&p| disc[p]);
+    let mut first: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut keys: Vec<Vec<usize>> = vec![Vec::new(); parts.len()];
+    for &p in &by_disc {
+        let path = model.elements[parts[p][0]].subsystem.as_str();
+        let mut key = Vec::new();
+        if !path.is_empty() {
+            for (i, ch) in path.char_indices() {
+                if ch == '.' {
+                    key.push(*first.entry(&path[..i]).or_insert(disc[p]));
+                }
+            }
+            key.push(*first.entry(path).or_insert(disc[p]));
+        }
+        key.push(disc[p]);
+        keys[p] = key;
+    }
+    let mut sorted: Vec<usize> = (0..parts.len()).collect();
+    sorted.sort_by(|&a, &b| keys[a].cmp(&keys[b]));
+    sorted
+}
+
+/// Places the parts of a component in consecutive column ranges, in their sorted order,
+/// and marks the columns where the subsystem changes as part boundaries.
+fn place_parts(
+    model: &Model,
+    badj: &[Vec<usize>],
+    comp: &Component,
+    scratch: &mut ColumnScratch,
+    cols: &mut Columns,
+) {
+    let mut offset = 0usize;
+    let mut prev_sub: Option<&str> = None;
+    for &p in &comp.sorted {
+        let sub = model.elements[comp.parts[p][0]].subsystem.as_str();
+        let width = place_part(badj, comp, p, offset, scratch, cols);
+        if cols.boundary.len() < offset + width {
+            cols.boundary.resize(offset + width, false);
+        }
+        if prev_sub.is_some_and(|ps| ps != sub) {
+            cols.boundary[offset] = true;
+        }
+        prev_sub = Some(sub);
+        offset += width;
+    }
+}
+
+/// Places part `p` in the columns from `offset` on, breadth first from its entries (its
+/// nodes bonded to an already placed node, each a child of the rightmost such
+/// neighbour), or from its root when it has none, so that a node's column is its distance
+/// from where the power enters. Returns the number of columns the part takes.
+fn place_part(
+    badj: &[Vec<usize>],
+    comp: &Component,
+    p: usize,
+    offset: usize,
+    scratch: &mut ColumnScratch,
+    cols: &mut Columns,
+) -> usize {
+    let ColumnScratch {
+        comp_of,
+        part_of,
+        placed,
+        depth,
+    } = scratch;
+    let mut queue = VecDeque::new();
+    for &v in &comp.parts[p] {
+        let mut best: Option<usize> = None;
+        for &u in &badj[v] {
+            if placed[u] {
+                match best {
+                    Some(b) if cols.col[b] >= cols.col[u] => {}
+                    _ => best = Some(u),
+                }
+            }
+        }
+        if let Some(u) = best {
+            cols.parent[v] = u;
+            depth[v] = 0;
+            queue.push_back(v);
+        }
+    }
+    if queue.is_empty() {
+        let root = if part_of[comp.start] == p {
+            comp.start
+        } else {
+            comp.parts[p][0]
+        };
+        depth[root] = 0;
+        queue.push_back(root);
+    }
+    let mut seen: Vec<usize> = queue.iter().copied().collect();
+    for &v in &seen {
+        placed[v] = true;
+    }
+    let mut width = 0;
+    while let Some(v) = queue.pop_front() {
+        width = width.max(depth[v] + 1);
+        for &u in &badj[v] {
+            if !placed[u] && part_of[u] == p && comp_of[u] == comp.index {
+                placed[u] = true;
+                cols.parent[u] = v;
+                depth[u] = depth[v] + 1;
+                seen.push(u);
+                queue.push_back(u);
+            }
+        }
+    }
+    for &v in &seen {
+        cols.col[v] = offset + depth[v];
+    }
+    cols.order.extend_from_slice(&seen);
+    width
+}
+
+/// The tracks (rows) of the backbone nodes.
+struct Tracks {
+    /// Track of each backbone node.
+    track: Vec<usize>,
+    /// The child of each node that continues its track; `NONE` for leaves.
+    heavy: Vec<usize>,
+    /// Number of tracks.
+    ntracks: usize,
+    /// The first track of each component.
+    comp_first_track: BTreeSet<usize>,
+}
+
+/// Gives every backbone node its track: each node continues the track of its parent if it
+/// is the heavy child, the other children open branches on the nearest free track below.
+/// Every component starts below all tracks of the previous ones.
+fn tracks(model: &Model, cols: &Columns) -> Tracks {
+    let n = model.elements.len();
+    let children = children(model, cols);
+    let (heavy, heavy_end) = heavy_children(model, cols, &children);
+    let mut track = vec![NONE; n];
+    let mut occupied: Vec<BTreeMap<usize, usize>> = Vec::new();
+    let mut comp_first_track: BTreeSet<usize> = BTreeSet::new();
+    for &(begin, end) in &cols.comps {
+        let base = occupied.len();
+        comp_first_track.insert(base);
+        for &v in &cols.order[begin..end] {
+            if track[v] == NONE {
+                track[v] = claim_track(&mut occupied, base, cols.col[v], heavy_end[v]);
+            }
+            for &u in &children[v] {
+                if u == heavy[v] {
+                    track[u] = track[v];
+                } else {
+                    track[u] =
+                        claim_track(&mut occupied, track[v] + 1, cols.col[v] + 1, heavy_end[u]);
+                }
+            }
+        }
+    }
+    Tracks {
+        track,
+        heavy,
+        ntracks: occupied.len(),
+        comp_first_track,
+    }
+}
+
+/// The children of every node in the spanning forest, in placement order.
+fn children(model: &Model, cols: &Columns) -> Vec<Vec<usize>> {
+    let n = model.elements.len();
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for &v in &cols.order {
+        if cols.parent[v] != NONE {
+            children[cols.parent[v]].push(v);
+        }
+    }
+    children
+}
+
+/// The heavy child of every node, the one that reaches furthest to the right (on a tie,
+/// one in the node's own subsystem, else the first), so that the main power path stays
+/// on one track; and the column where each node's heavy path ends. Returns
+/// `(heavy, heavy_end)`.
+fn heavy_children(
+    model: &Model,
+    cols: &Columns,
+    children: &[Vec<usize>],
+) -> (Vec<usize>, Vec<usize>) {
+    let n = model.elements.len();
+    let mut reach = cols.col.clone();
     let mut heavy = vec![NONE; n];
-    let mut heavy_end = col.clone();
-    for &v in order.iter().rev() {
+    let mut heavy_end = cols.col.clone();
+    for &v in cols.order.iter().rev() {
         let mut best: Option<usize> = None;
         for &u in &children[v] {
             reach[v] = reach[v].max(reach[u]);
@@ -489,50 +721,81 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             heavy_end[v] = heavy_end[h];
         }
     }
-    let mut track = vec![NONE; n];
-    let mut occupied: Vec<BTreeMap<usize, usize>> = Vec::new();
-    let mut comp_first_track: BTreeSet<usize> = BTreeSet::new();
-    let free = |occ: &BTreeMap<usize, usize>, lo: usize, hi: usize| -> bool {
-        let lo = lo.saturating_sub(1);
-        let hi = hi + 1;
-        match occ.range(..=hi).next_back() {
-            Some((_, &end)) => end < lo,
-            None => true,
-        }
-    };
-    let claim =
-        |occupied: &mut Vec<BTreeMap<usize, usize>>, from: usize, lo: usize, hi: usize| -> usize {
-            let mut t = from;
-            while t < occupied.len() && t < from + TRACK_SEARCH {
-                if free(&occupied[t], lo, hi) {
-                    occupied[t].insert(lo, hi);
-                    return t;
-                }
-                t += 1;
-            }
-            let t = occupied.len().max(from);
-            occupied.resize(t + 1, BTreeMap::new());
-            occupied[t].insert(lo, hi);
-            t
-        };
-    for &(begin, end) in &comps {
-        let base = occupied.len();
-        comp_first_track.insert(base);
-        for &v in &order[begin..end] {
-            if track[v] == NONE {
-                track[v] = claim(&mut occupied, base, col[v], heavy_end[v]);
-            }
-            for &u in &children[v] {
-                if u == heavy[v] {
-                    track[u] = track[v];
-                } else {
-                    track[u] = claim(&mut occupied, track[v] + 1, col[v] + 1, heavy_end[u]);
-                }
-            }
-        }
-    }
+    (heavy, heavy_end)
+}
 
-    // ---- attachments ---------------------------------------------------------------------
+/// Whether columns `lo..=hi`, with one column of clearance on either side, are free on a
+/// track whose occupied spans are `occ` (first column to last column).
+fn track_free(occ: &BTreeMap<usize, usize>, lo: usize, hi: usize) -> bool {
+    let lo = lo.saturating_sub(1);
+    let hi = hi + 1;
+    match occ.range(..=hi).next_back() {
+        Some((_, &end)) => end < lo,
+        None => true,
+    }
+}
+
+/// Claims columns `lo..=hi` on the first free track among the `TRACK_SEARCH` tracks from
+/// `from` on (first fit), else on a new track (at `from` or below the last one). Returns
+/// the track.
+fn claim_track(
+    occupied: &mut Vec<BTreeMap<usize, usize>>,
+    from: usize,
+    lo: usize,
+    hi: usize,
+) -> usize {
+    let mut t = from;
+    while t < occupied.len() && t < from + TRACK_SEARCH {
+        if track_free(&occupied[t], lo, hi) {
+            occupied[t].insert(lo, hi);
+            return t;
+        }
+        t += 1;
+    }
+    let t = occupied.len().max(from);
+    occupied.resize(t + 1, BTreeMap::new());
+    occupied[t].insert(lo, hi);
+    t
+}
+
+/// Half sizes of the label boxes of the sensors (their labels depend on whether they are
+/// inverted into sources).
+fn sensor_halves(model: &Model, inverted: &BTreeSet<usize>) -> Vec<(f64, f64)> {
+    (0..model.sensors.len())
+        .map(|k| {
+            (
+                text_width(&sensor_label(model, k, inverted.contains(&k)), FONT, false) / 2.0 + 3.0,
+                LABEL_HH,
+            )
+        })
+        .collect()
+}
+
+/// The fans of attachments and sensors around the backbone nodes.
+struct Fans {
+    /// The node each sensor hangs off (the host of its junction, if it is an attachment);
+    /// `NONE` for a sensor on a missing junction.
+    sensor_host: Vec<usize>,
+    /// Offset of each attachment from its host.
+    elem_off: Vec<(f64, f64)>,
+    /// Offset of each sensor from its host.
+    sensor_off: Vec<(f64, f64)>,
+    /// The cell of each backbone node (node plus fan, padded), relative to its centre.
+    cell: Vec<Rect>,
+}
+
+/// Lays out the fan of attachments and sensors around every backbone node, relative to
+/// the node, on the sides its backbone bonds leave free; the cells it gives size the
+/// columns and tracks.
+fn fans(
+    model: &Model,
+    bb: &Backbone,
+    cols: &Columns,
+    tracks: &Tracks,
+    half: &[(f64, f64)],
+    sensor_half: &[(f64, f64)],
+) -> Fans {
+    let n = model.elements.len();
     let mut sensors_at: Vec<Vec<usize>> = vec![Vec::new(); n];
     let mut sensor_host = vec![NONE; model.sensors.len()];
     for (k, sen) in model.sensors.iter().enumerate() {
@@ -540,18 +803,10 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
         if j >= n {
             continue;
         }
-        let h = host[j].unwrap_or(j);
+        let h = bb.host[j].unwrap_or(j);
         sensor_host[k] = h;
         sensors_at[h].push(k);
     }
-    let sensor_half: Vec<(f64, f64)> = (0..model.sensors.len())
-        .map(|k| {
-            (
-                text_width(&sensor_label(model, k, inverted.contains(&k)), FONT, false) / 2.0 + 3.0,
-                LABEL_HH,
-            )
-        })
-        .collect();
     let item_half = |it: Item| match it {
         Item::Element(e) => half[e],
         Item::Sensor(k) => sensor_half[k],
@@ -561,151 +816,232 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
     let mut sensor_off = vec![(0.0f64, 0.0f64); model.sensors.len()];
     let mut cell = vec![Rect::EMPTY; n];
     for v in 0..n {
-        if !backbone[v] {
+        if !bb.backbone[v] {
             continue;
         }
-        // Which sides the backbone bonds leave free.
-        let (mut w_free, mut e_free, mut top_free, mut bottom_free) = (true, true, true, true);
-        let (mut up, mut down) = (false, false);
-        for &u in &badj[v] {
-            up |= track[u] < track[v];
-            down |= track[u] > track[v];
-            let dx = (col[u] as f64 - col[v] as f64) * NOMINAL_DX;
-            let dy = (track[u] as f64 - track[v] as f64) * NOMINAL_DY;
-            if dx < 0.0 && dy.abs() < -dx * 1.19 {
-                w_free = false;
-            }
-            if dx > 0.0 && dy.abs() < dx * 1.19 {
-                e_free = false;
-            }
-            if dy < 0.0 && dx.abs() < -dy * 0.58 {
-                top_free = false;
-            }
-            if dy > 0.0 && dx.abs() < dy * 0.58 {
-                bottom_free = false;
-            }
+        let sides = free_sides(v, &bb.badj, &cols.col, &tracks.track);
+        let fan = deal_fan(model, &bb.attach[v], &sensors_at[v], sides);
+        cell[v] = place_fan(&fan, half[v], item_half, &mut elem_off, &mut sensor_off);
+    }
+    Fans {
+        sensor_host,
+        elem_off,
+        sensor_off,
+        cell,
+    }
+}
+
+/// Which sides of a backbone node are free for its attachments.
+#[derive(Clone, Copy)]
+struct Sides {
+    w_free: bool,
+    e_free: bool,
+    top_free: bool,
+    bottom_free: bool,
+}
+
+/// Which sides of backbone node `v` its backbone bonds leave free, judged from their
+/// direction on the nominal grid (the coordinates are not known yet).
+fn free_sides(v: usize, badj: &[Vec<usize>], col: &[usize], track: &[usize]) -> Sides {
+    let (mut w_free, mut e_free, mut top_free, mut bottom_free) = (true, true, true, true);
+    let (mut up, mut down) = (false, false);
+    for &u in &badj[v] {
+        up |= track[u] < track[v];
+        down |= track[u] > track[v];
+        let dx = (col[u] as f64 - col[v] as f64) * NOMINAL_DX;
+        let dy = (track[u] as f64 - track[v] as f64) * NOMINAL_DY;
+        if dx < 0.0 && dy.abs() < -dx * 1.19 {
+            w_free = false;
         }
-        if !top_free && !bottom_free {
-            top_free = true;
-            bottom_free = true;
+        if dx > 0.0 && dy.abs() < dx * 1.19 {
+            e_free = false;
         }
-        // A branch hanging below its parent keeps its attachments below, out of the way of
-        // the bond that comes down to it.
-        if up && !down && bottom_free {
+        if dy < 0.0 && dx.abs() < -dy * 0.58 {
             top_free = false;
         }
-        let mut west: Option<Item> = None;
-        let mut east: Option<Item> = None;
-        let mut top: Vec<Item> = Vec::new();
-        let mut bottom: Vec<Item> = Vec::new();
-        let row = |top: &mut Vec<Item>, bottom: &mut Vec<Item>, it: Item, prefer_top: bool| {
-            let to_top = if !bottom_free {
-                true
-            } else if !top_free {
-                false
-            } else if prefer_top {
-                top.len() <= bottom.len() + 1
-            } else {
-                top.len() <= bottom.len()
-            };
-            if to_top {
-                top.push(it)
-            } else {
-                bottom.push(it)
-            }
+        if dy > 0.0 && dx.abs() < dy * 0.58 {
+            bottom_free = false;
+        }
+    }
+    if !top_free && !bottom_free {
+        top_free = true;
+        bottom_free = true;
+    }
+    // A branch hanging below its parent keeps its attachments below, out of the way of
+    // the bond that comes down to it.
+    if up && !down && bottom_free {
+        top_free = false;
+    }
+    Sides {
+        w_free,
+        e_free,
+        top_free,
+        bottom_free,
+    }
+}
+
+/// The attachments and sensors of a backbone node, by the side they are drawn on.
+struct Fan {
+    west: Option<Item>,
+    east: Option<Item>,
+    top: Vec<Item>,
+    bottom: Vec<Item>,
+}
+
+/// Deals the attachments (`ones`) and sensors of a backbone node to its sides: sources to
+/// the left or right when that side is free, the others to the rows above and below,
+/// balanced (to a free left or right side once both rows are used); sensors go to the
+/// rows, preferably above.
+fn deal_fan(model: &Model, ones: &[usize], sensors: &[usize], sides: Sides) -> Fan {
+    let Sides {
+        w_free,
+        e_free,
+        top_free,
+        bottom_free,
+    } = sides;
+    let mut west: Option<Item> = None;
+    let mut east: Option<Item> = None;
+    let mut top: Vec<Item> = Vec::new();
+    let mut bottom: Vec<Item> = Vec::new();
+    let row = |top: &mut Vec<Item>, bottom: &mut Vec<Item>, it: Item, prefer_top: bool| {
+        let to_top = if !bottom_free {
+            true
+        } else if !top_free {
+            false
+        } else if prefer_top {
+            top.len() <= bottom.len() + 1
+        } else {
+            top.len() <= bottom.len()
         };
-        let mut ones: Vec<usize> = attach[v].clone();
-        ones.sort_by_key(|&e| !model.elements[e].kind.is_source()); // stable: sources first
-        for e in ones {
-            let it = Item::Element(e);
-            if model.elements[e].kind.is_source() {
-                if w_free && west.is_none() {
-                    west = Some(it);
-                } else if e_free && east.is_none() {
-                    east = Some(it);
-                } else {
-                    row(&mut top, &mut bottom, it, false);
-                }
-            } else if !top.is_empty() && !bottom.is_empty() && e_free && east.is_none() {
-                east = Some(it);
-            } else if !top.is_empty() && !bottom.is_empty() && w_free && west.is_none() {
+        if to_top {
+            top.push(it)
+        } else {
+            bottom.push(it)
+        }
+    };
+    let mut ones: Vec<usize> = ones.to_vec();
+    ones.sort_by_key(|&e| !model.elements[e].kind.is_source()); // stable: sources first
+    for e in ones {
+        let it = Item::Element(e);
+        if model.elements[e].kind.is_source() {
+            if w_free && west.is_none() {
                 west = Some(it);
+            } else if e_free && east.is_none() {
+                east = Some(it);
             } else {
                 row(&mut top, &mut bottom, it, false);
             }
+        } else if !top.is_empty() && !bottom.is_empty() && e_free && east.is_none() {
+            east = Some(it);
+        } else if !top.is_empty() && !bottom.is_empty() && w_free && west.is_none() {
+            west = Some(it);
+        } else {
+            row(&mut top, &mut bottom, it, false);
         }
-        for &k in &sensors_at[v] {
-            row(&mut top, &mut bottom, Item::Sensor(k), true);
-        }
-
-        let (hw, hh) = half[v];
-        let mut rect = Rect::around(0.0, 0.0, hw, hh);
-        let mut set = |it: Item, x: f64, y: f64, rect: &mut Rect| {
-            let (iw, ih) = item_half(it);
-            *rect = rect.union(Rect::around(x, y, iw, ih));
-            match it {
-                Item::Element(e) => elem_off[e] = (x, y),
-                Item::Sensor(k) => sensor_off[k] = (x, y),
-            }
-        };
-        let mut rows_x0: f64 = 0.0;
-        let mut rows_x1: f64 = 0.0;
-        for (items, sign) in [(&top, -1.0), (&bottom, 1.0)] {
-            if items.is_empty() {
-                continue;
-            }
-            let total: f64 = items.iter().map(|&it| 2.0 * item_half(it).0).sum::<f64>()
-                + ROW_GAP * (items.len() - 1) as f64;
-            let mut x = -total / 2.0;
-            rows_x0 = rows_x0.min(x);
-            rows_x1 = rows_x1.max(x + total);
-            for &it in items.iter() {
-                let (iw, ih) = item_half(it);
-                let y = sign * (hh + LEAD + ih);
-                set(it, x + iw, y, &mut rect);
-                x += 2.0 * iw + ROW_GAP;
-            }
-        }
-        if let Some(it) = west {
-            let (iw, _) = item_half(it);
-            let x = (-(hw + LEAD + iw)).min(rows_x0 - SIDE_GAP - iw);
-            set(it, x, 0.0, &mut rect);
-        }
-        if let Some(it) = east {
-            let (iw, _) = item_half(it);
-            let x = (hw + LEAD + iw).max(rows_x1 + SIDE_GAP + iw);
-            set(it, x, 0.0, &mut rect);
-        }
-        cell[v] = rect.pad(CELL_PAD);
     }
+    for &k in sensors {
+        row(&mut top, &mut bottom, Item::Sensor(k), true);
+    }
+    Fan {
+        west,
+        east,
+        top,
+        bottom,
+    }
+}
 
-    // ---- coordinates ---------------------------------------------------------------------
-    let ncols = order.iter().map(|&v| col[v] + 1).max().unwrap_or(0);
-    boundary.resize(ncols, false);
+/// Places a fan around its node (half sizes `(hw, hh)`, centred at the origin): the rows
+/// centred above and below, one bond `LEAD` away, the side items beyond both the node and
+/// the rows. Writes the offsets to `elem_off` and `sensor_off` and returns the node's
+/// cell, padded.
+fn place_fan(
+    fan: &Fan,
+    (hw, hh): (f64, f64),
+    item_half: impl Fn(Item) -> (f64, f64),
+    elem_off: &mut [(f64, f64)],
+    sensor_off: &mut [(f64, f64)],
+) -> Rect {
+    let mut rect = Rect::around(0.0, 0.0, hw, hh);
+    let mut set = |it: Item, x: f64, y: f64, rect: &mut Rect| {
+        let (iw, ih) = item_half(it);
+        *rect = rect.union(Rect::around(x, y, iw, ih));
+        match it {
+            Item::Element(e) => elem_off[e] = (x, y),
+            Item::Sensor(k) => sensor_off[k] = (x, y),
+        }
+    };
+    let mut rows_x0: f64 = 0.0;
+    let mut rows_x1: f64 = 0.0;
+    for (items, sign) in [(&fan.top, -1.0), (&fan.bottom, 1.0)] {
+        if items.is_empty() {
+            continue;
+        }
+        let total: f64 = items.iter().map(|&it| 2.0 * item_half(it).0).sum::<f64>()
+            + ROW_GAP * (items.len() - 1) as f64;
+        let mut x = -total / 2.0;
+        rows_x0 = rows_x0.min(x);
+        rows_x1 = rows_x1.max(x + total);
+        for &it in items.iter() {
+            let (iw, ih) = item_half(it);
+            let y = sign * (hh + LEAD + ih);
+            set(it, x + iw, y, &mut rect);
+            x += 2.0 * iw + ROW_GAP;
+        }
+    }
+    if let Some(it) = fan.west {
+        let (iw, _) = item_half(it);
+        let x = (-(hw + LEAD + iw)).min(rows_x0 - SIDE_GAP - iw);
+        set(it, x, 0.0, &mut rect);
+    }
+    if let Some(it) = fan.east {
+        let (iw, _) = item_half(it);
+        let x = (hw + LEAD + iw).max(rows_x1 + SIDE_GAP + iw);
+        set(it, x, 0.0, &mut rect);
+    }
+    rect.pad(CELL_PAD)
+}
+
+/// The x of every column: each column is as wide as its widest cell and keeps `COL_GAP`
+/// (plus `PART_GAP` where a new part starts) from the previous one, at least
+/// `MIN_COL_STEP` apart. Pads `boundary` to the number of columns.
+fn column_xs(cols: &mut Columns, cell: &[Rect]) -> Vec<f64> {
+    let ncols = cols
+        .order
+        .iter()
+        .map(|&v| cols.col[v] + 1)
+        .max()
+        .unwrap_or(0);
+    cols.boundary.resize(ncols, false);
     let mut left = vec![0.0f64; ncols];
     let mut right = vec![0.0f64; ncols];
-    for &v in &order {
-        left[col[v]] = left[col[v]].max(-cell[v].x0);
-        right[col[v]] = right[col[v]].max(cell[v].x1);
+    for &v in &cols.order {
+        left[cols.col[v]] = left[cols.col[v]].max(-cell[v].x0);
+        right[cols.col[v]] = right[cols.col[v]].max(cell[v].x1);
     }
     let mut xs = vec![0.0f64; ncols];
     for c in 0..ncols {
         xs[c] = if c == 0 {
             left[0]
         } else {
-            let gap = COL_GAP + if boundary[c] { PART_GAP } else { 0.0 };
+            let gap = COL_GAP + if cols.boundary[c] { PART_GAP } else { 0.0 };
             xs[c - 1] + (right[c - 1] + left[c] + gap).max(MIN_COL_STEP)
         };
     }
+    xs
+}
 
-    let ntracks = occupied.len();
+/// The y of every track, from a per-column skyline: a track sits just below everything
+/// already placed in the columns its cells (and the heavy bonds that skip columns) take,
+/// and every component starts below all of the previous ones.
+fn track_ys(cols: &Columns, tracks: &Tracks, cell: &[Rect], ncols: usize) -> Vec<f64> {
+    let ntracks = tracks.ntracks;
     let mut on_track: Vec<Vec<usize>> = vec![Vec::new(); ntracks];
     let mut spans: Vec<Vec<(usize, usize)>> = vec![Vec::new(); ntracks];
-    for &v in &order {
-        on_track[track[v]].push(v);
-        let h = heavy[v];
-        if h != NONE && col[h] > col[v] + 1 {
-            spans[track[v]].push((col[v] + 1, col[h] - 1));
+    for &v in &cols.order {
+        on_track[tracks.track[v]].push(v);
+        let h = tracks.heavy[v];
+        if h != NONE && cols.col[h] > cols.col[v] + 1 {
+            spans[tracks.track[v]].push((cols.col[v] + 1, cols.col[h] - 1));
         }
     }
     let mut floor = vec![0.0f64; ncols];
@@ -713,12 +1049,12 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
     let mut base: f64 = 0.0;
     let mut ys = vec![0.0f64; ntracks];
     for t in 0..ntracks {
-        if t > 0 && comp_first_track.contains(&t) {
+        if t > 0 && tracks.comp_first_track.contains(&t) {
             base = global_max;
         }
         let mut y = f64::NEG_INFINITY;
         for &v in &on_track[t] {
-            y = y.max(floor[col[v]].max(base) - cell[v].y0);
+            y = y.max(floor[cols.col[v]].max(base) - cell[v].y0);
         }
         for &(a, b) in &spans[t] {
             for f in &floor[a..=b] {
@@ -731,7 +1067,7 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
         ys[t] = y;
         for &v in &on_track[t] {
             let f = y + cell[v].y1 + TRACK_GAP;
-            floor[col[v]] = floor[col[v]].max(f);
+            floor[cols.col[v]] = floor[cols.col[v]].max(f);
             global_max = global_max.max(f);
         }
         for &(a, b) in &spans[t] {
@@ -740,24 +1076,53 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             }
         }
     }
+    ys
+}
 
+/// The positions of all elements: backbone nodes at their column and track, attachments
+/// at their offset from their host.
+fn positions(
+    model: &Model,
+    host: &[Option<usize>],
+    cols: &Columns,
+    tracks: &Tracks,
+    xs: &[f64],
+    ys: &[f64],
+    elem_off: &[(f64, f64)],
+) -> Vec<(f64, f64)> {
+    let n = model.elements.len();
     let mut pos = vec![(0.0f64, 0.0f64); n];
-    for &v in &order {
-        pos[v] = (xs[col[v]], ys[track[v]]);
+    for &v in &cols.order {
+        pos[v] = (xs[cols.col[v]], ys[tracks.track[v]]);
     }
     for e in 0..n {
         if let Some(h) = host[e] {
             pos[e] = (pos[h].0 + elem_off[e].0, pos[h].1 + elem_off[e].1);
         }
     }
-    let sensor_pos: Vec<Option<(f64, f64)>> = (0..model.sensors.len())
-        .map(|k| {
-            let h = sensor_host[k];
-            (h != NONE).then(|| (pos[h].0 + sensor_off[k].0, pos[h].1 + sensor_off[k].1))
-        })
-        .collect();
+    pos
+}
 
-    // ---- parallel bonds ------------------------------------------------------------------
+/// The positions of the sensors, at their offset from their host; a sensor on a missing
+/// junction has none (and is not drawn).
+fn sensor_positions(model: &Model, pos: &[(f64, f64)], fans: &Fans) -> Vec<Option<(f64, f64)>> {
+    (0..model.sensors.len())
+        .map(|k| {
+            let h = fans.sensor_host[k];
+            (h != NONE).then(|| {
+                (
+                    pos[h].0 + fans.sensor_off[k].0,
+                    pos[h].1 + fans.sensor_off[k].1,
+                )
+            })
+        })
+        .collect()
+}
+
+/// The perpendicular offset of every bond: parallel bonds between the same two nodes are
+/// spread 9 px apart, so that each stays visible.
+fn bond_offsets(model: &Model) -> Vec<f64> {
+    let n = model.elements.len();
     let mut bond_offset = vec![0.0f64; model.bonds.len()];
     let mut pairs: BTreeMap<(usize, usize), Vec<usize>> = BTreeMap::new();
     for (b, bond) in model.bonds.iter().enumerate() {
@@ -777,8 +1142,20 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             }
         }
     }
+    bond_offset
+}
 
-    // ---- groups and bounding box ---------------------------------------------------------
+/// The frames of the submodel instances, by instance path, and the bounding box of the
+/// drawing (labels and frames; a unit box when there is nothing to draw). Returns
+/// `(groups, bbox)`.
+fn frames(
+    model: &Model,
+    pos: &[(f64, f64)],
+    half: &[(f64, f64)],
+    sensor_pos: &[Option<(f64, f64)>],
+    sensor_half: &[(f64, f64)],
+) -> (BTreeMap<String, Rect>, Rect) {
+    let n = model.elements.len();
     let mut bbox = Rect::EMPTY;
     let mut groups: BTreeMap<String, Rect> = BTreeMap::new();
     for e in 0..n {
@@ -793,6 +1170,17 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             add_group(&model.sensors[k].subsystem, r, &mut groups);
         }
     }
+    pad_frames(&mut groups, &mut bbox);
+    if bbox.is_empty() {
+        bbox = Rect::around(0.0, 0.0, 1.0, 1.0);
+    }
+    (groups, bbox)
+}
+
+/// Pads the frames around what they hold, outer instances more than those nested in them
+/// (so nested frames stay apart), with room for the label on top and at least as wide
+/// as the label; grows `bbox` to hold them.
+fn pad_frames(groups: &mut BTreeMap<String, Rect>, bbox: &mut Rect) {
     // Frames of outer instances get more padding than those nested in them.
     let depth_of = |g: &str| g.matches('.').count();
     let mut inner_depth: BTreeMap<String, usize> = BTreeMap::new();
@@ -823,20 +1211,7 @@ fn layout(model: &Model, inverted: &BTreeSet<usize>) -> Layout {
             x1: (r.x1 + p).max(r.x0 - p + label_w),
             y1: r.y1 + p,
         };
-        bbox = bbox.union(*r);
-    }
-    if bbox.is_empty() {
-        bbox = Rect::around(0.0, 0.0, 1.0, 1.0);
-    }
-
-    Layout {
-        pos,
-        half,
-        sensor_pos,
-        sensor_half,
-        bond_offset,
-        groups,
-        bbox,
+        *bbox = bbox.union(*r);
     }
 }
 
@@ -941,8 +1316,6 @@ pub fn svg(model: &Model, c: &Causality) -> String {
     let lay = layout(model, &inverted);
 
     // Shift everything into a view box starting at the origin, below the title.
-    let title = xml(&model.name);
-    let desc = model.description.as_deref().map(xml);
     let title_w = text_width(&model.name, 16.0, true)
         + model
             .description
@@ -958,6 +1331,20 @@ pub fn svg(model: &Model, c: &Causality) -> String {
     let p = |(x, y): (f64, f64)| (x + ox, y + oy);
 
     let mut s = String::with_capacity(1024 + 600 * (model.elements.len() + model.bonds.len()));
+    write_header(&mut s, model, width, height);
+    write_groups(&mut s, &lay, p);
+    write_bonds(&mut s, model, c, &lay, p);
+    write_signals(&mut s, model, &inverted, &lay, p);
+    write_labels(&mut s, model, &inverted, &lay, p);
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Writes the `<svg>` element's opening tag, the document title, the white background
+/// and the visible title (the model's name and description).
+fn write_header(s: &mut String, model: &Model, width: f64, height: f64) {
+    let title = xml(&model.name);
+    let desc = model.description.as_deref().map(xml);
     let _ = writeln!(
         s,
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" font-family=\"Helvetica, Arial, sans-serif\" font-size=\"12\">",
@@ -986,8 +1373,11 @@ pub fn svg(model: &Model, c: &Causality) -> String {
         );
     }
     s.push_str("</g>\n");
+}
 
-    // Submodel frames, outer ones first.
+/// Writes the submodel frames, outer ones first so that nested frames are drawn on top;
+/// `p` shifts layout coordinates into the view box.
+fn write_groups(s: &mut String, lay: &Layout, p: impl Fn((f64, f64)) -> (f64, f64)) {
     s.push_str("<g class=\"groups\">\n");
     let mut groups: Vec<(&String, &Rect)> =
         lay.groups.iter().filter(|(_, r)| !r.is_empty()).collect();
@@ -1008,8 +1398,17 @@ pub fn svg(model: &Model, c: &Causality) -> String {
         );
     }
     s.push_str("</g>\n");
+}
 
-    // Power bonds.
+/// Writes the power bonds: each a line with its half-arrow, its causal stroke and its
+/// number; `p` shifts layout coordinates into the view box.
+fn write_bonds(
+    s: &mut String,
+    model: &Model,
+    c: &Causality,
+    lay: &Layout,
+    p: impl Fn((f64, f64)) -> (f64, f64),
+) {
     let n = model.elements.len();
     s.push_str("<g class=\"bonds\" stroke-linecap=\"round\">\n");
     for (b, bond) in model.bonds.iter().enumerate() {
@@ -1089,9 +1488,19 @@ pub fn svg(model: &Model, c: &Causality) -> String {
         );
     }
     s.push_str("</g>\n");
+}
 
-    // Signal bonds of the sensors.
-    let inverted: BTreeSet<usize> = c.inverted.values().flatten().copied().collect();
+/// Writes the signal bonds of the sensors: dashed lines with an arrowhead at the sensor,
+/// or at the junction for sensors `inverted` into sources; `p` shifts layout coordinates
+/// into the view box.
+fn write_signals(
+    s: &mut String,
+    model: &Model,
+    inverted: &BTreeSet<usize>,
+    lay: &Layout,
+    p: impl Fn((f64, f64)) -> (f64, f64),
+) {
+    let n = model.elements.len();
     s.push_str("<g class=\"signals\">\n");
     for (k, sen) in model.sensors.iter().enumerate() {
         let (Some(sp), true) = (lay.sensor_pos[k], sen.junction < n) else {
@@ -1124,8 +1533,18 @@ pub fn svg(model: &Model, c: &Causality) -> String {
         );
     }
     s.push_str("</g>\n");
+}
 
-    // Labels.
+/// Writes the labels of the elements and the sensors (those `inverted` into sources in
+/// their own colour); they come last so that they sit on top of the bonds; `p` shifts
+/// layout coordinates into the view box.
+fn write_labels(
+    s: &mut String,
+    model: &Model,
+    inverted: &BTreeSet<usize>,
+    lay: &Layout,
+    p: impl Fn((f64, f64)) -> (f64, f64),
+) {
     s.push_str("<g class=\"nodes\" text-anchor=\"middle\">\n");
     for (id, el) in model.elements.iter().enumerate() {
         let (x, y) = p(lay.pos[id]);
@@ -1166,6 +1585,5 @@ pub fn svg(model: &Model, c: &Causality) -> String {
             xml(&sensor_label(model, k, inv))
         );
     }
-    s.push_str("</g>\n</svg>\n");
-    s
+    s.push_str("</g>\n");
 }
