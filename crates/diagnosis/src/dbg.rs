@@ -213,9 +213,9 @@ impl DiagnosticBondGraph {
         if !exp.no_law.is_empty() {
             return Attempt::KeepIntegral(exp.no_law);
         }
-        if !exp.ex.errors.is_empty() {
+        if !exp.ex.errors().is_empty() {
             return Attempt::Refused(DbgError {
-                problems: exp.ex.errors,
+                problems: exp.ex.errors().to_vec(),
             });
         }
         if let Err(e) = exp.resolve_rates(model, &slots) {
@@ -233,7 +233,7 @@ impl DiagnosticBondGraph {
             .collect();
         let mut warnings = kept_integral_warnings(model, &kept_integral);
         warnings.extend(direct_sensor_warnings(model, &causality));
-        let pool = exp.ex.pool;
+        let pool = exp.ex.finish().pool;
         let residuals = residual_relations(model, &causality, &pool, &slots.layout, exp.residuals);
         let names = pool_names(model, &integral, &unknowns);
         Attempt::Done(Box::new(DiagnosticBondGraph {
@@ -589,9 +589,7 @@ fn expand<'g>(
     slots: &Slots,
     kept: &BTreeMap<ElementId, KeptWhy>,
 ) -> Expansion<'g> {
-    let mut ex = Expander::new(model, graph, model.pool.clone());
-    ex.tearing = true;
-    ex.next_unknown = slots.tear_base;
+    let mut ex = Expander::new(model, graph, model.pool.clone()).tearing(slots.tear_base);
     let mut rules = Rules {
         model,
         slots,
@@ -624,7 +622,7 @@ fn expand<'g>(
     // attempt: keeping one port of a field integral may let the others take derivative
     // causality.
     if rules.no_law.is_empty() {
-        let first = ex.undefined.iter().find_map(|v| match *v {
+        let first = ex.undefined().iter().find_map(|v| match *v {
             Var::State(e) if !rules.already.contains(&e) => Some(e),
             _ => None,
         });
@@ -714,7 +712,7 @@ impl Expansion<'_> {
     /// resolved in topological order (Kahn), then in the residuals. A rate left over is on
     /// a cycle: it depends on its own derivative, and the DBG is refused.
     fn resolve_rates(&mut self, model: &Model, slots: &Slots) -> Result<(), DbgError> {
-        let pool = &mut self.ex.pool;
+        let pool = self.ex.pool_mut();
         let rates = &mut self.rates;
         // Which rates each rate reads through placeholders.
         let deps: Vec<Vec<usize>> = rates
@@ -782,9 +780,9 @@ impl Expansion<'_> {
     ) -> Vec<UnknownEq> {
         let ex = &mut self.ex;
         let mut eqs: Vec<UnknownEq> = Vec::new();
-        for (v, w, h) in std::mem::take(&mut ex.tears) {
-            let wv = ex.pool.var(w);
-            let g = ex.pool.sub(wv, h);
+        for (v, w, h) in ex.take_tears() {
+            let wv = ex.pool_mut().var(w);
+            let g = ex.pool_mut().sub(wv, h);
             let element = graph.definition(v).and_then(|r| r.element);
             let elements = causality
                 .report
@@ -816,7 +814,7 @@ impl Expansion<'_> {
             });
         }
         for q in eqs.iter_mut() {
-            q.residual = slots.put_rates(&mut ex.pool, &[q.residual], &self.rates)[0];
+            q.residual = slots.put_rates(ex.pool_mut(), &[q.residual], &self.rates)[0];
         }
         eqs
     }
@@ -830,7 +828,7 @@ impl Expansion<'_> {
         eqs: &[UnknownEq],
         slots: &Slots,
     ) -> Result<Vec<Unknown>, DbgError> {
-        let pool = &mut self.ex.pool;
+        let pool = self.ex.pool_mut();
         let (rates, residuals) = (&mut self.rates, &mut self.residuals);
         let mut roots: Vec<Id> = rates.clone();
         roots.extend(residuals.iter().map(|r| r.2));

@@ -490,9 +490,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
     let tear_base = layout.rate_base + n as u32;
     let law_base = tear_base + graph.relations.len() as u32 + 1;
 
-    let mut ex = Expander::new(model, graph, pool);
-    ex.tearing = true;
-    ex.next_unknown = tear_base;
+    let mut ex = Expander::new(model, graph, pool).tearing(tear_base);
     let mut implicit = ImplicitLaws {
         next: law_base,
         laws: Vec::new(),
@@ -523,10 +521,10 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
             ex.expand(root, &leaf, &mut rule);
         }
     }
-    for v in std::mem::take(&mut ex.undefined) {
+    for v in ex.undefined().to_vec() {
         if let Var::State(e) = v {
             let el = &model.elements[e];
-            ex.errors.push(el_problem(
+            ex.push_error(el_problem(
                 model,
                 e,
                 "bgfdi::undefined-state",
@@ -536,13 +534,12 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
             ));
         }
     }
-    let Expander {
+    let Expanded {
         mut pool,
         memo,
         mut errors,
         tears,
-        ..
-    } = ex;
+    } = ex.finish();
     if !errors.is_empty() {
         errors.dedup_by(|a, b| a.code == b.code && a.span == b.span);
         return Err(EquationError { problems: errors });
@@ -1178,29 +1175,40 @@ fn own_sign(model: &Model, el: ElementId, bond: usize) -> f64 {
 /// Expands causal relations into expressions: a memoized, iterative (explicit stack)
 /// substitution of every relation's inputs, from the roots asked for down to the leaves.
 ///
-/// With [`Expander::tearing`] on, a variable met again while its own expansion is in
-/// progress (a zero-order causal loop) is *torn*: it reads as a fresh unknown `w` (a pool
-/// variable numbered from [`Expander::next_unknown`]), and once its relation is built the
-/// loop equation `w = h(w, ...)` is recorded in [`Expander::tears`] for the caller to solve.
+/// With tearing on ([`Expander::tearing`]), a variable met again while its own expansion
+/// is in progress (a zero-order causal loop) is *torn*: it reads as a fresh unknown `w` (a
+/// pool variable numbered from the one given), and once its relation is built the loop
+/// equation `w = h(w, ...)` is recorded for the caller to solve ([`Expander::take_tears`]).
+/// What it found is read through its methods, and [`Expander::finish`] hands it over.
 pub struct Expander<'g> {
-    pub model: &'g Model,
-    pub graph: &'g CausalGraph,
+    model: &'g Model,
+    graph: &'g CausalGraph,
     defs: HashMap<Var, usize>,
-    pub pool: Pool,
+    pool: Pool,
     /// Expression of every variable expanded so far.
-    pub memo: HashMap<Var, Id>,
+    memo: HashMap<Var, Id>,
     /// Problems met (one per element).
-    pub errors: Vec<Problem>,
+    errors: Vec<Problem>,
     reported: HashSet<ElementId>,
     /// Tear algebraic loops instead of reporting them.
-    pub tearing: bool,
+    tearing: bool,
     /// Next free pool variable for unknowns.
-    pub next_unknown: u32,
+    next_unknown: u32,
     /// Torn variables: `(variable, unknown, h)` with the loop equation `unknown = h`.
-    pub tears: Vec<(Var, u32, Id)>,
+    tears: Vec<(Var, u32, Id)>,
     torn: HashMap<Var, u32>,
     /// Variables met that no relation defines (they read as NaN).
-    pub undefined: Vec<Var>,
+    undefined: Vec<Var>,
+}
+
+/// What an [`Expander`] built: the pool with every expression, the expression of each
+/// variable expanded, the problems met, and the torn loops' equations not yet taken.
+pub struct Expanded {
+    pub pool: Pool,
+    pub memo: HashMap<Var, Id>,
+    pub errors: Vec<Problem>,
+    /// `(variable, unknown, h)`: the loop equation `unknown = h` of each torn variable.
+    pub tears: Vec<(Var, u32, Id)>,
 }
 
 /// How [`Expander::expand`] builds a relation's output from its inputs' expressions.
@@ -1224,6 +1232,55 @@ impl<'g> Expander<'g> {
             tears: Vec::new(),
             torn: HashMap::new(),
             undefined: Vec::new(),
+        }
+    }
+
+    /// Tear zero-order causal loops instead of reporting them, numbering the unknowns
+    /// from pool variable `first_unknown`.
+    pub fn tearing(mut self, first_unknown: u32) -> Expander<'g> {
+        self.tearing = true;
+        self.next_unknown = first_unknown;
+        self
+    }
+
+    /// The pool the expressions are built in.
+    pub fn pool(&self) -> &Pool {
+        &self.pool
+    }
+
+    /// The pool, to build more expressions in it.
+    pub fn pool_mut(&mut self) -> &mut Pool {
+        &mut self.pool
+    }
+
+    /// The problems met so far (one per element).
+    pub fn errors(&self) -> &[Problem] {
+        &self.errors
+    }
+
+    /// Report one more problem with what was expanded.
+    pub fn push_error(&mut self, p: Problem) {
+        self.errors.push(p);
+    }
+
+    /// The variables met that no relation defines (they read as NaN), in the order met.
+    pub fn undefined(&self) -> &[Var] {
+        &self.undefined
+    }
+
+    /// The loop equations of the variables torn so far, taken (later tears start a new
+    /// list).
+    pub fn take_tears(&mut self) -> Vec<(Var, u32, Id)> {
+        std::mem::take(&mut self.tears)
+    }
+
+    /// Hand over what was built.
+    pub fn finish(self) -> Expanded {
+        Expanded {
+            pool: self.pool,
+            memo: self.memo,
+            errors: self.errors,
+            tears: self.tears,
         }
     }
 
