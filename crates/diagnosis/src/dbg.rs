@@ -14,13 +14,14 @@ use bgfdi_equations::{
     eliminate, relation_expr_with, substitute_graph_reads, var_name, Elimination, Expander,
     ImplicitBlock, ImplicitLaws, Unknown, UnknownEq,
 };
+use bgfdi_expr::FastHashMap as HashMap;
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, Sensor, SensorId, Sym};
 use bgfdi_structure::{
     assign_causality_with, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
     StorageCausality, Var,
 };
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 
 /// A storage element that stays in integral causality in the DBG (e.g. a compliance
 /// between two measured velocities): its state is integrated from measured signals.

@@ -6,9 +6,9 @@
 //! or through lets) and the sensors (a sensor fault corrupts the value it imposes).
 
 use crate::dbg::DiagnosticBondGraph;
+use bgfdi_expr::{FastHashMap as HashMap, FastHashSet as HashSet};
 use bgfdi_model::{Model, Sym};
 use bgfdi_structure::Var;
-use std::collections::{HashMap, HashSet};
 
 /// What kind of component a row is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -222,8 +222,8 @@ struct Users {
 
 impl Users {
     fn new(dbg: &DiagnosticBondGraph) -> Users {
-        let mut element: HashMap<Var, usize> = HashMap::new();
-        let mut lets: HashMap<Var, Vec<Var>> = HashMap::new();
+        let mut element: HashMap<Var, usize> = HashMap::default();
+        let mut lets: HashMap<Var, Vec<Var>> = HashMap::default();
         for r in &dbg.graph().relations {
             for &v in &r.inputs {
                 match r.element {
@@ -242,7 +242,7 @@ impl Users {
     /// it, directly or through lets (the element's name for top-level elements).
     fn subsystem(&self, model: &Model, node: Var) -> String {
         let mut frontier = vec![node];
-        let mut seen: HashSet<Var> = HashSet::new();
+        let mut seen: HashSet<Var> = HashSet::default();
         let mut best: Option<usize> = None;
         while let Some(v) = frontier.pop() {
             if !seen.insert(v) {

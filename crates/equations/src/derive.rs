@@ -1,11 +1,11 @@
 //! Derivation of explicit state and output equations from the causal relations.
 
+use bgfdi_expr::{FastHashMap as HashMap, FastHashSet as HashSet};
 use bgfdi_expr::{Id, Pool};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, SensorId, Sym};
 use bgfdi_structure::{
     assign_causality, CausalGraph, Causality, CausalityOptions, Rule, StorageCausality, Var,
 };
-use std::collections::{HashMap, HashSet};
 
 /// A state variable: the energy variable of a storage element in integral causality.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -383,7 +383,7 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
 fn params_read(model: &Model, pool: &Pool, id: Id) -> Vec<usize> {
     let mut out = Vec::new();
     let mut stack = vec![id];
-    let mut seen = HashSet::new();
+    let mut seen = HashSet::default();
     while let Some(e) = stack.pop() {
         for v in pool.vars(e) {
             match model.syms.get(v as usize) {
@@ -461,7 +461,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
     let pool = model.pool.clone();
 
     let mut states = Vec::new();
-    let mut state_of: HashMap<ElementId, usize> = HashMap::new();
+    let mut state_of: HashMap<ElementId, usize> = HashMap::default();
     let mut dependent: Vec<ElementId> = Vec::new();
     for (id, el) in model.elements.iter().enumerate() {
         if !el.kind.is_storage() {
@@ -793,7 +793,7 @@ pub enum Elimination {
 pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u32) -> Elimination {
     let by_var: HashMap<u32, usize> = eqs.iter().enumerate().map(|(k, e)| (e.var, k)).collect();
     let mut needed: Vec<usize> = Vec::new();
-    let mut seen: HashSet<u32> = HashSet::new();
+    let mut seen: HashSet<u32> = HashSet::default();
     let mut stack: Vec<u32> = Vec::new();
     for &r in roots.iter() {
         stack.extend(pool.vars(r).into_iter().filter(|&v| v >= first));
@@ -813,7 +813,7 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
     needed.sort_unstable();
     if needed.is_empty() {
         return Elimination::Solved {
-            solution: HashMap::new(),
+            solution: HashMap::default(),
             single: None,
         };
     }
@@ -822,7 +822,7 @@ pub fn eliminate(pool: &mut Pool, eqs: &[UnknownEq], roots: &mut [Id], first: u3
     // a crank angle) is substituted before the system is solved, which keeps the system
     // small and its printed form readable.
     let mut eqs: Vec<UnknownEq> = needed.iter().map(|&k| eqs[k].clone()).collect();
-    let mut defined: HashMap<u32, Id> = HashMap::new();
+    let mut defined: HashMap<u32, Id> = HashMap::default();
     let zero = pool.num(0.0);
     loop {
         let vars: HashSet<u32> = eqs.iter().map(|e| e.var).collect();
@@ -1224,13 +1224,13 @@ impl<'g> Expander<'g> {
             graph,
             defs: graph.definitions(),
             pool,
-            memo: HashMap::new(),
+            memo: HashMap::default(),
             errors: Vec::new(),
-            reported: HashSet::new(),
+            reported: HashSet::default(),
             tearing: false,
             next_unknown: u32::MAX,
             tears: Vec::new(),
-            torn: HashMap::new(),
+            torn: HashMap::default(),
             undefined: Vec::new(),
         }
     }
@@ -1294,7 +1294,7 @@ impl<'g> Expander<'g> {
         rule: &mut RuleFn,
     ) -> Id {
         let mut stack: Vec<(Var, bool)> = vec![(root, false)];
-        let mut in_progress: HashSet<Var> = HashSet::new();
+        let mut in_progress: HashSet<Var> = HashSet::default();
         while let Some((v, expanded)) = stack.pop() {
             if expanded {
                 let ri = self.defs[&v];

@@ -9,8 +9,9 @@
 use crate::ast::{self, BinOp, FaultStmt, LawAst, Name, SigArg, Stmt};
 use crate::diag::Problem;
 use crate::model::*;
+use bgfdi_expr::{FastHashMap as HashMap, FastHashSet as HashSet};
 use bgfdi_expr::{Func, Id, Pool};
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::BTreeMap;
 use std::ops::Range;
 
 const RESERVED: [&str; 2] = ["t", "pi"];
@@ -178,33 +179,33 @@ pub fn elaborate(
         problems,
         pool: Pool::new(),
         syms: Vec::new(),
-        sym_index: HashMap::new(),
+        sym_index: HashMap::default(),
         params: Vec::new(),
-        param_index: HashMap::new(),
+        param_index: HashMap::default(),
         lets: Vec::new(),
-        let_index: HashMap::new(),
+        let_index: HashMap::default(),
         let_values: Vec::new(),
         signals: Vec::new(),
-        signal_index: HashMap::new(),
-        submodels: HashMap::new(),
+        signal_index: HashMap::default(),
+        submodels: HashMap::default(),
         elements: Vec::new(),
-        element_index: HashMap::new(),
+        element_index: HashMap::default(),
         bonds: Vec::new(),
         sensors: Vec::new(),
-        sensor_index: HashMap::new(),
+        sensor_index: HashMap::default(),
         pending: Vec::new(),
         pending_modulus: Vec::new(),
         pending_init: Vec::new(),
-        state_index: HashMap::new(),
-        state_decls: HashMap::new(),
-        clashed_states: HashSet::new(),
+        state_index: HashMap::default(),
+        state_decls: HashMap::default(),
+        clashed_states: HashSet::default(),
         value_checks: Vec::new(),
-        tainted: HashSet::new(),
+        tainted: HashSet::default(),
         dropped_bond: false,
     };
     let _ = cx.src;
     let mut model_name: Option<(String, Option<String>, Range<usize>)> = None;
-    let mut globals_seen: HashMap<String, Range<usize>> = HashMap::new();
+    let mut globals_seen: HashMap<String, Range<usize>> = HashMap::default();
     let mut body: Vec<&Stmt> = Vec::new();
     let mut faults: Vec<&Stmt> = Vec::new();
 
@@ -262,7 +263,7 @@ pub fn elaborate(
     let mut stack = Vec::new();
     let body_owned: Vec<Stmt> = Vec::new();
     let _ = body_owned;
-    cx.instantiate(&body, "", &HashMap::new(), &mut stack, true);
+    cx.instantiate(&body, "", &HashMap::default(), &mut stack, true);
 
     // Laws, moduli and initial values, now that every sensor, element and bond is known.
     cx.convert_pending();
@@ -272,7 +273,7 @@ pub fn elaborate(
 
     // Faults.
     let mut fault_list = Vec::new();
-    let mut fault_names: HashMap<String, Range<usize>> = HashMap::new();
+    let mut fault_names: HashMap<String, Range<usize>> = HashMap::default();
     for s in faults {
         if let Some(f) = cx.fault(s, &mut fault_names) {
             fault_list.push(f);
@@ -668,7 +669,7 @@ impl<'a> Cx<'a> {
     /// Refuse a model that expands past [`MAX_ELEMENTS`], at the top-level instance that
     /// contributes most, naming the chain of instantiations that makes it so large.
     fn within_budget(&mut self, body: &[&'a Stmt]) -> bool {
-        let mut memo = HashMap::new();
+        let mut memo = HashMap::default();
         let total = self.expansion_size(body, &mut memo, &mut Vec::new());
         if total <= MAX_ELEMENTS {
             return true;
@@ -704,7 +705,7 @@ impl<'a> Cx<'a> {
             None => (0..0, vec![]),
         };
         let mut cur = top.map(|t| t.1.text.clone());
-        let mut seen = HashSet::new();
+        let mut seen = HashSet::default();
         while let Some(name) = cur.take() {
             if !seen.insert(name.clone()) {
                 break;
@@ -1533,7 +1534,7 @@ impl<'a> Cx<'a> {
     /// Whether `id` reads (through lets) a parameter whose value is not finite (reported).
     fn uses_bad_param(&self, id: Id) -> bool {
         let mut stack = vec![id];
-        let mut seen = HashSet::new();
+        let mut seen = HashSet::default();
         while let Some(e) = stack.pop() {
             for v in self.pool.vars(e) {
                 match self.syms[v as usize] {
@@ -2127,8 +2128,8 @@ impl<'a> Cx<'a> {
         env: &HashMap<String, Id>,
         prefix: &str,
     ) -> Option<HashMap<String, Id>> {
-        let mut new_env = HashMap::new();
-        let mut seen_args = HashSet::new();
+        let mut new_env = HashMap::default();
+        let mut seen_args = HashSet::default();
         for (an, ae) in args {
             if !formals.iter().any(|f| f.text == an.text) {
                 self.problems.push(
@@ -3167,7 +3168,7 @@ impl<'a> Cx<'a> {
             return;
         }
         let mut edited: BTreeMap<ParamId, Range<usize>> = BTreeMap::new();
-        let mut replaced: HashSet<ElementId> = HashSet::new();
+        let mut replaced: HashSet<ElementId> = HashSet::default();
         for (c, sp) in changes.iter().zip(spans) {
             match c {
                 FaultChange::SetParam { param, value } => {
@@ -3265,7 +3266,7 @@ impl<'a> Cx<'a> {
     fn param_deps(&self, id: Id) -> Vec<ParamId> {
         let mut out = Vec::new();
         let mut stack = vec![id];
-        let mut seen = HashSet::new();
+        let mut seen = HashSet::default();
         while let Some(e) = stack.pop() {
             for v in self.pool.vars(e) {
                 match self.syms[v as usize] {
@@ -3318,9 +3319,9 @@ impl<'a> Cx<'a> {
                 }
             }
         }
-        let mut used: HashSet<Sym> = HashSet::new();
+        let mut used: HashSet<Sym> = HashSet::default();
         let mut frontier: Vec<Id> = roots;
-        let mut seen_lets = HashSet::new();
+        let mut seen_lets = HashSet::default();
         while !frontier.is_empty() {
             let vars: Vec<u32> = frontier.iter().flat_map(|r| self.pool.vars(*r)).collect();
             frontier.clear();

@@ -7,8 +7,9 @@
 //! never disagree.
 
 use crate::causality::{AlgebraicLoop, Causality, StorageCausality};
+use bgfdi_expr::FastHashMap as HashMap;
 use bgfdi_model::{BondId, ElementId, Kind, Model, PortVar, SensorId, Sym};
-use std::collections::{BTreeSet, HashMap};
+use std::collections::BTreeSet;
 
 /// A variable of the signal-flow graph.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
@@ -434,7 +435,7 @@ impl CausalGraph {
         let mut g = CausalGraph {
             relations,
             nodes: Vec::new(),
-            index: HashMap::new(),
+            index: HashMap::default(),
             succ: Vec::new(),
             pred: Vec::new(),
         };
@@ -474,7 +475,7 @@ impl CausalGraph {
 
     /// Map from output variable to relation index (build once for repeated look-ups).
     pub fn definitions(&self) -> HashMap<Var, usize> {
-        let mut m = HashMap::with_capacity(self.relations.len());
+        let mut m = HashMap::with_capacity_and_hasher(self.relations.len(), Default::default());
         for (i, r) in self.relations.iter().enumerate() {
             m.entry(r.output).or_insert(i);
         }
