@@ -268,7 +268,8 @@ impl Tape {
         let p = regs.as_mut_ptr();
         for (k, op) in self.ops.iter().enumerate() {
             // Operands precede the operation (topological order).
-            // SAFETY: `check_layout`, run by `compile` (the only constructor), proved that
+            // SAFETY: `check_layout`, run by every constructor (`compile`, `select`; the
+            // fields are private to this module), proved that
             // every operand of instruction `k` is a register below `base + k`, and the
             // assert above fixed `regs.len() == base + ops.len()`: every read and the
             // write at `base + k` are inside `regs`. All accesses go through `p`.
