@@ -548,7 +548,7 @@ impl Slots {
     /// integrated state `q_i` or a symbol; `None` for any other.
     fn leaf(&self, v: Var, pool: &mut Pool) -> Option<Id> {
         match v {
-            Var::Measured(k) => Some(pool.var(self.layout.y(k))),
+            Var::Measured(k) => Some(pool.var(self.layout.y(k.index()))),
             Var::State(el) => self.q_index.get(&el).map(|&i| pool.var(self.layout.q(i))),
             Var::Sym(s) => Some(pool.var(s)),
             _ => None,
@@ -614,7 +614,7 @@ fn expand<'g>(
         .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
         .collect();
     let mut residuals = Vec::new();
-    for (k, s) in model.sensors.iter().enumerate() {
+    for (k, s) in model.sensor_ids() {
         let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
         residuals.push((k, s, expr));
     }

@@ -45,8 +45,9 @@ impl FaultSignatureMatrix {
     /// Derive the FSM of a model from its DBG.
     pub fn derive(model: &Model, dbg: &DiagnosticBondGraph) -> FaultSignatureMatrix {
         let g = dbg.graph();
-        let ancestors: Vec<HashSet<Var>> = (0..model.sensors.len())
-            .map(|k| g.ancestors(&[Var::Residual(k)]).into_iter().collect())
+        let ancestors: Vec<HashSet<Var>> = model
+            .sensor_ids()
+            .map(|(k, _)| g.ancestors(&[Var::Residual(k)]).into_iter().collect())
             .collect();
         let used: HashSet<Var> = g.vars().iter().copied().collect();
         let users = Users::new(dbg);
@@ -69,7 +70,7 @@ impl FaultSignatureMatrix {
                 isolable: false,
             });
         }
-        for (k, s) in model.sensors.iter().enumerate() {
+        for (k, s) in model.sensor_ids() {
             let node = Var::Measured(k);
             let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
             components.push(Component {

@@ -21,11 +21,7 @@ fn a_flow_meter_on_a_flow_source_is_compared_directly() {
         .iter()
         .position(|e| e.name == "pumpline")
         .unwrap();
-    let q_pump = model
-        .sensors
-        .iter()
-        .position(|s| s.name == "q_pump")
-        .unwrap();
+    let q_pump = model.sensor("q_pump").unwrap();
     assert_eq!(
         dbg.causality.direct.get(&pumpline),
         Some(&vec![q_pump]),
@@ -36,11 +32,11 @@ fn a_flow_meter_on_a_flow_source_is_compared_directly() {
         3,
         "p_1, p_2 and q_out are still inverted"
     );
-    let r = &dbg.residuals[q_pump];
+    let r = &dbg.residuals[q_pump.index()];
     assert!(r.direct);
     assert_eq!(r.sink, "Df*", "a flow difference");
     // Hand derivation: the pump imposes Q_p * on on the line; the meter reads it.
-    assert_eq!(dbg.arr_text(q_pump), "r_q_pump = q_pump - Q_p * on");
+    assert_eq!(dbg.arr_text(q_pump.index()), "r_q_pump = q_pump - Q_p * on");
     // The other relations are those of models/two_tank.bg (docs/second-model.md): the pump
     // flow in r_p_1 still comes from the source, not from the meter.
     let k = dbg

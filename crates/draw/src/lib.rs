@@ -81,7 +81,10 @@ pub fn dot(model: &Model, c: &Causality) -> String {
                 bgfdi_model::SensorKind::De => "De",
                 bgfdi_model::SensorKind::Df => "Df",
             };
-            let dbg = c.inverted.values().any(|v| v.contains(&k));
+            let dbg = c
+                .inverted
+                .values()
+                .any(|v| v.contains(&bgfdi_model::SensorId(k)));
             let label = if dbg {
                 format!(
                     "{}:{}  ({}*)",
@@ -114,7 +117,10 @@ pub fn dot(model: &Model, c: &Causality) -> String {
         ));
     }
     for (k, sen) in model.sensors.iter().enumerate() {
-        let dbg = c.inverted.values().any(|v| v.contains(&k));
+        let dbg = c
+            .inverted
+            .values()
+            .any(|v| v.contains(&bgfdi_model::SensorId(k)));
         if dbg {
             s.push_str(&format!(
                 "  s{k} -> n{} [dir=forward, arrowhead=normal, style=dashed, color=\"#1f6feb\"];\n",

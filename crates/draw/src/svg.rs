@@ -1312,7 +1312,7 @@ fn segment(
 /// assert_eq!(text.matches("class=\"stroke\"").count(), 3);
 /// ```
 pub fn svg(model: &Model, c: &Causality) -> String {
-    let inverted: BTreeSet<usize> = c.inverted.values().flatten().copied().collect();
+    let inverted: BTreeSet<usize> = c.inverted.values().flatten().map(|s| s.index()).collect();
     let lay = layout(model, &inverted);
 
     // Shift everything into a view box starting at the origin, below the title.

@@ -515,7 +515,7 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
         // relation of the causal graph, expanded where a law reads it.)
         dependent_order(model, graph, &dependent)?;
         let mut roots: Vec<Var> = states.iter().map(|s| Var::Rate(s.element)).collect();
-        roots.extend((0..model.sensors.len()).map(Var::Measured));
+        roots.extend(model.sensor_ids().map(|(k, _)| Var::Measured(k)));
         roots.extend(states.iter().map(|s| coenergy_var(model, s.element)));
         for root in roots {
             ex.expand(root, &leaf, &mut rule);
@@ -545,8 +545,9 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
         return Err(EquationError { problems: errors });
     }
     let mut rates: Vec<Id> = states.iter().map(|s| memo[&Var::Rate(s.element)]).collect();
-    let mut out_exprs: Vec<Id> = (0..model.sensors.len())
-        .map(|k| memo[&Var::Measured(k)])
+    let mut out_exprs: Vec<Id> = model
+        .sensor_ids()
+        .map(|(k, _)| memo[&Var::Measured(k)])
         .collect();
 
     // The equations of the unknowns, in residual form `G(w) = 0`.
@@ -641,13 +642,11 @@ fn derive_located(model: &Model, c: &Causality) -> Result<Equations, EquationErr
     }
     // Dependent storage driven by a signal would need the signal's derivative.
     let outputs = model
-        .sensors
-        .iter()
-        .enumerate()
+        .sensor_ids()
         .map(|(k, s)| Output {
             sensor: k,
             name: s.name.clone(),
-            expr: out_exprs[k],
+            expr: out_exprs[k.index()],
         })
         .collect();
     let mut names: Vec<String> = model

@@ -2331,7 +2331,7 @@ impl<'a> Cx<'a> {
                         );
             return;
         }
-        let sid = self.sensors.len();
+        let sid = SensorId(self.sensors.len());
         self.sensor_index.insert(qualified.clone(), sid);
         let noise = match noise {
             None => None,

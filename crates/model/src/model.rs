@@ -10,8 +10,42 @@ pub type ElementId = usize;
 pub type BondId = usize;
 /// Index into [`Model::params`].
 pub type ParamId = usize;
-/// Index into [`Model::sensors`].
-pub type SensorId = usize;
+/// A sensor of a model: the index of its entry in [`Model::sensors`], typed so that it
+/// cannot be mistaken for an element, a bond or a sample index. It serializes as the bare
+/// index, and indexes the sensors directly (`model.sensors[id]`).
+///
+/// ```
+/// # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
+/// let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+/// let id = model.sensor("i_m").unwrap();
+/// assert_eq!(model.sensors[id].name, "i_m");
+/// assert_eq!(id.index(), 0);
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(transparent)]
+pub struct SensorId(pub usize);
+
+impl SensorId {
+    /// The position in [`Model::sensors`] (and in every per-sensor table: outputs,
+    /// residuals, measured columns).
+    pub fn index(self) -> usize {
+        self.0
+    }
+}
+
+impl std::ops::Index<SensorId> for [Sensor] {
+    type Output = Sensor;
+    fn index(&self, id: SensorId) -> &Sensor {
+        &self[id.0]
+    }
+}
+
+impl std::ops::Index<SensorId> for Vec<Sensor> {
+    type Output = Sensor;
+    fn index(&self, id: SensorId) -> &Sensor {
+        &self[id.0]
+    }
+}
 /// Index into [`Model::signals`].
 pub type SignalId = usize;
 /// Index into [`Model::lets`].
@@ -603,9 +637,20 @@ impl Model {
         self.elements.iter().position(|e| e.name == name)
     }
 
+    /// The sensors with their ids, in model order.
+    pub fn sensor_ids(&self) -> impl Iterator<Item = (SensorId, &Sensor)> + '_ {
+        self.sensors
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (SensorId(k), s))
+    }
+
     /// Find a sensor by name.
     pub fn sensor(&self, name: &str) -> Option<SensorId> {
-        self.sensors.iter().position(|s| s.name == name)
+        self.sensors
+            .iter()
+            .position(|s| s.name == name)
+            .map(SensorId)
     }
 
     /// Find a fault mode by name.

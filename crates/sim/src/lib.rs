@@ -641,7 +641,7 @@ pub fn feedback_sensors(model: &Model) -> Vec<usize> {
         .iter()
         .flat_map(|&e| model.pool.vars(e))
         .filter_map(|v| match model.syms.get(v as usize) {
-            Some(bgfdi_model::Sym::Sensor(k)) => Some(*k),
+            Some(bgfdi_model::Sym::Sensor(k)) => Some(k.index()),
             _ => None,
         })
         .collect();
@@ -673,7 +673,7 @@ fn closed_loop(
     let noise = measure::noise_matrix(&times, &sigma, fault.as_ref(), opts.seed);
     let sensor_faulted = fault.as_ref().is_some_and(|f| {
         f.changes.iter().any(
-            |c| matches!(c, bgfdi_model::FaultChange::Sensor { sensor, .. } if fb.contains(sensor)),
+            |c| matches!(c, bgfdi_model::FaultChange::Sensor { sensor, .. } if fb.contains(&sensor.index())),
         )
     });
     let open = SimOptions {
@@ -716,7 +716,7 @@ fn closed_loop(
         let sv = model
             .syms
             .iter()
-            .position(|s| *s == bgfdi_model::Sym::Sensor(k))
+            .position(|s| *s == bgfdi_model::Sym::Sensor(bgfdi_model::SensorId(k)))
             .expect("a feedback sensor has a symbol") as u32;
         let y = m.pool.var(sv);
         let gy = m.pool.mul(g, y);

@@ -15,7 +15,7 @@ fn extra_sigma(fault: Option<&Fault>, k: usize) -> f64 {
                     FaultChange::Sensor {
                         sensor,
                         fault: SensorFault::Noise(s),
-                    } if *sensor == k => Some(*s),
+                    } if sensor.index() == k => Some(*s),
                     _ => None,
                 })
                 .sum::<f64>()
@@ -69,7 +69,7 @@ pub(crate) fn fault_map(fault: Option<&Fault>, k: usize, t: f64) -> Result<(f64,
         let FaultChange::Sensor { sensor, fault } = c else {
             continue;
         };
-        if *sensor != k {
+        if sensor.index() != k {
             continue;
         }
         match *fault {
@@ -136,7 +136,7 @@ impl<'a> Measurer<'a> {
                     let FaultChange::Sensor { sensor, fault } = c else {
                         continue;
                     };
-                    let v = &mut y[*sensor];
+                    let v = &mut y[sensor.index()];
                     *v = match *fault {
                         SensorFault::Bias(b) => *v + b,
                         SensorFault::Gain(g) => g * *v,

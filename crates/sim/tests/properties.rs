@@ -120,8 +120,8 @@ fn causality_property(g: &Graph, _: &Raw, tally: &Tally) -> Result<(), TestCaseE
         // (f) DBG: every sensor is inverted or compared directly, never both; a directly
         // compared sensor sits where the graph already fixes the variable (checked with the
         // junction laws below); no conflict comes from a sensor.
-        let inverted: BTreeSet<usize> = c.inverted.values().flatten().copied().collect();
-        let direct: BTreeSet<usize> = c.direct.values().flatten().copied().collect();
+        let inverted: BTreeSet<usize> = c.inverted.values().flatten().map(|s| s.index()).collect();
+        let direct: BTreeSet<usize> = c.direct.values().flatten().map(|s| s.index()).collect();
         if dbg {
             if !direct.is_empty() {
                 tally.direct.set(tally.direct.get() + 1);

@@ -442,7 +442,7 @@ pub fn assign_causality_with(
     let ne = model.elements.len();
     let mut sensors_at: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     if options.invert_sensors {
-        for (k, s) in model.sensors.iter().enumerate() {
+        for (k, s) in model.sensor_ids() {
             sensors_at.entry(s.junction).or_default().push(k);
         }
     }

@@ -396,7 +396,7 @@ impl CausalGraph {
         }
         // Behavioural sensors read their junction's common variable; in the DBG a sensor
         // compared directly gives the residual `measured − common variable`.
-        for (k, s) in model.sensors.iter().enumerate() {
+        for (k, s) in model.sensor_ids() {
             if c.inverted.values().any(|v| v.contains(&k)) {
                 continue;
             }

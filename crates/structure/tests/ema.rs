@@ -95,6 +95,8 @@ fn diagnostic_causality_keeps_the_compliances_integral() {
     // Each inverted sensor gives a residual node.
     let g = CausalGraph::new(&m, &c);
     for k in 0..4 {
-        assert!(g.definition(Var::Residual(k)).is_some());
+        assert!(g
+            .definition(Var::Residual(bgfdi_model::SensorId(k)))
+            .is_some());
     }
 }

@@ -46,7 +46,7 @@ pub fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64
             Sym::Signal(j) => p.u[j],
             Sym::Time => p.t,
             Sym::Pi => std::f64::consts::PI,
-            Sym::Sensor(k) => p.y[k],
+            Sym::Sensor(k) => p.y[k.index()],
             Sym::Local(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => f64::NAN,
         };
     }
@@ -106,7 +106,7 @@ pub fn reads(m: &Model, dbg: &DiagnosticBondGraph, root: Id) -> (BTreeSet<usize>
                     }
                     Sym::Let(i) => stack.push(m.lets[i].expr),
                     Sym::Sensor(k) => {
-                        sensors.insert(k);
+                        sensors.insert(k.index());
                     }
                     _ => {}
                 }
@@ -147,7 +147,9 @@ pub fn fsm_misses(m: &Model, dbg: &DiagnosticBondGraph) -> Vec<String> {
         for (name, kind, sig) in &comps {
             let read = match kind {
                 ComponentKind::Parameter => m.param(name).is_some_and(|j| params.contains(&j)),
-                ComponentKind::Sensor => m.sensor(name).is_some_and(|s| sensors.contains(&s)),
+                ComponentKind::Sensor => {
+                    m.sensor(name).is_some_and(|s| sensors.contains(&s.index()))
+                }
             };
             if read && sig[k] != 1 {
                 out.push(format!(
