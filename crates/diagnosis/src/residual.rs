@@ -380,8 +380,9 @@ impl Lane {
         self.failure = None;
     }
 
-    /// Rates and residuals at the integrated states `q` (the other inputs in place).
-    fn eval_at(&mut self, q: &[f64], rates: bool) {
+    /// The integrated states `q` into the tapes' inputs, and the DBG's numeric unknowns
+    /// solved for them (a failed solve is recorded, first one kept).
+    fn load_states(&mut self, q: &[f64]) {
         let nq = q.len();
         let ns = self.c.n_sensors;
         self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
@@ -390,6 +391,11 @@ impl Lane {
                 self.failure = Some((self.inputs[0], s.failure().unwrap_or_default()));
             }
         }
+    }
+
+    /// Rates and residuals at the integrated states `q` (the other inputs in place).
+    fn eval_at(&mut self, q: &[f64], rates: bool) {
+        self.load_states(q);
         if rates {
             self.c
                 .rates
@@ -403,14 +409,7 @@ impl Lane {
     /// The rates `fq` and observer `o`'s residual `raw[k]` at states `q` (the other
     /// residuals are not evaluated): what its Newton iteration reads.
     fn eval_observer_at(&mut self, o: usize, q: &[f64]) {
-        let nq = q.len();
-        let ns = self.c.n_sensors;
-        self.inputs[1 + 2 * ns..1 + 2 * ns + nq].copy_from_slice(q);
-        if let (Some(b), Some(s)) = (&self.c.block, &mut self.block) {
-            if !b.solve(&mut self.inputs, s) && self.failure.is_none() {
-                self.failure = Some((self.inputs[0], s.failure().unwrap_or_default()));
-            }
-        }
+        self.load_states(q);
         self.c
             .rates
             .eval(&self.inputs, &mut self.regs_rate, &mut self.fq);

@@ -24,6 +24,37 @@ enum Op {
     Call3(Func, u32, u32, u32),
 }
 
+impl Op {
+    /// The registers the instruction reads (the first `n` of the array).
+    fn operands(&self) -> ([u32; 3], usize) {
+        match *self {
+            Op::Neg(a) | Op::Call1(_, a) => ([a, 0, 0], 1),
+            Op::Add(a, b)
+            | Op::Sub(a, b)
+            | Op::Mul(a, b)
+            | Op::Div(a, b)
+            | Op::Cmp(_, a, b)
+            | Op::Call2(_, a, b) => ([a, b, 0], 2),
+            Op::Call3(_, a, b, c) => ([a, b, c], 3),
+        }
+    }
+
+    /// The same instruction reading registers `r(a), r(b), ...` instead.
+    fn remap(self, r: impl Fn(u32) -> u32) -> Op {
+        match self {
+            Op::Neg(a) => Op::Neg(r(a)),
+            Op::Add(a, b) => Op::Add(r(a), r(b)),
+            Op::Sub(a, b) => Op::Sub(r(a), r(b)),
+            Op::Mul(a, b) => Op::Mul(r(a), r(b)),
+            Op::Div(a, b) => Op::Div(r(a), r(b)),
+            Op::Cmp(c, a, b) => Op::Cmp(c, r(a), r(b)),
+            Op::Call1(f, a) => Op::Call1(f, r(a)),
+            Op::Call2(f, a, b) => Op::Call2(f, r(a), r(b)),
+            Op::Call3(f, a, b, c) => Op::Call3(f, r(a), r(b), r(c)),
+        }
+    }
+}
+
 /// A flat program computing several outputs from an input vector. Variable `v` of the pool
 /// reads `inputs[v]`.
 #[derive(Clone, Debug)]
@@ -101,17 +132,8 @@ impl Tape {
     fn check_layout(&self) {
         let base = self.n_inputs + self.consts.len();
         for (k, op) in self.ops.iter().enumerate() {
-            let below = |i: u32| (i as usize) < base + k;
-            let ok = match *op {
-                Op::Neg(a) | Op::Call1(_, a) => below(a),
-                Op::Add(a, b)
-                | Op::Sub(a, b)
-                | Op::Mul(a, b)
-                | Op::Div(a, b)
-                | Op::Cmp(_, a, b)
-                | Op::Call2(_, a, b) => below(a) && below(b),
-                Op::Call3(_, a, b, c) => below(a) && below(b) && below(c),
-            };
+            let (regs, n) = op.operands();
+            let ok = regs[..n].iter().all(|&i| (i as usize) < base + k);
             assert!(ok, "tape instruction {k} reads a register not yet computed");
         }
         let n = base + self.ops.len();
@@ -156,23 +178,9 @@ impl Tape {
             if !needed[base + k] {
                 continue;
             }
-            let mut mark = |i: u32| needed[i as usize] = true;
-            match self.ops[k] {
-                Op::Neg(a) | Op::Call1(_, a) => mark(a),
-                Op::Add(a, b)
-                | Op::Sub(a, b)
-                | Op::Mul(a, b)
-                | Op::Div(a, b)
-                | Op::Cmp(_, a, b)
-                | Op::Call2(_, a, b) => {
-                    mark(a);
-                    mark(b)
-                }
-                Op::Call3(_, a, b, c) => {
-                    mark(a);
-                    mark(b);
-                    mark(c)
-                }
+            let (regs, n) = self.ops[k].operands();
+            for &i in &regs[..n] {
+                needed[i as usize] = true;
             }
         }
         // New registers: the inputs as they were, the constants needed, then the
@@ -194,18 +202,7 @@ impl Tape {
             if !needed[base + k] {
                 continue;
             }
-            let r = |i: u32| new_of[i as usize];
-            let op = match *op {
-                Op::Neg(a) => Op::Neg(r(a)),
-                Op::Add(a, b) => Op::Add(r(a), r(b)),
-                Op::Sub(a, b) => Op::Sub(r(a), r(b)),
-                Op::Mul(a, b) => Op::Mul(r(a), r(b)),
-                Op::Div(a, b) => Op::Div(r(a), r(b)),
-                Op::Cmp(c, a, b) => Op::Cmp(c, r(a), r(b)),
-                Op::Call1(f, a) => Op::Call1(f, r(a)),
-                Op::Call2(f, a, b) => Op::Call2(f, r(a), r(b)),
-                Op::Call3(f, a, b, c) => Op::Call3(f, r(a), r(b), r(c)),
-            };
+            let op = op.remap(|i| new_of[i as usize]);
             new_of[base + k] = (new_base + ops.len()) as u32;
             ops.push(op);
         }
