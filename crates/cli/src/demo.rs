@@ -183,7 +183,8 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         );
     }
     let index = out.join("index.md");
-    let Some((l, d)) = crate::diagnose::diagnoser(model_path, ResidualSettings::default())? else {
+    let Some((l, d)) = crate::diagnose::diagnoser(model_path, ResidualSettings::default(), false)?
+    else {
         return Ok(ExitCode::from(1));
     };
     // Every file the report writes, checked before any work: none is replaced without

@@ -29,6 +29,11 @@ pub struct ResidualArgs {
     /// already present at the start is then partly absorbed.
     #[arg(long)]
     pub estimate_initial_state: bool,
+    /// Use the extended residual set (`bgfdi fsm --extended`): the DBG's residuals plus
+    /// relations that combine junctions or leave a sensor out, the fewest that reach the
+    /// best isolability the model allows. Thresholds must be calibrated with it too.
+    #[arg(long)]
+    pub extended: bool,
 }
 
 impl ResidualArgs {
@@ -49,11 +54,20 @@ impl ResidualArgs {
 }
 
 /// Load a model and derive its diagnoser; `Ok(None)` after printing problems.
-pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Loaded, Diagnoser)>> {
+pub fn diagnoser(
+    path: &Path,
+    settings: ResidualSettings,
+    extended: bool,
+) -> Result<Option<(Loaded, Diagnoser)>> {
     let Some(l) = load(path)? else {
         return Ok(None);
     };
-    match Diagnoser::from_model(&l.model, settings) {
+    let d = if extended {
+        Diagnoser::extended(&l.model, settings)
+    } else {
+        Diagnoser::from_model(&l.model, settings)
+    };
+    match d {
         Ok(d) => {
             if !d.dbg.warnings.is_empty() {
                 print_diagnostics(&l.model.diagnostics(d.dbg.warnings.clone()));
@@ -68,12 +82,28 @@ pub fn diagnoser(path: &Path, settings: ResidualSettings) -> Result<Option<(Load
 }
 
 /// `bgfdi dbg`.
-pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
-    let Some((l, d)) = diagnoser(path, ResidualSettings::default())? else {
+pub fn dbg(path: &Path, json_out: bool, extended: bool) -> Result<ExitCode> {
+    let Some((l, d)) = diagnoser(path, ResidualSettings::default(), extended)? else {
         return Ok(ExitCode::from(1));
     };
     let m = &l.model;
     let c = &d.dbg.causality;
+    // Whether sensor `k` is compared directly, and the residual sink of its junction (in
+    // the extended set, when it was selected).
+    let direct = |k: usize| c.direct.contains_key(&m.sensors[k].junction);
+    let sink_of = |k: usize| {
+        d.dbg
+            .residuals
+            .iter()
+            .find(|r| r.origin.parts == [bgfdi_model::SensorId(k)] && r.origin.unused.is_empty())
+    };
+    let origin_json = |r: &bgfdi_diagnosis::Residual| {
+        json!({
+            "parts": r.origin.parts.iter().map(|&k| m.sensors[k].name.clone()).collect::<Vec<_>>(),
+            "cut": r.origin.cut,
+            "unused": r.origin.unused.iter().map(|&k| m.sensors[k].name.clone()).collect::<Vec<_>>(),
+        })
+    };
     if json_out {
         let mut v = crate::report::causality_json(m, c);
         v["model"] = json!(m.name);
@@ -85,16 +115,16 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
                 "source": if s.kind == bgfdi_model::SensorKind::Df { "SSf" } else { "SSe" },
                 "junction": m.elements[s.junction].name,
             }))
-            .zip(&d.dbg.residuals)
-            .filter(|(_, r)| !r.direct)
-            .map(|(v, _)| v)
+            .enumerate()
+            .filter(|(k, _)| !direct(*k))
+            .map(|(_, v)| v)
             .collect::<Vec<_>>());
         v["direct_sensors"] = json!(m
             .sensors
             .iter()
-            .zip(&d.dbg.residuals)
-            .filter(|(_, r)| r.direct)
-            .map(|(s, _)| json!({"sensor": s.name, "junction": m.elements[s.junction].name}))
+            .enumerate()
+            .filter(|(k, _)| direct(*k))
+            .map(|(_, s)| json!({"sensor": s.name, "junction": m.elements[s.junction].name}))
             .collect::<Vec<_>>());
         v["kept_integral"] = json!(d
             .dbg
@@ -109,19 +139,33 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
             }))
             .collect::<Vec<_>>());
         v["integral_states"] = json!(d.dbg.integral.iter().map(|q| json!({"state": q.name, "element": m.elements[q.element].name, "rate": d.dbg.display(q.rate)})).collect::<Vec<_>>());
-        v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| json!({
-            "name": r.name, "sink": r.sink, "direct": r.direct, "junction": m.elements[r.junction].name,
-            "arr": d.dbg.display(r.expr), "observer": r.uses_integral, "text": d.dbg.arr_text(k),
-        })).collect::<Vec<_>>());
+        v["residuals"] = json!(d.dbg.residuals.iter().enumerate().map(|(k, r)| {
+            let mut e = json!({
+                "name": r.name, "sink": r.sink, "direct": r.direct, "junction": m.elements[r.junction].name,
+                "arr": d.dbg.display(r.expr), "observer": r.uses_integral, "text": d.dbg.arr_text(k),
+            });
+            if extended {
+                e["origin"] = origin_json(r);
+            }
+            e
+        }).collect::<Vec<_>>());
+        if let Some(x) = &d.extension {
+            v["extension"] = json!({
+                "candidates": x.candidates, "exact": x.exact, "classes": x.classes, "notes": x.notes,
+            });
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(ExitCode::SUCCESS);
     }
     println!("Diagnostic Bond Graph of {}: sensors inverted into sources, storage in preferred derivative causality", m.name);
     println!();
     println!("inverted sensors (each a signal source imposing its measured variable, with a residual sink):");
+    let sink_text = |k: usize| match sink_of(k) {
+        Some(r) => format!("residual sink {} {}", r.sink, r.name),
+        None => "residual sink not in the extended set".to_string(),
+    };
     for (k, s) in m.sensors.iter().enumerate() {
-        let r = &d.dbg.residuals[k];
-        if r.direct {
+        if direct(k) {
             continue;
         }
         let src = if s.kind == bgfdi_model::SensorKind::Df {
@@ -130,18 +174,19 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
             "SSe"
         };
         println!(
-            "  {:<10} {src} on {:<18} residual sink {} {}",
-            s.name, m.elements[s.junction].name, r.sink, r.name
+            "  {:<10} {src} on {:<18} {}",
+            s.name,
+            m.elements[s.junction].name,
+            sink_text(k)
         );
     }
-    if d.dbg.residuals.iter().any(|r| r.direct) {
+    if (0..m.sensors.len()).any(direct) {
         println!();
         println!("sensors compared directly (the DBG already fixes their variable; residual = measured - computed):");
         for (k, s) in m.sensors.iter().enumerate() {
-            let r = &d.dbg.residuals[k];
-            if r.direct {
+            if direct(k) {
                 println!(
-                    "  {:<10} {} on {:<19} residual sink {} {}",
+                    "  {:<10} {} on {:<19} {}",
                     s.name,
                     if s.kind == bgfdi_model::SensorKind::Df {
                         "Df"
@@ -149,8 +194,7 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
                         "De"
                     },
                     m.elements[s.junction].name,
-                    r.sink,
-                    r.name
+                    sink_text(k)
                 );
             }
         }
@@ -187,6 +231,43 @@ pub fn dbg(path: &Path, json_out: bool) -> Result<ExitCode> {
         };
         println!("  {}{form}", d.dbg.arr_text(k));
     }
+    if let Some(x) = &d.extension {
+        println!();
+        println!(
+            "extended set: {} residuals chosen from {} candidates with distinct signatures ({}), {} classes of components",
+            d.dbg.residuals.len(),
+            x.candidates,
+            if x.exact { "a smallest set" } else { "greedy, not proven smallest" },
+            x.classes
+        );
+        for r in &d.dbg.residuals {
+            let names = |ks: &[bgfdi_model::SensorId]| {
+                ks.iter()
+                    .map(|&k| m.sensors[k].name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            let mut how = if r.origin.parts.len() > 1 {
+                format!(
+                    "combines the junctions of {} (eliminating {})",
+                    names(&r.origin.parts),
+                    r.origin.cut.join(", ")
+                )
+            } else {
+                format!("the residual sink of {}", names(&r.origin.parts))
+            };
+            if !r.origin.unused.is_empty() {
+                how.push_str(&format!(
+                    ", in the DBG with {} left out of the inversion (computed from the other sensors)",
+                    names(&r.origin.unused)
+                ));
+            }
+            println!("  {:<24} {how}", r.name);
+        }
+        for n in &x.notes {
+            println!("  note: {n}");
+        }
+    }
     if !d.dbg.unknowns.is_empty() {
         println!();
         println!("algebraic unknowns (solved by Newton's method with every sample):");
@@ -207,8 +288,13 @@ pub enum FsmFormat {
 }
 
 /// `bgfdi fsm`.
-pub fn fsm(path: &Path, format: FsmFormat, thresholds: Option<&Path>) -> Result<ExitCode> {
-    let Some((_, mut d)) = diagnoser(path, ResidualSettings::default())? else {
+pub fn fsm(
+    path: &Path,
+    format: FsmFormat,
+    thresholds: Option<&Path>,
+    extended: bool,
+) -> Result<ExitCode> {
+    let Some((_, mut d)) = diagnoser(path, ResidualSettings::default(), extended)? else {
         return Ok(ExitCode::from(1));
     };
     let th = thresholds.map(|p| read_thresholds(p, &d)).transpose()?;
@@ -474,7 +560,7 @@ pub fn calibrate_cmd(
 ) -> Result<ExitCode> {
     files::check_output(out, force)?;
     files::check_distinct(&[("the model", path), ("--out", out)])?;
-    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+    let Some((l, d)) = diagnoser(path, ra.settings()?, ra.extended)? else {
         return Ok(ExitCode::from(1));
     };
     crate::check_run_size(
@@ -611,7 +697,7 @@ pub fn residuals_cmd(
     if let Some(p) = plot {
         plot_format(p)?;
     }
-    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+    let Some((l, d)) = diagnoser(path, ra.settings()?, ra.extended)? else {
         return Ok(ExitCode::from(1));
     };
     let rec = load_record(measurements, &d)?;
@@ -744,7 +830,7 @@ pub fn diagnose_cmd(
             }
         }
     }
-    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+    let Some((l, d)) = diagnoser(path, ra.settings()?, ra.extended)? else {
         return Ok(ExitCode::from(1));
     };
     if let Some(f) = fault {
@@ -997,7 +1083,7 @@ pub fn campaign_cmd(
     let staged = out
         .map(|dir| files::StagedFolder::new(dir, &names, force))
         .transpose()?;
-    let Some((l, d)) = diagnoser(path, ra.settings()?)? else {
+    let Some((l, d)) = diagnoser(path, ra.settings()?, ra.extended)? else {
         return Ok(ExitCode::from(1));
     };
     // Runs in flight at once (one per worker thread), plus the calibration's.

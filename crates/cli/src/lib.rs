@@ -143,10 +143,18 @@ enum Command {
     /// take preferred derivative causality (those the structure keeps integral are
     /// reported: their states are integrated from measured signals), and one virtual
     /// residual sink per sensor evaluates the junction law the sensor over-determines.
+    ///
+    /// With `--extended`, the extended residual set: relations that combine the junctions
+    /// of several sensors (eliminating the junction variables they share) and residual
+    /// sinks of DBGs with a sensor left out of the inversion, the fewest that reach the
+    /// best isolability they allow together; each residual's origin is printed.
     Dbg {
         model: PathBuf,
         #[arg(long, value_enum, default_value_t = Format::Text)]
         format: Format,
+        /// Derive the extended residual set (more residuals than sensors).
+        #[arg(long)]
+        extended: bool,
     },
     /// Fault Signature Matrix from causal paths in the DBG, with detectability (D) and
     /// isolability (I) indices.
@@ -156,10 +164,16 @@ enum Command {
     /// sensor: to a constant bias) and the smallest change that moves the residual's RMS
     /// to its threshold (first order). Structural detectability is not numerical
     /// detectability.
+    ///
+    /// With `--extended`, the matrix of the extended residual set (`bgfdi dbg --extended`
+    /// shows each residual's relation), in the same shapes.
     Fsm {
         model: PathBuf,
         #[arg(long, value_enum, default_value_t = diagnose::FsmFormat::Table)]
         format: diagnose::FsmFormat,
+        /// The extended residual set (more residuals than sensors).
+        #[arg(long)]
+        extended: bool,
         /// A thresholds file from `bgfdi calibrate`: its sensitivities, designs and
         /// thresholds give the smallest detectable changes.
         #[arg(long)]
@@ -391,12 +405,17 @@ fn run(cli: Cli) -> ExitCode {
             derivative,
             dbg,
         } => report::draw(&model, &out, force, derivative, dbg),
-        Command::Dbg { model, format } => diagnose::dbg(&model, format == Format::Json),
+        Command::Dbg {
+            model,
+            format,
+            extended,
+        } => diagnose::dbg(&model, format == Format::Json, extended),
         Command::Fsm {
             model,
             format,
             thresholds,
-        } => diagnose::fsm(&model, format, thresholds.as_deref()),
+            extended,
+        } => diagnose::fsm(&model, format, thresholds.as_deref(), extended),
         Command::Residuals {
             model,
             measurements,

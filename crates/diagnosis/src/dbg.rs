@@ -18,10 +18,13 @@ use bgfdi_expr::FastHashMap as HashMap;
 use bgfdi_expr::{Id, Pool, Tape};
 use bgfdi_model::{ElementId, Kind, Model, PortVar, Problem, Sensor, SensorId, Sym};
 use bgfdi_structure::{
-    assign_causality_with, CausalGraph, Causality, CausalityOptions, Preference, Relation, Rule,
-    StorageCausality, Var,
+    assign_causality_with, assign_causality_without, CausalGraph, Causality, CausalityOptions,
+    Preference, Relation, Rule, StorageCausality, Var,
 };
 use std::collections::{BTreeMap, BTreeSet};
+
+mod extended;
+pub use extended::Extension;
 
 /// A storage element that stays in integral causality in the DBG (e.g. a compliance
 /// between two measured velocities): its state is integrated from measured signals.
@@ -53,6 +56,27 @@ pub struct Residual {
     /// The relation uses an integrated state: it is evaluated with its own
     /// observer-corrected copy of the integrated states (see `ResidualGenerator`).
     pub uses_integral: bool,
+    /// How the relation was derived: the sink of one sensor's junction (the DBG's own),
+    /// or one of the extended set ([`DiagnosticBondGraph::extended`]).
+    pub origin: Origin,
+    /// For an extended residual, the model symbols and measured values its relation reads
+    /// through the causal graph it came from (what the Fault Signature Matrix's reachability
+    /// gives for it); `None` for a sink of this DBG, whose reachability is read in
+    /// [`DiagnosticBondGraph::graph`].
+    pub sources: Option<Vec<Var>>,
+}
+
+/// How a residual's relation was derived.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Origin {
+    /// The sensors whose junction laws it combines: one for a residual sink; several when
+    /// the junction variables they share were eliminated between them (`cut`).
+    pub parts: Vec<SensorId>,
+    /// The junction variables eliminated (as named by `var_name`), one fewer than `parts`.
+    pub cut: Vec<String>,
+    /// Sensors left out of the inversion: the DBG it comes from computes their variable
+    /// from the others (an alternative sensor inversion).
+    pub unused: Vec<SensorId>,
 }
 
 /// The Diagnostic Bond Graph of a model, with its residual relations.
@@ -162,9 +186,19 @@ impl DiagnosticBondGraph {
     /// of a measured signal) or that would sit on a differential loop is kept integral, and
     /// the derivation starts again, until it succeeds or nothing is left to keep.
     pub fn derive(model: &Model) -> Result<DiagnosticBondGraph, DbgError> {
+        Self::derive_without(model, &BTreeSet::new())
+    }
+
+    /// The DBG of `model` with the sensors in `unused` left out of the inversion (see
+    /// [`bgfdi_structure::assign_causality_without`]): no residual for them, their
+    /// variables computed from the other sensors.
+    pub fn derive_without(
+        model: &Model,
+        unused: &BTreeSet<SensorId>,
+    ) -> Result<DiagnosticBondGraph, DbgError> {
         let mut kept: BTreeMap<ElementId, KeptWhy> = BTreeMap::new();
         loop {
-            match Self::attempt(model, &mut kept) {
+            match Self::attempt(model, &mut kept, unused) {
                 Attempt::Done(d) => return Ok(*d),
                 Attempt::Refused(e) => {
                     return Err(DbgError {
@@ -202,15 +236,19 @@ impl DiagnosticBondGraph {
     /// when it gives no residual, expand the rates of the integrated states and the
     /// residuals, resolve the rates the derivative laws read, eliminate the unknowns of
     /// torn loops and implicit laws, then gather the DBG and what to warn about.
-    fn attempt(model: &Model, kept: &mut BTreeMap<ElementId, KeptWhy>) -> Attempt {
-        let (causality, kept_integral) = assign_without_loops(model, kept);
+    fn attempt(
+        model: &Model,
+        kept: &mut BTreeMap<ElementId, KeptWhy>,
+        unused: &BTreeSet<SensorId>,
+    ) -> Attempt {
+        let (causality, kept_integral) = assign_without_loops(model, kept, unused);
         let graph = causality.graph();
         let problems = causal_problems(model, &causality);
         if !problems.is_empty() {
             return Attempt::Refused(DbgError { problems });
         }
         let slots = Slots::new(model, &causality);
-        let mut exp = expand(model, graph, &slots, kept);
+        let mut exp = expand(model, graph, &slots, kept, unused);
         if !exp.no_law.is_empty() {
             return Attempt::KeepIntegral(exp.no_law);
         }
@@ -359,6 +397,7 @@ impl DiagnosticBondGraph {
             sens,
             block,
             n_sensors: ns,
+            n_residuals: res_t.len(),
             n_integral: nq,
             n_params: np,
             n_signals: nsig,
@@ -392,12 +431,14 @@ pub struct CompiledDbg {
     /// `[∂rate_i/∂q_j (row-major), ∂r_k/∂q_j (row-major)]`, when no numeric unknown sits
     /// between the integrated states and the tapes.
     pub jac: Option<Tape>,
-    /// `[∂rate_i/∂θ_j (row-major, nq × np), ∂r_k/∂θ_j (ns × np)]`, when no numeric unknown
+    /// `[∂rate_i/∂θ_j (row-major, nq × np), ∂r_k/∂θ_j (nr × np)]`, when no numeric unknown
     /// sits between the parameters and the tapes.
     pub sens: Option<Tape>,
     /// Unknowns solved before the tapes are evaluated (the last inputs), if any.
     pub block: Option<ImplicitBlock>,
     pub n_sensors: usize,
+    /// The residuals: one per sensor, more in the extended set.
+    pub n_residuals: usize,
     pub n_integral: usize,
     pub n_params: usize,
     pub n_signals: usize,
@@ -429,6 +470,7 @@ impl CompiledDbg {
 fn assign_without_loops(
     model: &Model,
     kept: &mut BTreeMap<ElementId, KeptWhy>,
+    unused: &BTreeSet<SensorId>,
 ) -> (Causality, BTreeSet<ElementId>) {
     let options = CausalityOptions {
         preference: Preference::Derivative,
@@ -442,7 +484,7 @@ fn assign_without_loops(
     let mut kept_integral: BTreeSet<ElementId> = kept.keys().copied().collect();
     let mut pass = 0;
     let causality = loop {
-        let causality = assign_causality_with(model, &options, &kept_integral);
+        let causality = assign_causality_without(model, &options, &kept_integral, unused);
         let mut moved = false;
         for storage in causality.graph().differential_loops() {
             let fresh = storage
@@ -589,6 +631,7 @@ fn expand<'g>(
     graph: &'g CausalGraph,
     slots: &Slots,
     kept: &BTreeMap<ElementId, KeptWhy>,
+    unused: &BTreeSet<SensorId>,
 ) -> Expansion<'g> {
     let mut ex = Expander::new(model, graph, model.pool.clone()).tearing(slots.tear_base);
     let mut rules = Rules {
@@ -614,7 +657,7 @@ fn expand<'g>(
         .map(|&e| ex.expand(Var::Rate(e), &leaf, &mut rule))
         .collect();
     let mut residuals = Vec::new();
-    for (k, s) in model.sensor_ids() {
+    for (k, s) in model.sensor_ids().filter(|(k, _)| !unused.contains(k)) {
         let expr = ex.expand(Var::Residual(k), &leaf, &mut rule);
         residuals.push((k, s, expr));
     }
@@ -993,6 +1036,12 @@ fn residual_relations(
                 direct,
                 expr,
                 uses_integral: vars.iter().any(|v| q_vars.contains(v)),
+                origin: Origin {
+                    parts: vec![k],
+                    cut: Vec::new(),
+                    unused: Vec::new(),
+                },
+                sources: None,
             }
         })
         .collect()

@@ -45,38 +45,40 @@ impl FaultSignatureMatrix {
     /// Derive the FSM of a model from its DBG.
     pub fn derive(model: &Model, dbg: &DiagnosticBondGraph) -> FaultSignatureMatrix {
         let g = dbg.graph();
-        let ancestors: Vec<HashSet<Var>> = model
-            .sensor_ids()
-            .map(|(k, _)| g.ancestors(&[Var::Residual(k)]).into_iter().collect())
+        // A residual sink of this DBG: reachability in its graph; an extended residual
+        // carries what it reads through the graph it was derived on.
+        let ancestors: Vec<HashSet<Var>> = dbg
+            .residuals
+            .iter()
+            .map(|r| match &r.sources {
+                Some(s) => s.iter().copied().collect(),
+                None => g
+                    .ancestors(&[Var::Residual(r.sensor)])
+                    .into_iter()
+                    .collect(),
+            })
             .collect();
-        let used: HashSet<Var> = g.vars().iter().copied().collect();
         let users = Users::new(dbg);
         let mut components = Vec::new();
-        for (i, p) in model.params.iter().enumerate() {
-            let Some(v) = model.sym_var(Sym::Param(i)) else {
-                continue;
+        for (node, param) in component_nodes(model, g) {
+            let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
+            let (name, subsystem, kind) = match (node, param) {
+                (_, Some(i)) => (
+                    model.params[i].name.clone(),
+                    users.subsystem(model, node),
+                    ComponentKind::Parameter,
+                ),
+                (Var::Measured(k), None) => (
+                    model.sensors[k].name.clone(),
+                    "sensors".to_string(),
+                    ComponentKind::Sensor,
+                ),
+                _ => unreachable!("component nodes are parameters or measured values"),
             };
-            let node = Var::Sym(v);
-            if !used.contains(&node) {
-                continue; // not part of the nominal model (e.g. only used by a fault law)
-            }
-            let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
             components.push(Component {
-                name: p.name.clone(),
-                subsystem: users.subsystem(model, node),
-                kind: ComponentKind::Parameter,
-                signature,
-                detectable: false,
-                isolable: false,
-            });
-        }
-        for (k, s) in model.sensor_ids() {
-            let node = Var::Measured(k);
-            let signature = ancestors.iter().map(|a| a.contains(&node) as u8).collect();
-            components.push(Component {
-                name: s.name.clone(),
-                subsystem: "sensors".into(),
-                kind: ComponentKind::Sensor,
+                name,
+                subsystem,
+                kind,
                 signature,
                 detectable: false,
                 isolable: false,
@@ -212,6 +214,23 @@ impl FaultSignatureMatrix {
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("FSM serialises")
     }
+}
+
+/// The nodes of the FSM's rows, in row order: the parameters the nominal model's laws use
+/// (a parameter used only by a fault law is not part of the nominal model), then every
+/// sensor's measured value.
+/// Each with the parameter's index (`None` for a sensor).
+pub(crate) fn component_nodes(
+    model: &Model,
+    graph: &bgfdi_structure::CausalGraph,
+) -> Vec<(Var, Option<usize>)> {
+    let used: HashSet<Var> = graph.vars().iter().copied().collect();
+    let mut nodes: Vec<(Var, Option<usize>)> = (0..model.params.len())
+        .filter_map(|i| model.sym_var(Sym::Param(i)).map(|v| (Var::Sym(v), Some(i))))
+        .filter(|(n, _)| used.contains(n))
+        .collect();
+    nodes.extend(model.sensor_ids().map(|(k, _)| (Var::Measured(k), None)));
+    nodes
 }
 
 /// For each variable, the first element (in model order) whose relation reads it, and the

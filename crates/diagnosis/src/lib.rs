@@ -107,6 +107,9 @@ pub struct Diagnoser {
     pub designs: Vec<ResidualSettings>,
     /// SHA-256 of the model source text.
     pub model_hash: String,
+    /// With the extended residual set ([`Diagnoser::extended`]), what its derivation
+    /// found; `None` for the DBG's own residuals (one per sensor).
+    pub extension: Option<Extension>,
     /// The simulators of `model`, fault-free and per fault mode, each built at its first
     /// use and then shared (by clones of this diagnoser too).
     simulators: std::sync::Arc<Simulators>,
@@ -150,7 +153,31 @@ impl Diagnoser {
         src: &str,
         settings: ResidualSettings,
     ) -> Result<Diagnoser, DbgError> {
-        let dbg = DiagnosticBondGraph::derive(model)?;
+        Diagnoser::with_dbg(
+            model,
+            src,
+            settings,
+            DiagnosticBondGraph::derive(model)?,
+            None,
+        )
+    }
+
+    /// Like [`Diagnoser::from_model`], with the extended residual set: the DBG's residual
+    /// sinks, relations combining junctions and residuals of alternative sensor inversions,
+    /// the fewest that reach the best isolability they allow together
+    /// ([`DiagnosticBondGraph::extended`]).
+    pub fn extended(model: &Model, settings: ResidualSettings) -> Result<Diagnoser, DbgError> {
+        let (dbg, ext) = DiagnosticBondGraph::extended(model)?;
+        Diagnoser::with_dbg(model, model.source(), settings, dbg, Some(ext))
+    }
+
+    fn with_dbg(
+        model: &Model,
+        src: &str,
+        settings: ResidualSettings,
+        dbg: DiagnosticBondGraph,
+        extension: Option<Extension>,
+    ) -> Result<Diagnoser, DbgError> {
         let fsm = FaultSignatureMatrix::derive(model, &dbg);
         let designs = vec![settings; dbg.residuals.len()];
         Ok(Diagnoser {
@@ -160,6 +187,7 @@ impl Diagnoser {
             settings,
             designs,
             model_hash: model_hash(src),
+            extension,
             simulators: std::sync::Arc::new(Simulators {
                 normal: OnceLock::new(),
                 faults: model.faults.iter().map(|_| OnceLock::new()).collect(),
@@ -248,7 +276,7 @@ impl Diagnoser {
         t: &[f64],
         y: &[Vec<f64>],
     ) -> Result<(Columns, Columns), ResidualError> {
-        let ns = self.compiled().n_sensors;
+        let ns = self.compiled().n_residuals;
         if !self.uncertain() {
             let r = self.residuals(t, y)?;
             let bands = vec![vec![0.0; t.len()]; ns];
@@ -275,7 +303,7 @@ impl Diagnoser {
         t: &[f64],
         y: &[Vec<f64>],
     ) -> Result<Vec<Vec<f64>>, ResidualError> {
-        let ns = self.compiled().n_sensors;
+        let ns = self.compiled().n_residuals;
         let np = self.compiled().n_sens_cols();
         let mut sum = vec![vec![0.0; np]; ns];
         let mut count = 0usize;
@@ -332,10 +360,11 @@ impl Diagnoser {
         let signals = &self.model.signals;
         let first = t.first().copied().unwrap_or(0.0);
         let ns = y.len();
-        let mut r: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
+        let nr = g.len();
+        let mut r: Vec<Vec<f64>> = (0..nr).map(|_| Vec::with_capacity(t.len())).collect();
         let mut yy = vec![0.0; ns];
         let mut uu = vec![0.0; signals.len()];
-        let mut rr = vec![0.0; ns];
+        let mut rr = vec![0.0; nr];
         for (i, &ti) in t.iter().enumerate() {
             for k in 0..ns {
                 yy[k] = y[k][i];
@@ -347,7 +376,7 @@ impl Diagnoser {
                 *v = s.kind.value(at);
             }
             g.push(ti, &yy, &uu, &mut rr);
-            for k in 0..ns {
+            for k in 0..nr {
                 r[k].push(rr[k]);
             }
             if let (Some(f), Some(s)) = (sens.as_mut(), g.sensitivities()) {

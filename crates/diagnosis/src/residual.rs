@@ -220,12 +220,13 @@ impl Lane {
         mine: &[bool],
     ) -> Lane {
         let ns = c.n_sensors;
+        let nr = c.n_residuals;
         let nsig = c.n_signals;
         let nq = c.n_integral;
         let observers = if nq == 0 {
             Vec::new()
         } else {
-            (0..ns)
+            (0..nr)
                 .filter(|&k| c.integrates[k] && mine[k])
                 .map(|k| {
                     let tape = c.residuals.select(&[k]);
@@ -256,15 +257,15 @@ impl Lane {
             regs_jac: c.jac.as_ref().map_or(Vec::new(), |j| j.registers()),
             block: c.block.as_ref().map(|b| b.scratch()),
             failure: None,
-            raw: vec![0.0; ns],
+            raw: vec![0.0; nr],
             observers,
             qn: vec![0.0; nq],
             qtry: vec![0.0; nq],
             fq: vec![0.0; nq],
             f0: vec![0.0; nq],
-            r0: vec![0.0; ns],
+            r0: vec![0.0; nr],
             perm: vec![0; nq],
-            jac_out: vec![0.0; nq * (nq + ns)],
+            jac_out: vec![0.0; nq * (nq + nr)],
             mat: vec![0.0; nq * nq],
             gain: vec![0.0; nq],
             d: vec![0.0; nq],
@@ -298,8 +299,8 @@ impl Lane {
         let np = self.c.n_sens_cols();
         let nq = self.c.n_integral;
         self.regs_sens = t.registers();
-        self.sens_out = vec![0.0; np * (nq + self.c.n_sensors)];
-        self.sens = Some(vec![0.0; np * self.c.n_sensors]);
+        self.sens_out = vec![0.0; np * (nq + self.c.n_residuals)];
+        self.sens = Some(vec![0.0; np * self.c.n_residuals]);
         for o in &mut self.observers {
             o.s = vec![0.0; nq * np];
             o.b = vec![0.0; nq * np];
@@ -441,7 +442,7 @@ impl Lane {
             for i in 0..nq {
                 self.jac_out[i * nq + j] = (self.fq[i] - self.f0[i]) / dq;
             }
-            for k in 0..ns {
+            for k in 0..self.c.n_residuals {
                 self.jac_out[nq * nq + k * nq + j] = (self.raw[k] - self.r0[k]) / dq;
             }
         }
@@ -575,10 +576,10 @@ impl Lane {
             let np = self.c.n_sens_cols();
             let off = nq * np;
             let sens = self.sens.as_mut().expect("enabled");
-            sens.copy_from_slice(&self.sens_out[off..off + ns * np]);
+            sens.copy_from_slice(&self.sens_out[off..off + self.c.n_residuals * np]);
         }
         self.qtry = q;
-        out[..ns].copy_from_slice(&self.raw);
+        out[..self.c.n_residuals].copy_from_slice(&self.raw);
         // 4. Each observer: an implicit-trapezoid step (the first sample only evaluates).
         if !self.started {
             self.t0 = t;
@@ -664,7 +665,7 @@ impl ResidualGenerator {
         settings: &ResidualSettings,
         h: f64,
     ) -> ResidualGenerator {
-        ResidualGenerator::with_designs(c, theta, &vec![*settings; c.n_sensors], h)
+        ResidualGenerator::with_designs(c, theta, &vec![*settings; c.n_residuals], h)
     }
 
     /// A generator whose residual `k` uses its own design `designs[k]` (filter cut-off,
@@ -675,9 +676,9 @@ impl ResidualGenerator {
         designs: &[ResidualSettings],
         h: f64,
     ) -> ResidualGenerator {
-        let ns = c.n_sensors;
+        let nr = c.n_residuals;
         let mut distinct: Vec<ResidualSettings> = Vec::new();
-        let owner: Vec<usize> = (0..ns)
+        let owner: Vec<usize> = (0..nr)
             .map(|k| {
                 let d = designs.get(k).copied().unwrap_or_default();
                 match distinct.iter().position(|x| *x == d) {
@@ -704,7 +705,7 @@ impl ResidualGenerator {
             lanes,
             owner,
             n_params: c.n_sens_cols(),
-            scratch: vec![0.0; ns],
+            scratch: vec![0.0; nr],
             sens: None,
         }
     }
@@ -782,10 +783,11 @@ pub fn residuals_of_record(
     n_signals: usize,
 ) -> Vec<Vec<f64>> {
     let ns = y.len();
-    let mut out: Vec<Vec<f64>> = (0..ns).map(|_| Vec::with_capacity(t.len())).collect();
+    let nr = generator.len();
+    let mut out: Vec<Vec<f64>> = (0..nr).map(|_| Vec::with_capacity(t.len())).collect();
     let mut yy = vec![0.0; ns];
     let mut uu = vec![0.0; n_signals];
-    let mut rr = vec![0.0; ns];
+    let mut rr = vec![0.0; nr];
     generator.reset();
     for (i, &ti) in t.iter().enumerate() {
         for k in 0..ns {
@@ -793,7 +795,7 @@ pub fn residuals_of_record(
         }
         u_of_t(ti, &mut uu);
         generator.push(ti, &yy, &uu, &mut rr);
-        for k in 0..ns {
+        for k in 0..nr {
             out[k].push(rr[k]);
         }
     }

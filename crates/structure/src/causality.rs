@@ -438,12 +438,29 @@ pub fn assign_causality_with(
     options: &CausalityOptions,
     integral: &BTreeSet<ElementId>,
 ) -> Causality {
+    assign_causality_without(model, options, integral, &BTreeSet::new())
+}
+
+/// [`assign_causality_with`], with the sensors in `unused` left out of the inversion: they
+/// stay outputs of the graph (as in the behavioural model), so the Diagnostic Bond Graph
+/// computes their variable from the other sensors and gives them no residual. The extended
+/// residual set of the diagnosis derives one DBG per such choice (an alternative sensor
+/// inversion). A law that reads an unused sensor (a controller) still reads its measured
+/// value.
+pub fn assign_causality_without(
+    model: &Model,
+    options: &CausalityOptions,
+    integral: &BTreeSet<ElementId>,
+    unused: &BTreeSet<SensorId>,
+) -> Causality {
     let nb = model.bonds.len();
     let ne = model.elements.len();
     let mut sensors_at: BTreeMap<ElementId, Vec<SensorId>> = BTreeMap::new();
     if options.invert_sensors {
         for (k, s) in model.sensor_ids() {
-            sensors_at.entry(s.junction).or_default().push(k);
+            if !unused.contains(&k) {
+                sensors_at.entry(s.junction).or_default().push(k);
+            }
         }
     }
     let mut s = Scap {
