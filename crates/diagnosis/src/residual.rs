@@ -163,6 +163,11 @@ struct Observer {
     s: Vec<f64>,
     /// `∂rate_i/∂θ_j` at the previous sample.
     b: Vec<f64>,
+    /// The largest `|q_i|` so far: the scale of a state's rounding once it has decayed
+    /// (as a solver's error norm relative to the largest value), where the rate is the
+    /// near-cancellation of inputs the Jacobian does not see (a charged capacitor's
+    /// voltage against the source's).
+    scale: Vec<f64>,
     /// The residual tape cut down to residual `k` ([`Tape::select`]): its Newton
     /// iteration evaluates only what `r_k` needs, bit for bit as the full tape would.
     tape: bgfdi_expr::Tape,
@@ -234,6 +239,7 @@ impl Lane {
                         k,
                         q: vec![0.0; nq],
                         f: vec![0.0; nq],
+                        scale: vec![0.0; nq],
                         s: Vec::new(),
                         b: Vec::new(),
                         regs: tape.registers(),
@@ -375,6 +381,7 @@ impl Lane {
         for o in &mut self.observers {
             o.q.iter_mut().for_each(|v| *v = 0.0);
             o.f.iter_mut().for_each(|v| *v = 0.0);
+            o.scale.iter_mut().for_each(|v| *v = 0.0);
             o.s.iter_mut().for_each(|v| *v = 0.0);
             o.b.iter_mut().for_each(|v| *v = 0.0);
         }
@@ -513,8 +520,10 @@ impl Lane {
                 }
                 let floor = 1e-13 * self.col.iter().fold(0.0f64, |m, v| m.max(*v));
                 let mut small = true;
+                let scale = &self.observers[o].scale;
                 for i in 0..nq {
-                    if self.d[i].is_nan() || self.d[i].abs() > 1e-10 * self.col[i] + floor {
+                    let size = self.col[i].max(scale[i]);
+                    if self.d[i].is_nan() || self.d[i].abs() > 1e-10 * size + floor {
                         small = false;
                     }
                     q[i] -= self.d[i];
@@ -531,6 +540,9 @@ impl Lane {
             let ob = &mut self.observers[o];
             ob.q.copy_from_slice(&q);
             ob.f.copy_from_slice(&self.fq);
+            for (s, v) in ob.scale.iter_mut().zip(&q) {
+                *s = s.max(v.abs());
+            }
         }
         self.qn = qn;
         self.qtry = q;

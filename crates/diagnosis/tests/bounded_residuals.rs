@@ -8,6 +8,8 @@
 //! undamped and lightly damped unmeasured modes (the explicit two-step update they replaced
 //! reached 1e81 on a belt-and-drum model).
 //!
+//! The extended residual set of each model is checked on the same runs.
+//!
 //! Filter 10 Hz and 500 samples per second keep the 100 s runs short; this checks the
 //! generator's stability, not its sensitivity.
 
@@ -42,6 +44,7 @@ fn residuals_stay_bounded_over_100_s_on_every_test_model() {
         ..Default::default()
     };
     let (mut checked, mut skipped) = (Vec::new(), Vec::new());
+    let mut extended = 0;
     for path in models() {
         let name = path.file_name().unwrap().to_string_lossy().to_string();
         let src = std::fs::read_to_string(&path).unwrap();
@@ -70,9 +73,23 @@ fn residuals_stay_bounded_over_100_s_on_every_test_model() {
         if let Some(why) = common::growing_residual(&d, &run, &r) {
             panic!("{name}: {why}");
         }
+        // The extended set on the same run: its extra relations (combined junctions,
+        // alternative inversions with their own integrated states) stay bounded too.
+        let x = Diagnoser::extended(&model, settings).unwrap_or_else(|e| panic!("{name}: {e}"));
+        if x.dbg.residuals.len() > d.dbg.residuals.len() {
+            let r = x
+                .residuals(&run.t, &run.sensors)
+                .unwrap_or_else(|e| panic!("{name} (extended): {e}"));
+            if let Some(why) = common::growing_residual(&x, &run, &r) {
+                panic!("{name} (extended): {why}");
+            }
+            extended += 1;
+        }
         checked.push(name);
     }
     eprintln!("checked {} models: {}", checked.len(), checked.join(", "));
     eprintln!("skipped {}:\n  {}", skipped.len(), skipped.join("\n  "));
+    eprintln!("{extended} with an extended set larger than the DBG's");
     assert!(checked.len() >= 25, "{checked:?}");
+    assert!(extended >= 15, "{extended}");
 }

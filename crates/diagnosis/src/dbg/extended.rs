@@ -92,6 +92,22 @@ fn cone(
     seen
 }
 
+/// Whether `expr` divides by (or takes a negative power or the log of) something that
+/// varies with the measurements or the states: a relation that an alternative inversion or
+/// a cut made singular where that quantity vanishes (a crank's modulus `R sin θ` at
+/// `θ = 0`). Such candidates are not offered; the DBG's own sinks are kept as they are.
+fn singular_somewhere(pool: &Pool, expr: Id, n_syms: usize) -> bool {
+    let varies = |id: Id| pool.vars(id).iter().any(|&v| v as usize >= n_syms);
+    pool.reachable(&[expr]).into_iter().any(|id| match pool.node(id) {
+        bgfdi_expr::Node::Div(_, b) => varies(b),
+        bgfdi_expr::Node::Call1(bgfdi_expr::Func::Log, a) => varies(a),
+        bgfdi_expr::Node::Call2(bgfdi_expr::Func::Pow, a, b) => {
+            varies(a) && pool.as_num(b).is_none_or(|e| e < 0.0)
+        }
+        _ => false,
+    })
+}
+
 /// The model symbols and measured values in a cone, sorted: what a signature reads.
 fn sources_of(cone: &HashSet<Var>) -> Vec<Var> {
     let mut s: Vec<Var> = cone
@@ -160,15 +176,25 @@ impl DiagnosticBondGraph {
             .collect();
         let mut candidates: Vec<Candidate> = Vec::new();
         let mut seen: BTreeSet<Vec<bool>> = BTreeSet::new();
+        let mut singular = 0;
         for (b, bank) in banks.iter_mut().enumerate() {
             let found = candidates_of(model, bank, b, &mut ext.notes);
             for c in found {
+                let own = b == 0 && c.origin.parts.len() == 1;
+                let pool = &bank.pool;
+                if !own && singular_somewhere(pool, c.expr, model.syms.len()) {
+                    singular += 1;
+                    continue;
+                }
                 let sig: Vec<bool> = components.iter().map(|v| c.sources.contains(v)).collect();
                 // The DBG's own sinks are always kept as candidates (the first bank).
-                if seen.insert(sig) || (b == 0 && c.origin.parts.len() == 1) {
+                if seen.insert(sig) || own {
                     candidates.push(c);
                 }
             }
+        }
+        if singular > 0 {
+            ext.notes.push(format!("{singular} candidate relations divide by a quantity that varies with the measurements or the states (singular where it vanishes) and are not offered"));
         }
         ext.candidates = candidates.len();
         let sigs: Vec<Vec<bool>> = candidates
@@ -419,9 +445,11 @@ fn combine(
 fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     let n = sigs.len();
     let key = |set: &[usize], j: usize| -> Vec<bool> { set.iter().map(|&c| sigs[c][j]).collect() };
-    let classes = |set: &[usize]| -> usize {
+    // Distinct signatures, and the components detected: both must be those of all.
+    let classes = |set: &[usize]| -> (usize, usize) {
         let keys: BTreeSet<Vec<bool>> = (0..n_comp).map(|j| key(set, j)).collect();
-        keys.len()
+        let detected = (0..n_comp).filter(|&j| set.iter().any(|&c| sigs[c][j])).count();
+        (keys.len(), detected)
     };
     let all: Vec<usize> = (0..n).collect();
     let target = classes(&all);
@@ -436,7 +464,7 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
         let mut idx: Vec<usize> = (0..m).collect();
         loop {
             if classes(&idx) == target {
-                return (idx, true, target);
+                return (idx, true, target.0);
             }
             // Next combination.
             let mut i = m;
@@ -454,7 +482,7 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     }
     // Greedy: add the candidate that separates most, then drop what is not needed.
     let mut set: Vec<usize> = Vec::new();
-    while classes(&set) < target {
+    while classes(&set) != target {
         let best = (0..n)
             .filter(|c| !set.contains(c))
             .max_by_key(|&c| {
@@ -475,7 +503,7 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
         }
     }
     set.sort();
-    (set, false, target)
+    (set, false, target.0)
 }
 
 fn binomial(n: usize, k: usize) -> usize {
