@@ -386,13 +386,24 @@ pub fn numerical_detectability(
 
 fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     let text = files::read_text_of(path, "thresholds files")?;
-    let th = Thresholds::from_json(&text)
+    let parsed = Thresholds::from_json(&text);
+    // Thresholds of the other residual set (extended or not) get a hint that says so.
+    let other_set = parsed.as_ref().is_ok_and(|th| {
+        let mine: Vec<&str> = d.dbg.residuals.iter().map(|r| r.name.as_str()).collect();
+        let theirs: Vec<&str> = th.residuals.iter().map(|r| r.name.as_str()).collect();
+        theirs != mine && (theirs.starts_with(&mine) || mine.starts_with(&theirs))
+    });
+    let th = parsed
         .and_then(|th| th.check(d).map(|_| th))
         .map_err(|e| {
-            anyhow::anyhow!(
-                "`{}`: {e}\n  hint: `bgfdi calibrate MODEL --out FILE` writes thresholds for a model",
-                path.display()
-            )
+            let hint = if other_set && d.extension.is_none() {
+                "these thresholds are of the extended residual set: add `--extended`"
+            } else if other_set {
+                "these thresholds are of the DBG's own residuals: drop `--extended`, or calibrate with it"
+            } else {
+                "`bgfdi calibrate MODEL --out FILE` writes thresholds for a model"
+            };
+            anyhow::anyhow!("`{}`: {e}\n  hint: {hint}", path.display())
         })?;
     Ok(th)
 }

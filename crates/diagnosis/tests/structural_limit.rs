@@ -89,7 +89,11 @@ fn structure(m: &Model) -> Structure {
         match el.kind {
             Kind::Zero | Kind::One => {
                 let (common, other): (&dyn Fn(usize) -> usize, &dyn Fn(usize) -> usize) =
-                    if el.kind == Kind::Zero { (&e, &f) } else { (&f, &e) };
+                    if el.kind == Kind::Zero {
+                        (&e, &f)
+                    } else {
+                        (&f, &e)
+                    };
                 for w in el.bonds.windows(2) {
                     add(&mut eqs, &[common(w[0]), common(w[1])], &none);
                 }
@@ -102,7 +106,11 @@ fn structure(m: &Model) -> Structure {
             Kind::C | Kind::I => {
                 let x = x_of[&id];
                 let b = b0.unwrap();
-                let (law, rate) = if el.kind == Kind::C { (e(b), f(b)) } else { (f(b), e(b)) };
+                let (law, rate) = if el.kind == Kind::C {
+                    (e(b), f(b))
+                } else {
+                    (f(b), e(b))
+                };
                 add(&mut eqs, &with(&[law, x]), &params);
                 add(&mut eqs, &[rate, x], &none);
             }
@@ -158,7 +166,9 @@ fn overdetermined(eqs: &[BTreeSet<usize>], keep: &[bool]) -> BTreeSet<usize> {
         augment(q, eqs, &mut seen, &mut var_eq, &mut eq_var);
     }
     let mut plus = BTreeSet::new();
-    let mut stack: Vec<usize> = (0..eqs.len()).filter(|&q| keep[q] && eq_var[q].is_none()).collect();
+    let mut stack: Vec<usize> = (0..eqs.len())
+        .filter(|&q| keep[q] && eq_var[q].is_none())
+        .collect();
     while let Some(q) = stack.pop() {
         if !plus.insert(q) {
             continue;
@@ -189,7 +199,9 @@ fn limit(m: &Model, components: &[String]) -> (BTreeSet<(String, String)>, BTree
         .map(|(n, _)| n.clone())
         .collect();
     let isolable_from = |i: &str, j: &str| {
-        let keep: Vec<bool> = (0..s.eqs.len()).map(|q| !s.faults[j].contains(&q)).collect();
+        let keep: Vec<bool> = (0..s.eqs.len())
+            .map(|q| !s.faults[j].contains(&q))
+            .collect();
         let p = overdetermined(&s.eqs, &keep);
         s.faults[i].iter().any(|q| p.contains(q))
     };
@@ -217,7 +229,11 @@ fn of_fsm(fsm: &FaultSignatureMatrix) -> (BTreeSet<(String, String)>, BTreeSet<S
             }
         }
     }
-    let det = c.iter().filter(|x| x.detectable).map(|x| x.name.clone()).collect();
+    let det = c
+        .iter()
+        .filter(|x| x.detectable)
+        .map(|x| x.name.clone())
+        .collect();
     (apart, det)
 }
 
@@ -228,7 +244,11 @@ fn groups(names: &BTreeSet<String>, apart: &BTreeSet<(String, String)>) -> Vec<V
     while let Some(first) = left.first().cloned() {
         let (g, rest): (Vec<String>, Vec<String>) = left.into_iter().partition(|n| {
             *n == first || {
-                let key = if *n < first { (n.clone(), first.clone()) } else { (first.clone(), n.clone()) };
+                let key = if *n < first {
+                    (n.clone(), first.clone())
+                } else {
+                    (first.clone(), n.clone())
+                };
                 !apart.contains(&key)
             }
         });
@@ -249,10 +269,16 @@ fn the_extended_set_reaches_the_structural_limit_of_the_ema() {
     // The limit the issue states: K_m, p and the four sensors alone; the rest grouped only
     // where components share one equation.
     let g = groups(&names, &apart);
-    let singles: BTreeSet<&str> = g.iter().filter(|g| g.len() == 1).map(|g| g[0].as_str()).collect();
+    let singles: BTreeSet<&str> = g
+        .iter()
+        .filter(|g| g.len() == 1)
+        .map(|g| g[0].as_str())
+        .collect();
     assert_eq!(
         singles,
-        ["K_m", "i_m", "omega_m", "p", "v_L", "v_r"].into_iter().collect(),
+        ["K_m", "i_m", "omega_m", "p", "v_L", "v_r"]
+            .into_iter()
+            .collect(),
         "{g:?}"
     );
     let mut multi: Vec<Vec<String>> = g.into_iter().filter(|g| g.len() > 1).collect();
@@ -287,11 +313,20 @@ fn the_extended_set_reaches_the_structural_limit_of_the_ema() {
 fn the_extended_set_reaches_the_structural_limit_of_every_test_model() {
     let root = format!("{}/../..", env!("CARGO_MANIFEST_DIR"));
     let mut files: Vec<String> = Vec::new();
-    for dir in ["models", "tests/models", "tests/models/textbook", "tests/models/fields", "tests/models/numerics"] {
+    for dir in [
+        "models",
+        "tests/models",
+        "tests/models/textbook",
+        "tests/models/fields",
+        "tests/models/numerics",
+    ] {
         for e in std::fs::read_dir(format!("{root}/{dir}")).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "bg") {
-                files.push(format!("{dir}/{}", p.file_name().unwrap().to_str().unwrap()));
+                files.push(format!(
+                    "{dir}/{}",
+                    p.file_name().unwrap().to_str().unwrap()
+                ));
             }
         }
     }
@@ -301,11 +336,15 @@ fn the_extended_set_reaches_the_structural_limit_of_every_test_model() {
     let mut short = Vec::new();
     for f in files {
         let src = std::fs::read_to_string(format!("{root}/{f}")).unwrap();
-        let Ok(m) = bgfdi_model::parse_model(&f, &src) else { continue };
+        let Ok(m) = bgfdi_model::parse_model(&f, &src) else {
+            continue;
+        };
         if m.sensors.is_empty() || m.elements.iter().any(|e| e.field.is_some()) {
             continue; // multiport fields couple ports through their laws: not modelled here
         }
-        let Ok((dbg, ext)) = DiagnosticBondGraph::extended(&m) else { continue };
+        let Ok((dbg, ext)) = DiagnosticBondGraph::extended(&m) else {
+            continue;
+        };
         let fsm = FaultSignatureMatrix::derive(&m, &dbg);
         let names: Vec<String> = fsm.components.iter().map(|c| c.name.clone()).collect();
         let (apart, det) = limit(&m, &names);
@@ -313,7 +352,10 @@ fn the_extended_set_reaches_the_structural_limit_of_every_test_model() {
         assert_eq!(x_det, det, "{f}: detectable components");
         // Never more than the structure allows. Equal, unless relations that would be
         // singular somewhere (a division by a modulated modulus) were left out.
-        assert!(x_apart.is_subset(&apart), "{f}: claims pairs the structure cannot tell apart");
+        assert!(
+            x_apart.is_subset(&apart),
+            "{f}: claims pairs the structure cannot tell apart"
+        );
         if ext.notes.iter().any(|n| n.contains("singular")) {
             short.push(f.clone());
         } else {

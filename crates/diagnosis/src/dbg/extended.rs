@@ -98,14 +98,16 @@ fn cone(
 /// `θ = 0`). Such candidates are not offered; the DBG's own sinks are kept as they are.
 fn singular_somewhere(pool: &Pool, expr: Id, n_syms: usize) -> bool {
     let varies = |id: Id| pool.vars(id).iter().any(|&v| v as usize >= n_syms);
-    pool.reachable(&[expr]).into_iter().any(|id| match pool.node(id) {
-        bgfdi_expr::Node::Div(_, b) => varies(b),
-        bgfdi_expr::Node::Call1(bgfdi_expr::Func::Log, a) => varies(a),
-        bgfdi_expr::Node::Call2(bgfdi_expr::Func::Pow, a, b) => {
-            varies(a) && pool.as_num(b).is_none_or(|e| e < 0.0)
-        }
-        _ => false,
-    })
+    pool.reachable(&[expr])
+        .into_iter()
+        .any(|id| match pool.node(id) {
+            bgfdi_expr::Node::Div(_, b) => varies(b),
+            bgfdi_expr::Node::Call1(bgfdi_expr::Func::Log, a) => varies(a),
+            bgfdi_expr::Node::Call2(bgfdi_expr::Func::Pow, a, b) => {
+                varies(a) && pool.as_num(b).is_none_or(|e| e < 0.0)
+            }
+            _ => false,
+        })
 }
 
 /// The model symbols and measured values in a cone, sorted: what a signature reads.
@@ -448,7 +450,9 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     // Distinct signatures, and the components detected: both must be those of all.
     let classes = |set: &[usize]| -> (usize, usize) {
         let keys: BTreeSet<Vec<bool>> = (0..n_comp).map(|j| key(set, j)).collect();
-        let detected = (0..n_comp).filter(|&j| set.iter().any(|&c| sigs[c][j])).count();
+        let detected = (0..n_comp)
+            .filter(|&j| set.iter().any(|&c| sigs[c][j]))
+            .count();
         (keys.len(), detected)
     };
     let all: Vec<usize> = (0..n).collect();
