@@ -124,7 +124,6 @@ fn structure(m: &Model) -> Structure {
                 add(&mut eqs, &with(&[e(a), f(b)]), &params);
                 add(&mut eqs, &with(&[e(b), f(a)]), &params);
             }
-            k => panic!("the structural test does not model {k:?}"),
         }
     }
     for s in &m.sensors {
