@@ -408,6 +408,153 @@ fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     Ok(th)
 }
 
+/// `--goal` of `bgfdi sensors`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum GoalArg {
+    Detectable,
+    Isolable,
+}
+
+/// `bgfdi sensors`.
+pub fn sensors(
+    path: &Path,
+    names: &[String],
+    goal: GoalArg,
+    extended: bool,
+    json_out: bool,
+) -> Result<ExitCode> {
+    use bgfdi_diagnosis::{candidate_sensors, place_sensors_with, PlacementGoal};
+    let Some(l) = load(path)? else {
+        return Ok(ExitCode::from(1));
+    };
+    let m = &l.model;
+    let all = candidate_sensors(m);
+    let candidates = if names.is_empty() {
+        all
+    } else {
+        let mut v = Vec::new();
+        for n in names {
+            match all.iter().find(|c| &c.on == n) {
+                Some(c) => v.push(c.clone()),
+                None => {
+                    let junction = m.elements.iter().position(|e| &e.name == n);
+                    match junction {
+                        Some(j) if matches!(m.elements[j].kind, bgfdi_model::Kind::Zero | bgfdi_model::Kind::One) => {
+                            crate::usage!("--candidates: junction `{n}` already has the sensor it could get")
+                        }
+                        Some(_) => crate::usage!("--candidates: `{n}` is not a 0- or 1-junction (a De goes on a 0-junction, a Df on a 1-junction)"),
+                        None => crate::usage!(
+                            "--candidates: no junction `{n}` in the model (junctions without a sensor: {})",
+                            all.iter().map(|c| c.on.as_str()).collect::<Vec<_>>().join(", ")
+                        ),
+                    }
+                }
+            }
+        }
+        v
+    };
+    let g = match goal {
+        GoalArg::Detectable => PlacementGoal::Detectable,
+        GoalArg::Isolable => PlacementGoal::Isolable,
+    };
+    let pb = progress_bar(bgfdi_diagnosis::MAX_EVALUATIONS, "sensor sets");
+    let tick = || {
+        if let Some(pb) = &pb {
+            pb.inc(1);
+        }
+    };
+    let p = match place_sensors_with(m, &candidates, g, extended, &tick) {
+        Ok(p) => p,
+        Err(e) => {
+            print_diagnostics(&m.diagnostics(e.problems));
+            return Ok(ExitCode::from(1));
+        }
+    };
+    if let Some(pb) = pb {
+        pb.finish_and_clear();
+    }
+    if json_out {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&json!({
+                "model": m.name,
+                "goal": match goal { GoalArg::Detectable => "detectable", GoalArg::Isolable => "isolable" },
+                "residuals": if extended { "extended" } else { "dbg" },
+                "candidates": candidates,
+                "added": p.added,
+                "before": p.before,
+                "after": p.after,
+                "all_candidates": p.all,
+                "exact": p.exact,
+                "evaluated": p.evaluated,
+            }))?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let list = |v: &[String]| {
+        if v.is_empty() {
+            "none".to_string()
+        } else {
+            v.join(", ")
+        }
+    };
+    println!(
+        "sensor placement for {} ({} candidates, judged by the {} residuals, goal: {})",
+        m.name,
+        candidates.len(),
+        if extended {
+            "extended set of"
+        } else {
+            "DBG's own"
+        },
+        match goal {
+            GoalArg::Detectable => "every component detectable",
+            GoalArg::Isolable => "isolable as far as the candidates allow",
+        },
+    );
+    println!();
+    if p.added.is_empty() {
+        println!("add nothing: the model's sensors already reach it");
+    } else {
+        println!(
+            "add {} sensor{}:",
+            p.added.len(),
+            if p.added.len() == 1 { "" } else { "s" }
+        );
+        for c in &p.added {
+            let kind = match c.kind {
+                bgfdi_model::SensorKind::De => "De",
+                bgfdi_model::SensorKind::Df => "Df",
+            };
+            println!("  {kind} {} on {}", c.name, c.on);
+        }
+    }
+    println!();
+    for (what, s) in [
+        ("now", &p.before),
+        ("with them", &p.after),
+        ("with every candidate", &p.all),
+    ] {
+        println!(
+            "{what:<21} {} classes; isolable: {}; undetectable: {}",
+            s.classes,
+            list(&s.isolable),
+            list(&s.undetectable)
+        );
+    }
+    println!();
+    println!(
+        "{} ({} sensor sets evaluated)",
+        if p.exact {
+            "a smallest set: exhaustive search"
+        } else {
+            "greedy search (more than 1,024 sets): not proven smallest"
+        },
+        p.evaluated
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 fn progress_bar(n: usize, what: &str) -> Option<indicatif::ProgressBar> {
     if !std::io::stderr().is_terminal() {
         return None;

@@ -304,6 +304,34 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Sensor placement: the smallest set of sensors to add (a De on a 0-junction, a Df on a
+    /// 1-junction) that makes every component detectable, or isolable as far as the
+    /// candidates allow together.
+    ///
+    /// Sets are judged by the Fault Signature Matrix of the extended residual set (the
+    /// structure's limit; `--dbg-residuals`: the DBG's one residual per sensor), over the
+    /// model's own components. The search is exhaustive by increasing size up to 1,024 sets
+    /// evaluated, then greedy (the output says which). Among equally small sets, sensors of
+    /// a storage element's own variable (a body's velocity, a tank's pressure) come first.
+    ///
+    ///   bgfdi sensors models/ema.bg --goal isolable
+    ///   bgfdi sensors models/ema.bg --candidates mpt.rod,mpt.nut --format json
+    Sensors {
+        model: PathBuf,
+        /// Junctions that may get a sensor, comma-separated (default: every 0- and
+        /// 1-junction without one).
+        #[arg(long, value_delimiter = ',')]
+        candidates: Vec<String>,
+        /// What to reach: every component detectable, or every pair of components the
+        /// candidates can tell apart told apart.
+        #[arg(long, value_enum, default_value_t = diagnose::GoalArg::Isolable)]
+        goal: diagnose::GoalArg,
+        /// Judge by the DBG's own residuals (one per sensor) instead of the extended set.
+        #[arg(long)]
+        dbg_residuals: bool,
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
+    },
     /// The EMA study of the paper, end to end, into a report folder (index.md and
     /// index.html with drawings, the FSM beside the paper's, response and residual plots of
     /// every scenario, the Table 3 summary and the campaign metrics).
@@ -511,6 +539,19 @@ fn run(cli: Cli) -> ExitCode {
             runs,
             force,
         } => demo::run(&model, &out, runs, force),
+        Command::Sensors {
+            model,
+            candidates,
+            goal,
+            dbg_residuals,
+            format,
+        } => diagnose::sensors(
+            &model,
+            &candidates,
+            goal,
+            !dbg_residuals,
+            format == Format::Json,
+        ),
         Command::Simulate {
             model,
             t_end,

@@ -460,7 +460,7 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     // Exact: subsets of size m in lexicographic order, while affordable.
     let mut visited = 0usize;
     for m in 1..=n {
-        let count = binomial(n, m);
+        let count = crate::placement::binomial(n, m);
         if visited.saturating_add(count) > MAX_SUBSETS {
             break;
         }
@@ -470,17 +470,8 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
             if classes(&idx) == target {
                 return (idx, true, target.0);
             }
-            // Next combination.
-            let mut i = m;
-            while i > 0 && idx[i - 1] == n - m + i - 1 {
-                i -= 1;
-            }
-            if i == 0 {
+            if !crate::placement::next_combination(&mut idx, n) {
                 break;
-            }
-            idx[i - 1] += 1;
-            for j in i..m {
-                idx[j] = idx[j - 1] + 1;
             }
         }
     }
@@ -508,14 +499,6 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     }
     set.sort();
     (set, false, target.0)
-}
-
-fn binomial(n: usize, k: usize) -> usize {
-    let mut r: usize = 1;
-    for i in 0..k {
-        r = r.saturating_mul(n - i) / (i + 1);
-    }
-    r
 }
 
 /// One DBG holding the chosen candidates: the first bank's DBG with its residuals replaced,
