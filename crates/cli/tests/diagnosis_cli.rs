@@ -159,17 +159,47 @@ fn the_extended_fsm_and_dbg_match_their_golden_files() {
     assert_eq!(isolable, ["K_m", "p", "i_m", "omega_m", "v_r", "v_L"]);
     let dbg = ok(&["dbg", EMA, "--extended"]);
     golden("ema.dbg-extended.txt", &dbg);
-    assert!(dbg.contains("in the DBG with i_m left out of the inversion"), "{dbg}");
-    let j: Value = serde_json::from_str(&ok(&["dbg", EMA, "--extended", "--format", "json"])).unwrap();
+    assert!(
+        dbg.contains("in the DBG with i_m left out of the inversion"),
+        "{dbg}"
+    );
+    let j: Value =
+        serde_json::from_str(&ok(&["dbg", EMA, "--extended", "--format", "json"])).unwrap();
     let last = &j["residuals"][4];
     assert_eq!(last["origin"]["unused"], serde_json::json!(["i_m"]));
-    assert_eq!(last["origin"]["parts"], serde_json::json!(["omega_m", "v_r", "v_L"]));
+    assert_eq!(
+        last["origin"]["parts"],
+        serde_json::json!(["omega_m", "v_r", "v_L"])
+    );
     assert_eq!(j["extension"]["exact"], true);
     // Thresholds of one set are refused for the other, with the flag to use.
     let dir = fresh_dir("extended-thresholds");
     let th = dir.join("th.json");
-    ok(&["calibrate", EMA, "--extended", "--runs", "2", "--t-end", "1.2", "--rate", "2000", "--out", s(&th)]);
-    let err = refused(&["diagnose", EMA, "--fault", "backlash", "--t-end", "1.2", "--rate", "2000", "--thresholds", s(&th)]);
+    ok(&[
+        "calibrate",
+        EMA,
+        "--extended",
+        "--runs",
+        "2",
+        "--t-end",
+        "1.2",
+        "--rate",
+        "2000",
+        "--out",
+        s(&th),
+    ]);
+    let err = refused(&[
+        "diagnose",
+        EMA,
+        "--fault",
+        "backlash",
+        "--t-end",
+        "1.2",
+        "--rate",
+        "2000",
+        "--thresholds",
+        s(&th),
+    ]);
     assert!(err.contains("add `--extended`"), "{err}");
 }
 
@@ -184,12 +214,26 @@ fn sensors_proposes_the_rod_velocity_for_the_ema_without_it() {
     let model = dir.join("ema_no_vr.bg");
     std::fs::write(&model, src).unwrap();
     let text = ok(&["sensors", s(&model)]);
-    assert!(text.contains("add 1 sensor:\n  Df f_mpt_rod on mpt.rod"), "{text}");
+    assert!(
+        text.contains("add 1 sensor:\n  Df f_mpt_rod on mpt.rod"),
+        "{text}"
+    );
     let v: Value = serde_json::from_str(&ok(&["sensors", s(&model), "--format", "json"])).unwrap();
-    assert_eq!(v["added"], serde_json::json!([{"kind": "Df", "on": "mpt.rod", "name": "f_mpt_rod"}]));
+    assert_eq!(
+        v["added"],
+        serde_json::json!([{"kind": "Df", "on": "mpt.rod", "name": "f_mpt_rod"}])
+    );
     for k in ["before", "after"] {
-        let keys: BTreeSet<&str> = v[k].as_object().unwrap().keys().map(|k| k.as_str()).collect();
-        assert_eq!(keys, BTreeSet::from(["detectable", "undetectable", "isolable", "classes"]));
+        let keys: BTreeSet<&str> = v[k]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        assert_eq!(
+            keys,
+            BTreeSet::from(["detectable", "undetectable", "isolable", "classes"])
+        );
     }
     assert_eq!(v["exact"], true);
     // With every sensor in place: nothing to add.
@@ -197,7 +241,10 @@ fn sensors_proposes_the_rod_velocity_for_the_ema_without_it() {
     assert_eq!(full["added"], serde_json::json!([]));
     // A junction that is not one is refused with the list of those that are.
     let err = refused_with(2, &["sensors", s(&model), "--candidates", "mpt.rodd"]);
-    assert!(err.contains("no junction `mpt.rodd`") && err.contains("mpt.rod,") , "{err}");
+    assert!(
+        err.contains("no junction `mpt.rodd`") && err.contains("mpt.rod,"),
+        "{err}"
+    );
     let err = refused_with(2, &["sensors", s(&model), "--candidates", "mpt.mass"]);
     assert!(err.contains("not a 0- or 1-junction"), "{err}");
 }

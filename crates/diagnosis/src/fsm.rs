@@ -47,15 +47,13 @@ impl FaultSignatureMatrix {
         let g = dbg.graph();
         // A residual sink of this DBG: reachability in its graph; an extended residual
         // carries what it reads through the graph it was derived on.
+        let defs = g.definitions();
         let ancestors: Vec<HashSet<Var>> = dbg
             .residuals
             .iter()
             .map(|r| match &r.sources {
                 Some(s) => s.iter().copied().collect(),
-                None => g
-                    .ancestors(&[Var::Residual(r.sensor)])
-                    .into_iter()
-                    .collect(),
+                None => cone(model, g, &defs, Var::Residual(r.sensor), &[]),
             })
             .collect();
         let users = Users::new(dbg);
@@ -214,6 +212,49 @@ impl FaultSignatureMatrix {
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("FSM serialises")
     }
+}
+
+/// Backward reachability from `root` over the relations of `graph`, not going through the
+/// variables in `blocked` (the cut of a combined relation): what a residual reads, for its
+/// signature.
+///
+/// One exception to plain reachability: a controller's law (an `MSe` or `MSf` that reads
+/// sensors by name) does not pass on the measured values it reads. In the plant the
+/// controller read the same measured values, faults included, and the DBG recomputes
+/// exactly what it applied, so a sensor fault cannot show through that path. A relation
+/// that only checks a controller's output against its measured value (`r_d = law(y) - d`)
+/// is blind to the faults of the sensors the law reads; the sensor still reaches every
+/// residual that reads it elsewhere (a junction law, an integrated state).
+pub(crate) fn cone(
+    model: &Model,
+    graph: &bgfdi_structure::CausalGraph,
+    defs: &HashMap<Var, usize>,
+    root: Var,
+    blocked: &[Var],
+) -> HashSet<Var> {
+    let mut seen: HashSet<Var> = HashSet::default();
+    let mut stack = vec![root];
+    while let Some(v) = stack.pop() {
+        if !seen.insert(v) || (v != root && blocked.contains(&v)) {
+            continue;
+        }
+        if let Some(&r) = defs.get(&v) {
+            let rel = &graph.relations[r];
+            let controller = rel.element.is_some_and(|e| {
+                matches!(
+                    model.elements[e].kind,
+                    bgfdi_model::Kind::MSe | bgfdi_model::Kind::MSf
+                )
+            });
+            stack.extend(
+                rel.inputs
+                    .iter()
+                    .copied()
+                    .filter(|i| !(controller && matches!(i, Var::Measured(_)))),
+            );
+        }
+    }
+    seen
 }
 
 /// The nodes of the FSM's rows, in row order: the parameters the nominal model's laws use

@@ -16,7 +16,8 @@
 //! // The EMA without its rod-velocity sensor.
 //! let src = src.replace("Df v_r     on mpt.rod\n", "").replace("sensor v_r bias", "sensor v_L bias");
 //! let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
-//! let p = place_sensors(&model, &candidate_sensors(&model), PlacementGoal::Isolable, false).unwrap();
+//! // Judged by the extended residual set (`true`), one sensor on the rod is enough.
+//! let p = place_sensors(&model, &candidate_sensors(&model), PlacementGoal::Isolable, true).unwrap();
 //! assert!(p.added.iter().any(|s| model.elements[s.junction].name == "mpt.rod"));
 //! ```
 
@@ -165,11 +166,7 @@ pub fn with_sensors(model: &Model, add: &[&CandidateSensor]) -> Model {
 
 /// The model's own components (by name) with their signatures over the residuals of
 /// `model` plus `add`: `None` when that sensor set gives no DBG.
-fn signatures(
-    model: &Model,
-    add: &[&CandidateSensor],
-    extended: bool,
-) -> Option<Signatures> {
+fn signatures(model: &Model, add: &[&CandidateSensor], extended: bool) -> Option<Signatures> {
     let m = with_sensors(model, add);
     let dbg = if extended {
         DiagnosticBondGraph::extended(&m).ok()?.0

@@ -18,11 +18,7 @@ fn load_src(path: &str) -> String {
 type Judged = (BTreeSet<(String, String)>, BTreeSet<String>);
 
 /// The model's own components told apart and detected with the sensors `add`.
-fn judged(
-    m: &bgfdi_model::Model,
-    add: &[&CandidateSensor],
-    extended: bool,
-) -> Option<Judged> {
+fn judged(m: &bgfdi_model::Model, add: &[&CandidateSensor], extended: bool) -> Option<Judged> {
     let mm = with_sensors(m, add);
     let dbg = if extended {
         DiagnosticBondGraph::extended(&mm).ok()?.0

@@ -20,6 +20,7 @@
 //! builds one DBG holding them (imported relations bring their own integrated states).
 
 use super::*;
+use crate::fsm::cone;
 use bgfdi_equations::var_name;
 use bgfdi_expr::FastHashSet as HashSet;
 
@@ -68,28 +69,6 @@ struct Bank {
     dbg: DiagnosticBondGraph,
     pool: Pool,
     unused: Vec<SensorId>,
-}
-
-/// Backward reachability from `root` over the relations of `graph`, not going through the
-/// variables in `blocked`: the variables a relation computed with those left symbolic
-/// reads.
-fn cone(
-    graph: &CausalGraph,
-    defs: &HashMap<Var, usize>,
-    root: Var,
-    blocked: &[Var],
-) -> HashSet<Var> {
-    let mut seen: HashSet<Var> = HashSet::default();
-    let mut stack = vec![root];
-    while let Some(v) = stack.pop() {
-        if !seen.insert(v) || (v != root && blocked.contains(&v)) {
-            continue;
-        }
-        if let Some(&r) = defs.get(&v) {
-            stack.extend(graph.relations[r].inputs.iter().copied());
-        }
-    }
-    seen
 }
 
 /// Whether `expr` divides by (or takes a negative power or the log of) something that
@@ -203,7 +182,11 @@ impl DiagnosticBondGraph {
             .iter()
             .map(|c| components.iter().map(|v| c.sources.contains(v)).collect())
             .collect();
-        let (chosen, exact, classes) = select(&sigs, components.len());
+        let kept = candidates
+            .iter()
+            .take_while(|c| c.bank == 0 && c.origin.parts.len() == 1)
+            .count();
+        let (chosen, exact, classes) = select(&sigs, components.len(), kept);
         ext.exact = exact;
         ext.classes = classes;
         let picked: Vec<Candidate> = chosen.iter().map(|&i| candidates[i].clone()).collect();
@@ -227,7 +210,10 @@ fn candidates_of(
         .iter()
         .map(|r| Var::Residual(r.sensor))
         .collect();
-    let cones: Vec<HashSet<Var>> = roots.iter().map(|&r| cone(graph, &defs, r, &[])).collect();
+    let cones: Vec<HashSet<Var>> = roots
+        .iter()
+        .map(|&r| cone(model, graph, &defs, r, &[]))
+        .collect();
     let mut out: Vec<Candidate> = dbg
         .residuals
         .iter()
@@ -251,12 +237,12 @@ fn candidates_of(
     // derivative law differentiates (a symbolic placeholder has no derivative).
     let mut fixed: HashSet<Var> = HashSet::default();
     for q in &dbg.integral {
-        fixed.extend(cone(graph, &defs, Var::Rate(q.element), &[]));
+        fixed.extend(cone(model, graph, &defs, Var::Rate(q.element), &[]));
     }
     for rel in &graph.relations {
         if matches!(rel.rule, Rule::DerivativeLaw | Rule::StateOfLaw) {
             for &i in &rel.inputs {
-                fixed.extend(cone(graph, &defs, i, &[]));
+                fixed.extend(cone(model, graph, &defs, i, &[]));
             }
         }
     }
@@ -274,7 +260,7 @@ fn candidates_of(
             }
             let mut inside: HashSet<Var> = HashSet::default();
             for &p in &parts {
-                inside.extend(cone(graph, &defs, roots[p], &cut));
+                inside.extend(cone(model, graph, &defs, roots[p], &cut));
             }
             for (c, cone_c) in cones.iter().enumerate() {
                 if parts.contains(&c) {
@@ -301,7 +287,7 @@ fn candidates_of(
                     // shared rest would enter twice and cancel (no minimal relation).
                     let part_cones: Vec<HashSet<Var>> = p2
                         .iter()
-                        .map(|&p| cone(graph, &defs, roots[p], &c2))
+                        .map(|&p| cone(model, graph, &defs, roots[p], &c2))
                         .collect();
                     let separated = part_cones.iter().enumerate().all(|(i, a)| {
                         part_cones[i + 1..].iter().all(|b| {
@@ -439,13 +425,21 @@ fn combine(
     None
 }
 
-/// The smallest set of candidates whose signatures separate the components as all of them
-/// together do (and detect the same ones): an exact search by increasing size while the
-/// number of subsets stays within [`MAX_SUBSETS`], else greedy. Candidates earlier in the
-/// list are preferred (the DBG's own sinks come first). Gives the chosen indices, whether
-/// the search was exact, and the number of classes reached.
-fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
+/// The DBG's own sinks (the first `kept` candidates) and the fewest other candidates whose
+/// signatures, with theirs, separate the components as all candidates together do (and
+/// detect the same ones): an exact search by increasing size while the number of subsets
+/// stays within [`MAX_SUBSETS`], else greedy. Earlier candidates are preferred. Gives the
+/// chosen indices, whether the search was exact, and the number of classes reached.
+///
+/// The sinks are always kept: each is its junction's own law, the most direct relation
+/// (fewest derivatives and integrated states), and the extended matrix then starts with
+/// the DBG's columns. A set that drops some sinks can be smaller (on the closed-loop EMA, 6
+/// residuals instead of 7 + 1), but its substitutes are numerically weaker.
+fn select(sigs: &[Vec<bool>], n_comp: usize, kept: usize) -> (Vec<usize>, bool, usize) {
     let n = sigs.len();
+    let extra = n - kept;
+    let with_kept =
+        |idx: &[usize]| -> Vec<usize> { (0..kept).chain(idx.iter().map(|&i| kept + i)).collect() };
     let key = |set: &[usize], j: usize| -> Vec<bool> { set.iter().map(|&c| sigs[c][j]).collect() };
     // Distinct signatures, and the components detected: both must be those of all.
     let classes = |set: &[usize]| -> (usize, usize) {
@@ -457,26 +451,28 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
     };
     let all: Vec<usize> = (0..n).collect();
     let target = classes(&all);
-    // Exact: subsets of size m in lexicographic order, while affordable.
+    // Exact: the kept sinks plus subsets of m extra candidates in lexicographic order,
+    // while affordable.
     let mut visited = 0usize;
-    for m in 1..=n {
-        let count = crate::placement::binomial(n, m);
+    for m in 0..=extra {
+        let count = crate::placement::binomial(extra, m);
         if visited.saturating_add(count) > MAX_SUBSETS {
             break;
         }
         visited += count;
         let mut idx: Vec<usize> = (0..m).collect();
         loop {
-            if classes(&idx) == target {
-                return (idx, true, target.0);
+            let set = with_kept(&idx);
+            if classes(&set) == target {
+                return (set, true, target.0);
             }
-            if !crate::placement::next_combination(&mut idx, n) {
+            if !crate::placement::next_combination(&mut idx, extra) {
                 break;
             }
         }
     }
     // Greedy: add the candidate that separates most, then drop what is not needed.
-    let mut set: Vec<usize> = Vec::new();
+    let mut set: Vec<usize> = (0..kept).collect();
     while classes(&set) != target {
         let best = (0..n)
             .filter(|c| !set.contains(c))
@@ -489,7 +485,7 @@ fn select(sigs: &[Vec<bool>], n_comp: usize) -> (Vec<usize>, bool, usize) {
         set.push(best);
     }
     let mut i = set.len();
-    while i > 0 {
+    while i > kept {
         i -= 1;
         let mut s = set.clone();
         s.remove(i);
