@@ -115,6 +115,34 @@ fn detectability_table(d: &Diagnoser, th: &bgfdi_diagnosis::Thresholds) -> Resul
 
 /// Markdown comparison of the derived FSM with the paper's, each differing entry with the
 /// relation that proves the derived value.
+/// The extended residual set's matrix and the relation of each residual it adds
+/// (docs/diagnosis.md, section 8): structural, derived from the model like Table 1.
+fn extended_section(m: &bgfdi_model::Model) -> String {
+    let mut s = String::from("\n## Extended residual set: more residuals than sensors\n\n");
+    let (dbg, ext) = match bgfdi_diagnosis::DiagnosticBondGraph::extended(m) {
+        Ok(x) => x,
+        Err(e) => {
+            let _ = writeln!(s, "Not derived: {e}.");
+            return s;
+        }
+    };
+    let fsm = FaultSignatureMatrix::derive(m, &dbg);
+    let _ = writeln!(
+        s,
+        "The DBG's residual sinks plus the fewest relations, combining junctions or leaving a sensor out of the inversion, that reach the isolability of all {} candidates ({}): {} classes of components. `bgfdi fsm --extended`, `bgfdi dbg --extended`.\n",
+        ext.candidates,
+        if ext.exact { "a smallest set" } else { "greedy" },
+        ext.classes
+    );
+    for (k, r) in dbg.residuals.iter().enumerate() {
+        if r.sources.is_some() {
+            let _ = writeln!(s, "```text\n{}\n```\n", dbg.arr_text(k));
+        }
+    }
+    s.push_str(&fsm.to_markdown());
+    s
+}
+
 fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow]) -> String {
     let mut s = String::new();
     s.push_str("| component | derived | paper | |\n|---|---|---|---|\n");
@@ -423,6 +451,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         md.push_str(&fsm_comparison(&d, &d.fsm, p));
     }
     md.push_str(&detectability_table(&d, &th)?);
+    md.push_str(&extended_section(&l.model));
     let _ = write!(
         md,
         "\n## FDI results (Table 3), noise {} %, seed {seed}\n\n",
