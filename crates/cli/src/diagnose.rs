@@ -59,8 +59,27 @@ pub fn diagnoser(
     settings: ResidualSettings,
     extended: bool,
 ) -> Result<Option<(Loaded, Diagnoser)>> {
-    let Some(l) = load(path)? else {
+    diagnoser_with_faults(path, settings, extended, &[]).map(|o| o.map(|(l, d, _)| (l, d)))
+}
+
+/// [`diagnoser`], with the fault modes `faults` (several: injected together) added to the
+/// model as one mode, whose name is returned (none for no fault).
+pub fn diagnoser_with_faults(
+    path: &Path,
+    settings: ResidualSettings,
+    extended: bool,
+    faults: &[String],
+) -> Result<Option<(Loaded, Diagnoser, Option<String>)>> {
+    let Some(mut l) = load(path)? else {
         return Ok(None);
+    };
+    let names: Vec<&str> = faults.iter().map(String::as_str).collect();
+    let fault = if names.is_empty() {
+        None
+    } else {
+        let (m, name) = l.model.with_combined_fault(&names)?;
+        l.model = m;
+        Some(name)
     };
     let d = if extended {
         Diagnoser::extended(&l.model, settings)
@@ -72,7 +91,7 @@ pub fn diagnoser(
             if !d.dbg.warnings.is_empty() {
                 print_diagnostics(&l.model.diagnostics(d.dbg.warnings.clone()));
             }
-            Ok(Some((l, d)))
+            Ok(Some((l, d, fault)))
         }
         Err(e) => {
             print_diagnostics(&l.model.diagnostics(e.problems));
@@ -943,7 +962,7 @@ pub fn diagnose_cmd(
     path: &Path,
     ra: &ResidualArgs,
     ca: &CalArgs,
-    fault: Option<&str>,
+    faults: &[String],
     noise: Option<f64>,
     seed: Option<u64>,
     t_end: Option<f64>,
@@ -962,7 +981,7 @@ pub fn diagnose_cmd(
         paths.extend(thresholds.map(|m| ("--thresholds", m)));
         files::check_distinct(&paths)?;
     }
-    if measurements.is_some() && fault.is_some() {
+    if measurements.is_some() && !faults.is_empty() {
         crate::usage!(
             "--fault simulates a fault; --measurements diagnoses a recorded file: give one of them"
         );
@@ -988,9 +1007,11 @@ pub fn diagnose_cmd(
             }
         }
     }
-    let Some((l, d)) = diagnoser(path, ra.settings()?, ra.extended)? else {
+    let Some((l, d, fault)) = diagnoser_with_faults(path, ra.settings()?, ra.extended, faults)?
+    else {
         return Ok(ExitCode::from(1));
     };
+    let fault = fault.as_deref();
     if let Some(f) = fault {
         if d.model.fault(f).is_none() {
             let known: Vec<&str> = d.model.faults.iter().map(|f| f.name.as_str()).collect();
@@ -1128,6 +1149,7 @@ fn print_decision(
                 "isolation_time": dec.isolation_time,
                 "ranking": dec.ranking.iter().map(|r| json!({"name": r.name, "score": r.score, "consistent": r.consistent, "confidence": r.confidence})).collect::<Vec<_>>(),
                 "unknown": dec.unknown,
+                "pairs": dec.pairs,
                 "fault_time": fault_time,
                 "residuals": d.dbg.residuals.iter().map(|r| r.name.clone()).collect::<Vec<_>>(),
                 "alarm_times": dec.alarm_times,
@@ -1150,6 +1172,24 @@ fn print_decision(
                 );
             } else {
                 println!("fault candidates:  {}", dec.candidates.join(", "));
+            }
+            if !dec.pairs.is_empty() {
+                let shown: Vec<String> = dec
+                    .pairs
+                    .iter()
+                    .take(8)
+                    .map(|p| format!("{} + {}", p[0], p[1]))
+                    .collect();
+                let more = dec.pairs.len().saturating_sub(8);
+                println!(
+                    "double faults:     {}{}",
+                    shown.join(", "),
+                    if more > 0 {
+                        format!(" (and {more} more)")
+                    } else {
+                        String::new()
+                    }
+                );
             }
             match dec.detection_time {
                 Some(td) => {

@@ -101,9 +101,11 @@ enum Command {
         /// Output sample rate in Hz.
         #[arg(long, default_value_t = 10_000.0)]
         rate: f64,
-        /// Fault mode to inject (one of the model's `fault` blocks), at its time.
+        /// Fault mode to inject (one of the model's `fault` blocks), at its time. Give it
+        /// more than once to inject several together (a multiple fault: the modes must
+        /// share their time and change different parameters, laws or sensors).
         #[arg(long)]
-        fault: Option<String>,
+        fault: Vec<String>,
         /// Sensor noise of the sensors that declare none: standard deviation as a fraction
         /// of the RMS of the sensor's fault-free signal over the run (0.01 = 1 %). Noise
         /// declared in the model (`Df i on j noise 0.04`) always applies.
@@ -233,9 +235,11 @@ enum Command {
     /// candidates (components whose signature equals it).
     Diagnose {
         model: PathBuf,
-        /// Fault mode to simulate (normal operation when absent).
+        /// Fault mode to simulate (normal operation when absent); more than once for a
+        /// multiple fault (the modes injected together). When no single component fits,
+        /// the pairs whose signatures together fit are listed.
         #[arg(long)]
-        fault: Option<String>,
+        fault: Vec<String>,
         /// Sensor noise of the simulated run and of the calibration, a fraction of each
         /// sensor's fault-free RMS [default: 0.01]. With --measurements and --thresholds
         /// there is nothing to simulate, and it is refused.
@@ -495,7 +499,7 @@ fn run(cli: Cli) -> ExitCode {
             &model,
             &residual,
             &cal,
-            fault.as_deref(),
+            &fault,
             noise,
             seed,
             t_end,

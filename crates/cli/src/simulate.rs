@@ -14,7 +14,8 @@ pub struct SimulateArgs {
     pub model: PathBuf,
     pub t_end: f64,
     pub rate: f64,
-    pub fault: Option<String>,
+    /// Fault modes to inject together (none: fault-free).
+    pub fault: Vec<String>,
     pub noise: f64,
     pub seed: u64,
     pub method: String,
@@ -105,8 +106,17 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     }
     files::check_distinct(&paths)?;
     let plot_fmt = a.plot.as_deref().map(plot_format).transpose()?;
-    let Some(l) = load(&a.model)? else {
+    let Some(mut l) = load(&a.model)? else {
         return Ok(ExitCode::from(1));
+    };
+    // Several --fault: one fault mode applying them together.
+    let names: Vec<&str> = a.fault.iter().map(String::as_str).collect();
+    let fault: Option<String> = if names.is_empty() {
+        None
+    } else {
+        let (m, name) = l.model.with_combined_fault(&names)?;
+        l.model = m;
+        Some(name)
     };
     // With --plot the run is kept in memory for the figure; without, it is streamed to
     // the file sample by sample and memory stays constant in the run's length.
@@ -128,7 +138,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let opts = SimOptions {
         t_end: a.t_end,
         rate: a.rate,
-        fault: a.fault.clone(),
+        fault: fault.clone(),
         noise: a.noise,
         seed: a.seed,
         method,
@@ -161,7 +171,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         }
     };
     let what = format!("the simulation of `{}`", a.model.display());
-    let sim = Simulator::new(&l.model, a.fault.as_deref());
+    let sim = Simulator::new(&l.model, fault.as_deref());
     // What the run reports, and the run itself when a figure needs it.
     let mut kept: Option<SimResult> = None;
     let mut failed: Option<bgfdi_sim::SimError> = None;
@@ -265,7 +275,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
         );
     }
     if let (Some(p), Some(fmt), Some(run)) = (&a.plot, plot_fmt, &kept) {
-        let fig = sensor_figure(&l.model.name, run, a.fault.as_deref());
+        let fig = sensor_figure(&l.model.name, run, fault.as_deref());
         let bytes = render(&fig, fmt)?;
         files::write_atomic(p, &bytes, a.force)?;
         eprintln!("wrote {}", p.display());

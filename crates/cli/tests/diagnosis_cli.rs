@@ -249,6 +249,109 @@ fn sensors_proposes_the_rod_velocity_for_the_ema_without_it() {
     assert!(err.contains("not a 0- or 1-junction"), "{err}");
 }
 
+/// `--fault` twice: a double fault simulated and diagnosed; the pairs whose signatures
+/// together fit are listed; modes that change the same thing are refused.
+#[test]
+fn a_double_fault_is_simulated_and_explained_by_pairs() {
+    let dir = fresh_dir("double-fault");
+    let th = dir.join("th.json");
+    ok(&[
+        "calibrate",
+        EMA,
+        "--runs",
+        "3",
+        "--t-end",
+        "1.3",
+        "--rate",
+        "4000",
+        "--out",
+        s(&th),
+    ]);
+    let out = ok(&[
+        "diagnose",
+        EMA,
+        "--fault",
+        "short_circuit",
+        "--fault",
+        "jamming",
+        "--t-end",
+        "1.3",
+        "--rate",
+        "4000",
+        "--thresholds",
+        s(&th),
+        "--format",
+        "json",
+    ]);
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["fault"], "short_circuit+jamming");
+    assert_eq!(v["coherence"], serde_json::json!([1, 0, 1, 0]));
+    assert_eq!(v["candidates"], serde_json::json!([]));
+    let pairs: Vec<(String, String)> = v["pairs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p[0].as_str().unwrap().to_string(),
+                p[1].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    assert!(pairs.contains(&("R_w".into(), "R_fr".into())), "{pairs:?}");
+    // Every pair is one winding-side and one rod-side component.
+    for (a, b) in &pairs {
+        assert!(
+            ["U_s", "L_w", "R_w"].contains(&a.as_str()) && ["M_r", "R_fr"].contains(&b.as_str()),
+            "{a} + {b}"
+        );
+    }
+    let csv = dir.join("double.csv");
+    ok(&[
+        "simulate",
+        EMA,
+        "--fault",
+        "short_circuit",
+        "--fault",
+        "jamming",
+        "--t-end",
+        "1.2",
+        "--rate",
+        "1000",
+        "--out",
+        s(&csv),
+    ]);
+    let err = refused_with(
+        1,
+        &[
+            "simulate",
+            EMA,
+            "--fault",
+            "short_circuit",
+            "--fault",
+            "open_circuit",
+            "--out",
+            s(&dir.join("x.csv")),
+        ],
+    );
+    assert!(err.contains("both change parameter `R_w`"), "{err}");
+    assert!(!dir.join("x.csv").exists());
+    let err = refused_with(
+        1,
+        &[
+            "simulate",
+            EMA,
+            "--fault",
+            "jamming",
+            "--fault",
+            "jamming",
+            "--out",
+            s(&dir.join("y.csv")),
+        ],
+    );
+    assert!(err.contains("named twice"), "{err}");
+}
+
 #[test]
 fn fsm_table_and_markdown_match_their_golden_files() {
     let table = ok(&["fsm", EMA]);

@@ -37,6 +37,10 @@ pub struct Decision {
     pub ranking: Vec<crate::Ranked>,
     /// No component is consistent with the alarms: no single fault fits.
     pub unknown: bool,
+    /// When no single component's signature equals the coherence vector: the pairs whose
+    /// signatures together (OR) equal it, a double fault, best fit first (the sum of their
+    /// graded scores). Empty otherwise.
+    pub pairs: Vec<[String; 2]>,
 }
 
 /// Blanking intervals: the warm-up after the record start and after each known input event,
@@ -116,8 +120,15 @@ pub fn decide_adaptive(
     let peaks = excursions(t, residuals, blanking);
     let ranking = crate::rank(fsm, &coherence, &peaks, thresholds, isolation);
     let unknown = coherence.contains(&1) && !ranking.iter().any(|r| r.consistent);
+    let candidates = fsm.candidates(&coherence);
+    let pairs = if candidates.is_empty() {
+        fsm.pairs(&coherence, &ranking)
+    } else {
+        Vec::new()
+    };
     Decision {
-        candidates: fsm.candidates(&coherence),
+        candidates,
+        pairs,
         ranking,
         unknown,
         alarm_times,

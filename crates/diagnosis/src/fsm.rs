@@ -109,6 +109,46 @@ impl FaultSignatureMatrix {
             .collect()
     }
 
+    /// Pairs of components whose signatures together (OR) equal the coherence vector, where
+    /// neither alone does: the double faults that explain it. Ordered by the sum of the two
+    /// components' graded scores in `ranking` (best first), then by name.
+    pub fn pairs(&self, coherence: &[u8], ranking: &[crate::Ranked]) -> Vec<[String; 2]> {
+        if coherence.iter().all(|&c| c == 0) {
+            return Vec::new();
+        }
+        let score = |n: &str| {
+            ranking
+                .iter()
+                .find(|r| r.name == n)
+                .map_or(0.0, |r| r.score)
+        };
+        // Only components whose signature lies inside the coherence vector can take part.
+        let inside: Vec<&Component> = self
+            .components
+            .iter()
+            .filter(|c| c.detectable && c.signature.iter().zip(coherence).all(|(s, k)| s <= k))
+            .collect();
+        let mut out: Vec<(f64, [String; 2])> = Vec::new();
+        for (i, a) in inside.iter().enumerate() {
+            for b in &inside[i + 1..] {
+                let union: Vec<u8> = a
+                    .signature
+                    .iter()
+                    .zip(&b.signature)
+                    .map(|(x, y)| x | y)
+                    .collect();
+                if union == coherence && a.signature != coherence && b.signature != coherence {
+                    out.push((
+                        score(&a.name) + score(&b.name),
+                        [a.name.clone(), b.name.clone()],
+                    ));
+                }
+            }
+        }
+        out.sort_by(|x, y| y.0.total_cmp(&x.0).then_with(|| x.1.cmp(&y.1)));
+        out.into_iter().map(|(_, p)| p).collect()
+    }
+
     /// The signature predicted for a set of faulty components: the union (OR) of theirs.
     pub fn predicted(&self, components: &[String]) -> Vec<u8> {
         let mut s = vec![0u8; self.residuals.len()];

@@ -27,11 +27,25 @@ use bgfdi_diagnosis::{DiagnosticBondGraph, FaultSignatureMatrix};
 
 #[test]
 fn the_closed_loop_fsm_is_the_hand_derived_one() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema_closed_loop.bg");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/ema_closed_loop.bg"
+    );
     let src = std::fs::read_to_string(path).unwrap();
     let m = bgfdi_model::parse_model("ema_closed_loop.bg", &src).unwrap();
     let fsm = FaultSignatureMatrix::derive(&m, &DiagnosticBondGraph::derive(&m).unwrap());
-    assert_eq!(fsm.residuals, ["r_i_m", "r_omega_m", "r_v_r", "r_v_L", "r_x_L", "r_d", "r_u_m"]);
+    assert_eq!(
+        fsm.residuals,
+        [
+            "r_i_m",
+            "r_omega_m",
+            "r_v_r",
+            "r_v_L",
+            "r_x_L",
+            "r_d",
+            "r_u_m"
+        ]
+    );
     let controller = [0, 0, 0, 0, 0, 1, 0];
     #[rustfmt::skip]
     let hand: Vec<(&str, [u8; 7])> = vec![
@@ -67,12 +81,20 @@ fn the_closed_loop_fsm_is_the_hand_derived_one() {
         ("d",       [1, 0, 0, 0, 0, 1, 1]),
         ("u_m",     [0, 0, 0, 0, 0, 0, 1]),
     ];
-    let got: Vec<(&str, Vec<u8>)> =
-        fsm.components.iter().map(|c| (c.name.as_str(), c.signature.clone())).collect();
+    let got: Vec<(&str, Vec<u8>)> = fsm
+        .components
+        .iter()
+        .map(|c| (c.name.as_str(), c.signature.clone()))
+        .collect();
     let want: Vec<(&str, Vec<u8>)> = hand.iter().map(|(n, s)| (*n, s.to_vec())).collect();
     assert_eq!(got, want);
     // The fault modes' components: the bridge is isolable, and so are the sensors but the
     // current sensor (grouped with K_m) and the duty (grouped with the bus voltage).
-    let iso: Vec<&str> = fsm.components.iter().filter(|c| c.isolable).map(|c| c.name.as_str()).collect();
+    let iso: Vec<&str> = fsm
+        .components
+        .iter()
+        .filter(|c| c.isolable)
+        .map(|c| c.name.as_str())
+        .collect();
     assert_eq!(iso, ["p", "g_br", "omega_m", "v_r", "v_L", "x_L", "u_m"]);
 }

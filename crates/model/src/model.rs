@@ -664,7 +664,159 @@ impl Model {
     }
 }
 
+/// Why fault modes cannot be injected together.
+#[derive(Clone, Debug, PartialEq, thiserror::Error, miette::Diagnostic)]
+pub enum CombineError {
+    #[error("unknown fault mode `{name}` (the model has: {known})")]
+    #[diagnostic(code(bgfdi::fault::unknown))]
+    Unknown { name: String, known: String },
+    #[error("fault mode `{name}` is named twice")]
+    #[diagnostic(code(bgfdi::fault::twice))]
+    Twice { name: String },
+    #[error("fault modes `{a}` (at {ta} s) and `{b}` (at {tb} s) start at different times; faults injected together must share their time")]
+    #[diagnostic(
+        code(bgfdi::fault::times),
+        help("give both fault blocks the same `at` time")
+    )]
+    Times {
+        a: String,
+        ta: f64,
+        b: String,
+        tb: f64,
+    },
+    #[error("fault modes `{a}` and `{b}` both change {what}: which applies first is not defined")]
+    #[diagnostic(
+        code(bgfdi::fault::overlap),
+        help("write one fault block with the combined change")
+    )]
+    Overlap { a: String, b: String, what: String },
+    #[error("fault modes `{a}` and `{b}` keep different variables of the storage whose laws they change")]
+    #[diagnostic(code(bgfdi::fault::keep))]
+    Keep { a: String, b: String },
+}
+
 impl Model {
+    /// The model with one more fault mode, `a+b+...`, that applies the changes of the fault
+    /// modes `names` together (a multiple fault), and that mode's name. One name gives the
+    /// model unchanged. Refused when a name is unknown or repeated, when the modes start at
+    /// different times, when two change the same parameter, law or sensor, or keep
+    /// different variables.
+    ///
+    /// ```
+    /// # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
+    /// let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+    /// let (m, name) = model.with_combined_fault(&["short_circuit", "jamming"]).unwrap();
+    /// assert_eq!(name, "short_circuit+jamming");
+    /// assert_eq!(m.faults.last().unwrap().changes.len(), 2);
+    /// ```
+    pub fn with_combined_fault(&self, names: &[&str]) -> Result<(Model, String), CombineError> {
+        let mut picked: Vec<&Fault> = Vec::new();
+        for &n in names {
+            let Some(f) = self.faults.iter().find(|f| f.name == n) else {
+                let known: Vec<&str> = self.faults.iter().map(|f| f.name.as_str()).collect();
+                return Err(CombineError::Unknown {
+                    name: n.to_string(),
+                    known: if known.is_empty() {
+                        "none".into()
+                    } else {
+                        known.join(", ")
+                    },
+                });
+            };
+            if picked.iter().any(|p| p.name == n) {
+                return Err(CombineError::Twice {
+                    name: n.to_string(),
+                });
+            }
+            picked.push(f);
+        }
+        if picked.len() < 2 {
+            let name = picked.first().map(|f| f.name.clone()).unwrap_or_default();
+            return Ok((self.clone(), name));
+        }
+        let target = |c: &FaultChange| -> String {
+            match c {
+                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => {
+                    format!("parameter `{}`", self.params[*param].name)
+                }
+                FaultChange::ReplaceLaw { element, .. } => {
+                    format!("the law of `{}`", self.elements[*element].name)
+                }
+                FaultChange::Sensor { sensor, .. } => {
+                    format!("sensor `{}`", self.sensors[*sensor].name)
+                }
+            }
+        };
+        for (i, a) in picked.iter().enumerate() {
+            for b in &picked[i + 1..] {
+                if a.time != b.time {
+                    return Err(CombineError::Times {
+                        a: a.name.clone(),
+                        ta: a.time,
+                        b: b.name.clone(),
+                        tb: b.time,
+                    });
+                }
+                for ca in &a.changes {
+                    if b.changes.iter().any(|cb| target(cb) == target(ca)) {
+                        return Err(CombineError::Overlap {
+                            a: a.name.clone(),
+                            b: b.name.clone(),
+                            what: target(ca),
+                        });
+                    }
+                }
+                let laws = |f: &Fault| {
+                    f.changes.iter().any(|c| {
+                        matches!(
+                            c,
+                            FaultChange::ReplaceLaw { .. }
+                                | FaultChange::ScaleParam { .. }
+                                | FaultChange::SetParam { .. }
+                        )
+                    })
+                };
+                if a.keep != b.keep && laws(a) && laws(b) {
+                    return Err(CombineError::Keep {
+                        a: a.name.clone(),
+                        b: b.name.clone(),
+                    });
+                }
+            }
+        }
+        let name = names.join("+");
+        let first = picked[0];
+        let keep = picked
+            .iter()
+            .find(|f| f.keep != Keep::default())
+            .map_or(first.keep, |f| f.keep);
+        let combined = Fault {
+            name: name.clone(),
+            time: first.time,
+            description: Some(format!(
+                "{} together",
+                picked
+                    .iter()
+                    .map(|f| f.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(" and ")
+            )),
+            changes: picked
+                .iter()
+                .flat_map(|f| f.changes.iter().cloned())
+                .collect(),
+            change_spans: picked
+                .iter()
+                .flat_map(|f| f.change_spans.iter().cloned())
+                .collect(),
+            keep,
+            span: first.span.clone(),
+        };
+        let mut m = self.clone();
+        m.faults.push(combined);
+        Ok((m, name))
+    }
+
     /// The model with the constitutive laws a fault replaces (parameter and sensor changes
     /// are not applied: they are values, applied by the simulation at the fault time).
     pub fn with_fault_laws(&self, fault: &Fault) -> Model {
