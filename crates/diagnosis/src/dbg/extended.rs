@@ -610,6 +610,7 @@ fn assemble(model: &Model, mut banks: Vec<Bank>, picked: &[Candidate]) -> Diagno
         }
     }
     let q_vars: Vec<u32> = (0..nq).map(|i| lay.q(i)).collect();
+    let mut taken: BTreeSet<String> = BTreeSet::new();
     let residuals: Vec<Residual> = picked
         .iter()
         .zip(&exprs)
@@ -629,6 +630,14 @@ fn assemble(model: &Model, mut banks: Vec<Bank>, picked: &[Candidate]) -> Diagno
             for &k in &c.origin.unused {
                 name.push('~');
                 name.push_str(&model.sensors[k].name);
+            }
+            // Two relations of the same parts through different cuts: numbered.
+            if !taken.insert(name.clone()) {
+                let mut n = 2;
+                while !taken.insert(format!("{name}#{n}")) {
+                    n += 1;
+                }
+                name = format!("{name}#{n}");
             }
             let own = c.bank == 0 && c.origin.parts.len() == 1;
             Residual {
