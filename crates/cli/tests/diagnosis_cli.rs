@@ -250,7 +250,8 @@ fn sensors_proposes_the_rod_velocity_for_the_ema_without_it() {
 }
 
 /// `--fault` twice: a double fault simulated and diagnosed; the pairs whose signatures
-/// together fit are listed; modes that change the same thing are refused.
+/// together fit are listed; modes that change the same thing are refused as a command
+/// line that cannot run (exit 2).
 #[test]
 fn a_double_fault_is_simulated_and_explained_by_pairs() {
     let dir = fresh_dir("double-fault");
@@ -322,7 +323,7 @@ fn a_double_fault_is_simulated_and_explained_by_pairs() {
         s(&csv),
     ]);
     let err = refused_with(
-        1,
+        2,
         &[
             "simulate",
             EMA,
@@ -337,7 +338,7 @@ fn a_double_fault_is_simulated_and_explained_by_pairs() {
     assert!(err.contains("both change parameter `R_w`"), "{err}");
     assert!(!dir.join("x.csv").exists());
     let err = refused_with(
-        1,
+        2,
         &[
             "simulate",
             EMA,

@@ -278,6 +278,11 @@ pub(crate) fn cone(
         if !seen.insert(v) || (v != root && blocked.contains(&v)) {
             continue;
         }
+        // A measured value is a leaf of the DBG (the expander reads it as `y_k`), also
+        // where the graph defines it (a sensor left out of the inversion).
+        if matches!(v, Var::Measured(_)) {
+            continue;
+        }
         if let Some(&r) = defs.get(&v) {
             let rel = &graph.relations[r];
             let controller = rel.element.is_some_and(|e| {

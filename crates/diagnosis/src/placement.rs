@@ -131,7 +131,15 @@ fn candidate(model: &Model, j: ElementId, kind: SensorKind) -> CandidateSensor {
         SensorKind::De => format!("e_{stem}"),
         SensorKind::Df => format!("f_{stem}"),
     };
-    while model.sensors.iter().any(|s| s.name == name) {
+    // Unique among the sensors and the model's names (parameters, lets, signals, states).
+    let taken = |n: &str| {
+        model.sensors.iter().any(|s| s.name == n)
+            || model.params.iter().any(|p| p.name == n)
+            || model.lets.iter().any(|l| l.name == n)
+            || model.signals.iter().any(|s| s.name == n)
+            || model.elements.iter().any(|e| e.state.as_deref() == Some(n))
+    };
+    while taken(&name) {
         name.push('_');
     }
     CandidateSensor {
@@ -174,11 +182,12 @@ fn signatures(model: &Model, add: &[&CandidateSensor], extended: bool) -> Option
         DiagnosticBondGraph::derive(&m).ok()?
     };
     let fsm = FaultSignatureMatrix::derive(&m, &dbg);
-    let added: BTreeSet<&str> = add.iter().map(|c| c.name.as_str()).collect();
+    // The added sensors are the last rows (sensors follow the parameters, in order).
+    let own = fsm.components.len() - add.len();
     Some(
         fsm.components
             .into_iter()
-            .filter(|c| !added.contains(c.name.as_str()))
+            .take(own)
             .map(|c| (c.name, c.signature))
             .collect(),
     )
@@ -270,9 +279,11 @@ pub fn place_sensors_with(
         let refs: Vec<&CandidateSensor> = set.iter().map(|&i| &candidates[i]).collect();
         signatures(model, &refs, extended)
     };
+    // At least what every candidate together gives (a set may give more: sensors change
+    // the causality, so isolability need not grow with each one added).
     let reaches = |s: &[(String, Vec<u8>)]| {
         let (a, d) = score(s, goal);
-        d == target.1 && a == target.0
+        d.is_superset(&target.1) && a.is_superset(&target.0)
     };
     // Exhaustive by increasing size, while affordable.
     let mut budget = 0usize;

@@ -786,10 +786,15 @@ impl Model {
         }
         let name = names.join("+");
         let first = picked[0];
+        // What storage keeps matters only for the modes that change laws or parameters.
         let keep = picked
             .iter()
-            .find(|f| f.keep != Keep::default())
-            .map_or(first.keep, |f| f.keep);
+            .find(|f| {
+                f.changes
+                    .iter()
+                    .any(|c| !matches!(c, FaultChange::Sensor { .. }))
+            })
+            .map_or(Keep::default(), |f| f.keep);
         let combined = Fault {
             name: name.clone(),
             time: first.time,

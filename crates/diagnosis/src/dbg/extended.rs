@@ -587,6 +587,10 @@ fn assemble(model: &Model, mut banks: Vec<Bank>, picked: &[Candidate]) -> Diagno
             } else if v < sl.du(0) {
                 lay.q(at[&((v - sl.q(0)) as usize)])
             } else {
+                debug_assert!(
+                    ((v - sl.du(0)) as usize) < model.signals.len(),
+                    "an imported relation reads a placeholder or unknown slot"
+                );
                 lay.du((v - sl.du(0)) as usize)
             };
             target.var(nv)
