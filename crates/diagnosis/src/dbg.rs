@@ -379,7 +379,7 @@ impl DiagnosticBondGraph {
             derivative_tape(&mut target, &rate_t, &res_t, &q_vars)
         });
         // Sensitivities to the parameters and to a constant bias of each measured signal:
-        // `[∂rate_i/∂c_j (nq × nc), ∂r_k/∂c_j (ns × nc)]`, row-major, columns `c` the
+        // `[∂rate_i/∂c_j (nq × nc), ∂r_k/∂c_j (nr × nc)]`, row-major, columns `c` the
         // parameters then the sensors (a bias moves the filtered `y`, not its derivative),
         // for the adaptive thresholds, graded isolation and the numerical detectability
         // (the path through the integrated states is propagated by the generator).

@@ -207,7 +207,7 @@ struct Lane {
     mat: Vec<f64>,
     gain: Vec<f64>,
     d: Vec<f64>,
-    /// Sensitivities `dr_k/dθ_j` (row-major ns × np) of the last sample, when enabled.
+    /// Sensitivities `dr_k/dθ_j` (row-major nr × np, nr residuals) of the last sample, when enabled.
     sens: Option<Vec<f64>>,
     regs_sens: Vec<f64>,
     sens_out: Vec<f64>,
