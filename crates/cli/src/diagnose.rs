@@ -73,20 +73,7 @@ pub fn diagnoser_with_faults(
     let Some(mut l) = load(path)? else {
         return Ok(None);
     };
-    let names: Vec<&str> = faults.iter().map(String::as_str).collect();
-    let fault = match names.as_slice() {
-        [] => None,
-        [one] => Some(one.to_string()),
-        _ => {
-            // A combination the model cannot take is a command-line choice: exit 2.
-            let (m, name) = l
-                .model
-                .with_combined_fault(&names)
-                .map_err(|e| anyhow::Error::new(crate::UsageError(e.to_string())))?;
-            l.model = m;
-            Some(name)
-        }
-    };
+    let fault = l.inject(faults)?;
     let d = if extended {
         Diagnoser::extended(&l.model, settings)
     } else {

@@ -46,6 +46,28 @@ pub struct Loaded {
     pub model: Model,
 }
 
+impl Loaded {
+    /// The fault mode that `--fault` names (given more than once: the modes injected
+    /// together, added to the model as one mode), or none. A combination the model
+    /// cannot take is a command line that cannot run (exit 2); one name is checked where
+    /// it is used, as before.
+    pub fn inject(&mut self, faults: &[String]) -> anyhow::Result<Option<String>> {
+        let names: Vec<&str> = faults.iter().map(String::as_str).collect();
+        Ok(match names.as_slice() {
+            [] => None,
+            [one] => Some(one.to_string()),
+            _ => {
+                let (m, name) = self
+                    .model
+                    .with_combined_fault(&names)
+                    .map_err(|e| anyhow::Error::new(crate::UsageError(e.to_string())))?;
+                self.model = m;
+                Some(name)
+            }
+        })
+    }
+}
+
 /// Read and validate a model, printing its warnings; `Ok(None)` when it has errors (already
 /// printed).
 pub fn load(path: &Path) -> Result<Option<Loaded>> {

@@ -109,21 +109,7 @@ pub fn run(a: SimulateArgs) -> Result<ExitCode> {
     let Some(mut l) = load(&a.model)? else {
         return Ok(ExitCode::from(1));
     };
-    // Several --fault: one fault mode applying them together.
-    let names: Vec<&str> = a.fault.iter().map(String::as_str).collect();
-    let fault: Option<String> = match names.as_slice() {
-        [] => None,
-        [one] => Some(one.to_string()),
-        _ => {
-            // A combination the model cannot take is a command-line choice: exit 2.
-            let (m, name) = l
-                .model
-                .with_combined_fault(&names)
-                .map_err(|e| anyhow::Error::new(crate::UsageError(e.to_string())))?;
-            l.model = m;
-            Some(name)
-        }
-    };
+    let fault = l.inject(&a.fault)?;
     // With --plot the run is kept in memory for the figure; without, it is streamed to
     // the file sample by sample and memory stays constant in the run's length.
     // Streamed, the same budget bounds the file instead, whose size is about that of the

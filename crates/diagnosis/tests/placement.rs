@@ -4,6 +4,8 @@
 //! every component) that all candidates together do. The EMA without its rod-velocity
 //! sensor gets one back on the rod.
 
+mod common;
+
 use bgfdi_diagnosis::{
     candidate_sensors, place_sensors, with_sensors, CandidateSensor, DiagnosticBondGraph,
     FaultSignatureMatrix, PlacementGoal,
@@ -31,20 +33,7 @@ fn judged(m: &bgfdi_model::Model, add: &[&CandidateSensor], extended: bool) -> O
         .iter()
         .filter(|c| !add.iter().any(|a| a.name == c.name))
         .collect();
-    let mut apart = BTreeSet::new();
-    for (i, a) in own.iter().enumerate() {
-        for b in &own[i + 1..] {
-            if a.signature != b.signature {
-                apart.insert((a.name.clone(), b.name.clone()));
-            }
-        }
-    }
-    let det = own
-        .iter()
-        .filter(|c| c.detectable)
-        .map(|c| c.name.clone())
-        .collect();
-    Some((apart, det))
+    Some(common::told_apart(&own))
 }
 
 /// The size of a smallest subset reaching what all candidates give, by brute force over

@@ -8,6 +8,8 @@
 //! `(M \ eqs(f_j))⁺`. Two components can be told apart by some residual iff one is
 //! isolable from the other. The extended residual set must tell apart exactly those.
 
+mod common;
+
 use bgfdi_diagnosis::{DiagnosticBondGraph, FaultSignatureMatrix};
 use bgfdi_model::{Kind, Model, SensorKind, Sym};
 use std::collections::{BTreeMap, BTreeSet};
@@ -218,22 +220,7 @@ fn limit(m: &Model, components: &[String]) -> (BTreeSet<(String, String)>, BTree
 
 /// The same two sets read from a Fault Signature Matrix.
 fn of_fsm(fsm: &FaultSignatureMatrix) -> (BTreeSet<(String, String)>, BTreeSet<String>) {
-    let mut c: Vec<_> = fsm.components.iter().collect();
-    c.sort_by(|a, b| a.name.cmp(&b.name));
-    let mut apart = BTreeSet::new();
-    for (a, x) in c.iter().enumerate() {
-        for y in &c[a + 1..] {
-            if x.signature != y.signature {
-                apart.insert((x.name.clone(), y.name.clone()));
-            }
-        }
-    }
-    let det = c
-        .iter()
-        .filter(|x| x.detectable)
-        .map(|x| x.name.clone())
-        .collect();
-    (apart, det)
+    common::told_apart(&fsm.components.iter().collect::<Vec<_>>())
 }
 
 /// Groups of components that nothing tells apart, as sorted name lists.

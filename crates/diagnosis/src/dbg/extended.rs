@@ -138,6 +138,7 @@ impl DiagnosticBondGraph {
                     }
                 }
             }
+            let (mut refused, mut numeric) = (0, 0);
             for unused in subsets {
                 let set: BTreeSet<SensorId> = unused.iter().copied().collect();
                 match DiagnosticBondGraph::derive_without(model, &set) {
@@ -146,8 +147,16 @@ impl DiagnosticBondGraph {
                         dbg: d,
                         unused,
                     }),
-                    _ => {}
+                    Ok(d) if !d.unknowns.is_empty() => numeric += 1,
+                    Ok(_) => {}
+                    Err(_) => refused += 1,
                 }
+            }
+            if refused > 0 {
+                ext.notes.push(format!("{refused} alternative sensor inversions give no DBG (a causal conflict or a loop without the sensors left out) and are not used"));
+            }
+            if numeric > 0 {
+                ext.notes.push(format!("{numeric} alternative sensor inversions solve numeric unknowns with every sample and are not used"));
             }
         }
         // Candidates, bank by bank; one per distinct signature (the first found).

@@ -83,3 +83,29 @@ pub fn growing_residual(
         })
     })
 }
+
+/// The pairs of components (by name, each pair sorted) whose signatures differ, and the
+/// detectable components: what a Fault Signature Matrix tells apart.
+pub fn told_apart(
+    components: &[&bgfdi_diagnosis::Component],
+) -> (
+    std::collections::BTreeSet<(String, String)>,
+    std::collections::BTreeSet<String>,
+) {
+    let mut c: Vec<&bgfdi_diagnosis::Component> = components.to_vec();
+    c.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut apart = std::collections::BTreeSet::new();
+    for (i, x) in c.iter().enumerate() {
+        for y in &c[i + 1..] {
+            if x.signature != y.signature {
+                apart.insert((x.name.clone(), y.name.clone()));
+            }
+        }
+    }
+    let det = c
+        .iter()
+        .filter(|x| x.detectable)
+        .map(|x| x.name.clone())
+        .collect();
+    (apart, det)
+}
