@@ -235,10 +235,9 @@ fn state_text(names: &[String], x: &[f64]) -> String {
         .join(", ")
 }
 
-/// Sampling of outputs and states into the result arrays.
 /// Evaluation of the outputs at each sample time, handed to the run's sample sink.
 struct Sink<'p, 's> {
-    times: &'p [f64],
+    times: crate::SampleGrid,
     next: usize,
     out: &'p mut SampleSink<'s>,
 }
@@ -255,7 +254,7 @@ impl Sink<'_, '_> {
         u: &mut [f64],
         ws: &mut bgfdi_equations::Workspace,
     ) -> Result<(), SimError> {
-        let t = self.times[self.next];
+        let t = self.times.at(self.next);
         eval_signals(signals, t_sig, u);
         phase.sys.outputs(t, x, &phase.theta, u, y, ws);
         self.next += 1;
@@ -270,7 +269,7 @@ pub(crate) fn run(
     faulty: Option<&(f64, Phase, bgfdi_model::Fault)>,
     events: &[f64],
     x0: &[f64],
-    times: &[f64],
+    times: crate::SampleGrid,
     opts: &SimOptions,
     progress: &mut dyn FnMut(f64),
     out: &mut SampleSink,
@@ -319,8 +318,8 @@ pub(crate) fn run(
         let mut ws = phase.sys.workspace();
         // The sample at the segment start (only the very first one is not yet emitted).
         while sink.next < times.len()
-            && times[sink.next] <= a + 1e-12 * (1.0 + a.abs())
-            && times[sink.next] < b
+            && times.at(sink.next) <= a + 1e-12 * (1.0 + a.abs())
+            && times.at(sink.next) < b
         {
             sink.emit(phase, &prep.signals, a, &x, &mut y, &mut u, &mut ws)?;
         }
@@ -493,8 +492,8 @@ fn segment(
                 hint: "the unknowns named are solved at every sample (an algebraic loop, or a law used in the causality it is not written in); check that the law is monotone and defined over the range the inputs reach".into(),
             })
         };
-        while sink.next < sink.times.len() && sink.times[sink.next] < b {
-            let ts = sink.times[sink.next];
+        while sink.next < sink.times.len() && sink.times.at(sink.next) < b {
+            let ts = sink.times.at(sink.next);
             let emitted = sink.emit(
                 phase,
                 signals,
@@ -815,7 +814,7 @@ where
         };
         // Dense output for the samples up to `until` (inclusive at the segment end).
         while sink.next < sink.times.len() {
-            let ts = sink.times[sink.next];
+            let ts = sink.times.at(sink.next);
             let in_range = if matches!(reason, OdeSolverStopReason::TstopReached) {
                 ts <= b + 1e-12 * (1.0 + b.abs())
             } else {

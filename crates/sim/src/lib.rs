@@ -769,12 +769,34 @@ fn grid(
     prep: &Prepared,
     faulty: Option<&(f64, Phase, Fault)>,
     opts: &SimOptions,
-) -> (Vec<f64>, Vec<f64>) {
-    let n_samples = (opts.t_end * opts.rate).round() as usize + 1;
-    let times: Vec<f64> = (0..n_samples).map(|k| k as f64 / opts.rate).collect();
+) -> (SampleGrid, Vec<f64>) {
+    let times = SampleGrid {
+        len: (opts.t_end * opts.rate).round() as usize + 1,
+        rate: opts.rate,
+    };
     let mut events = prep.events.clone();
     events.extend(faulty.map(|f| f.0));
     (times, merge_events(events, opts.t_end))
+}
+
+/// The sample times of a run, `k / rate` for `k` in `0..len`, computed when asked for:
+/// a streamed run holds no per-sample array, so its memory is constant in its length.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct SampleGrid {
+    len: usize,
+    rate: f64,
+}
+
+impl SampleGrid {
+    /// The number of samples.
+    pub(crate) fn len(&self) -> usize {
+        self.len
+    }
+
+    /// The time of sample `k` (the same value, bit for bit, for every caller).
+    pub(crate) fn at(&self, k: usize) -> f64 {
+        k as f64 / self.rate
+    }
 }
 
 /// A sensor output that is not a number is an error naming the sensor, the time and the
@@ -824,7 +846,7 @@ fn drive_samples(
         faulty,
         &events,
         &x0,
-        &times,
+        times,
         opts,
         progress,
         &mut |t, y, x| {
@@ -915,9 +937,10 @@ fn run_prepared(
         None => declared_sigmas(model, opts.noise, &rms_of(&sensors_true))?,
     };
     let fault = faulty.map(|(_, _, f)| f);
-    let sensors = measure::measured(&times, &sensors_true, &sigma, fault, opts.seed, noise);
+    let t: Vec<f64> = (0..times.len()).map(|k| times.at(k)).collect();
+    let sensors = measure::measured(&t, &sensors_true, &sigma, fault, opts.seed, noise);
     Ok(SimResult {
-        t: times,
+        t,
         sensor_names: prep.eqs.outputs.iter().map(|o| o.name.clone()).collect(),
         sensors,
         sensors_true,
