@@ -138,8 +138,9 @@ fn fsm_json_matches_its_golden_file_and_the_expected_signatures() {
     );
 }
 
-/// `--extended`: the same JSON shape with a fifth residual; K_m, p and every sensor
-/// isolable; the relation and its origin shown by `dbg --extended`.
+/// `--extended`: the same JSON shape with two more residuals (one that sees levels, one
+/// with the current sensor left out); K_m, p and every sensor isolable; the relations and
+/// their origins shown by `dbg --extended`.
 #[test]
 fn the_extended_fsm_and_dbg_match_their_golden_files() {
     let table = ok(&["fsm", EMA, "--extended"]);
@@ -148,7 +149,7 @@ fn the_extended_fsm_and_dbg_match_their_golden_files() {
     let v: Value = serde_json::from_str(&out).unwrap();
     let top: BTreeSet<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     assert_eq!(top, BTreeSet::from(["residuals", "components"]));
-    assert_eq!(v["residuals"].as_array().unwrap().len(), 5);
+    assert_eq!(v["residuals"].as_array().unwrap().len(), 6);
     let isolable: Vec<&str> = v["components"]
         .as_array()
         .unwrap()
@@ -165,12 +166,16 @@ fn the_extended_fsm_and_dbg_match_their_golden_files() {
     );
     let j: Value =
         serde_json::from_str(&ok(&["dbg", EMA, "--extended", "--format", "json"])).unwrap();
-    let last = &j["residuals"][4];
-    assert_eq!(last["origin"]["unused"], serde_json::json!(["i_m"]));
+    let level = &j["residuals"][4];
+    assert_eq!(level["origin"]["unused"], serde_json::json!([]));
     assert_eq!(
-        last["origin"]["parts"],
+        level["origin"]["parts"],
         serde_json::json!(["omega_m", "v_r", "v_L"])
     );
+    assert_eq!(level["observer"], false);
+    let last = &j["residuals"][5];
+    assert_eq!(last["origin"]["unused"], serde_json::json!(["i_m"]));
+    assert_eq!(last["origin"]["parts"], serde_json::json!(["omega_m"]));
     assert_eq!(j["extension"]["exact"], true);
     // Thresholds of one set are refused for the other, with the flag to use.
     let dir = fresh_dir("extended-thresholds");

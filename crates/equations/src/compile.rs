@@ -300,7 +300,68 @@ impl Equations {
     }
 }
 
+/// The tapes of forward parametric sensitivities (see [`Compiled::sensitivity_tapes`]):
+/// `∂f/∂θ` (`n × p`), `∂g/∂x` (`n_outputs × n`) and `∂g/∂θ` (`n_outputs × p`), dense
+/// row-major, by symbolic differentiation of the compiled rates and outputs.
+#[derive(Clone, Debug)]
+pub struct SensitivityTapes {
+    /// Rows of each block, in order: `n`, `n_outputs`, `n_outputs`; columns `p`, `n`, `p`.
+    pub n: usize,
+    pub n_outputs: usize,
+    pub p: usize,
+    f_theta: Tape,
+    g_x: Tape,
+    g_theta: Tape,
+}
+
+impl SensitivityTapes {
+    /// Evaluate the three blocks at the inputs loaded by [`Compiled::load_inputs`].
+    pub fn eval(&self, inputs: &[f64], f_theta: &mut [f64], g_x: &mut [f64], g_theta: &mut [f64]) {
+        self.f_theta
+            .eval(inputs, &mut self.f_theta.registers(), f_theta);
+        self.g_x.eval(inputs, &mut self.g_x.registers(), g_x);
+        self.g_theta
+            .eval(inputs, &mut self.g_theta.registers(), g_theta);
+    }
+}
+
 impl Compiled {
+    /// The tapes of the sensitivities to the parameters `params` (model order indices):
+    /// what the forward sensitivity equations `Ṡ = ∂f/∂x S + ∂f/∂θ`, `∂y/∂θ = ∂g/∂x S +
+    /// ∂g/∂θ` need besides the Jacobian. `None` for a system that solves unknowns with
+    /// every evaluation (their implicit dependence on θ is not differentiated).
+    pub fn sensitivity_tapes(&self, params: &[usize]) -> Option<SensitivityTapes> {
+        if self.block.is_some() || params.iter().any(|&j| j >= self.n_params) {
+            return None;
+        }
+        let n = self.n_states;
+        let mut pool = self.pool.clone();
+        let slot = |j: usize| (1 + n + j) as u32;
+        let mut f_theta = Vec::with_capacity(n * params.len());
+        for &r in &self.rate_roots {
+            for &j in params {
+                f_theta.push(pool.diff(r, slot(j)));
+            }
+        }
+        let (mut g_x, mut g_theta) = (Vec::new(), Vec::new());
+        for &r in &self.output_roots {
+            for i in 0..n {
+                g_x.push(pool.diff(r, (1 + i) as u32));
+            }
+            for &j in params {
+                g_theta.push(pool.diff(r, slot(j)));
+            }
+        }
+        Some(SensitivityTapes {
+            n,
+            n_outputs: self.output_roots.len(),
+            p: params.len(),
+            f_theta: Tape::compile(&pool, &f_theta),
+            g_x: Tape::compile(&pool, &g_x),
+            g_theta: Tape::compile(&pool, &g_theta),
+        })
+    }
+
     /// Length of the input vector (time, states, parameters, signals, unknowns).
     pub fn n_inputs(&self) -> usize {
         1 + self.n_states + self.n_params + self.n_signals + self.n_unknowns()

@@ -28,6 +28,7 @@ mod compile;
 mod derive;
 
 pub use compile::{
-    lu_apply_into, lu_factor_into, BlockScratch, Compiled, ImplicitBlock, TapeInputs, Workspace,
+    lu_apply_into, lu_factor_into, BlockScratch, Compiled, ImplicitBlock, SensitivityTapes,
+    TapeInputs, Workspace,
 };
 pub use derive::*;

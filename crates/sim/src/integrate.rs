@@ -220,7 +220,7 @@ fn continuous_power_factors(
     out
 }
 
-fn eval_signals(signals: &[SignalKind], t: f64, u: &mut [f64]) {
+pub(crate) fn eval_signals(signals: &[SignalKind], t: f64, u: &mut [f64]) {
     for (v, s) in u.iter_mut().zip(signals) {
         *v = s.value(t);
     }

@@ -32,6 +32,7 @@
 
 mod integrate;
 mod measure;
+pub mod sensitivity;
 mod sparse_ode;
 pub mod table;
 

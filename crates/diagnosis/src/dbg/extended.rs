@@ -62,6 +62,9 @@ struct Candidate {
     /// The residual of its bank whose sink it is evaluated at (the last part).
     at: usize,
     sources: Vec<Var>,
+    /// It reads no integrated state: it sees a fault's effect as long as the fault lasts,
+    /// and from the first sample of any record (no initial state to estimate).
+    level: bool,
 }
 
 /// A DBG the candidates are derived on, with the pool their expressions live in.
@@ -87,6 +90,12 @@ fn singular_somewhere(pool: &Pool, expr: Id, n_syms: usize) -> bool {
             }
             _ => false,
         })
+}
+
+/// Whether `expr` (of a DBG's pool, rates put in) reads one of the DBG's integrated states.
+fn reads_integrated_state(pool: &Pool, expr: Id, lay: Layout) -> bool {
+    let states = lay.q(0)..lay.q(lay.n_integral);
+    pool.vars(expr).iter().any(|v| states.contains(v))
 }
 
 /// The model symbols and measured values in a cone, sorted: what a signature reads.
@@ -159,13 +168,16 @@ impl DiagnosticBondGraph {
                 ext.notes.push(format!("{numeric} alternative sensor inversions solve numeric unknowns with every sample and are not used"));
             }
         }
-        // Candidates, bank by bank; one per distinct signature (the first found).
+        // Candidates, bank by bank; one per distinct signature.
         let components: Vec<Var> = crate::fsm::component_nodes(model, banks[0].dbg.graph())
             .into_iter()
             .map(|(v, _)| v)
             .collect();
         let mut candidates: Vec<Candidate> = Vec::new();
-        let mut seen: BTreeSet<Vec<bool>> = BTreeSet::new();
+        // Each signature's candidate, by index: the first found, or the first that reads no
+        // integrated state (it sees levels) where an earlier one with that signature does.
+        let mut seen: BTreeMap<Vec<bool>, usize> = BTreeMap::new();
+        let mut own_sigs: BTreeMap<Vec<bool>, bool> = BTreeMap::new();
         let mut singular = 0;
         for (b, bank) in banks.iter_mut().enumerate() {
             let found = candidates_of(model, bank, b, &mut ext.notes);
@@ -177,9 +189,27 @@ impl DiagnosticBondGraph {
                     continue;
                 }
                 let sig: Vec<bool> = components.iter().map(|v| c.sources.contains(v)).collect();
-                // The DBG's own sinks are always kept as candidates (the first bank).
-                if seen.insert(sig) || own {
+                // The DBG's own sinks are always kept as candidates (the first bank); another
+                // relation with a sink's signature only where it sees levels and the sink
+                // does not.
+                if own {
+                    own_sigs.insert(sig, c.level);
                     candidates.push(c);
+                    continue;
+                }
+                if own_sigs.get(&sig).is_some_and(|&l| l || !c.level) {
+                    continue;
+                }
+                match seen.get(&sig) {
+                    None => {
+                        seen.insert(sig, candidates.len());
+                        candidates.push(c);
+                    }
+                    Some(&i) => {
+                        if c.level && !candidates[i].level {
+                            candidates[i] = c;
+                        }
+                    }
                 }
             }
         }
@@ -195,7 +225,8 @@ impl DiagnosticBondGraph {
             .iter()
             .take_while(|c| c.bank == 0 && c.origin.parts.len() == 1)
             .count();
-        let (chosen, exact, classes) = select(&sigs, components.len(), kept);
+        let levels: Vec<bool> = candidates.iter().map(|c| c.level).collect();
+        let (chosen, exact, classes) = select(&sigs, &levels, components.len(), kept);
         ext.exact = exact;
         ext.classes = classes;
         let picked: Vec<Candidate> = chosen.iter().map(|&i| candidates[i].clone()).collect();
@@ -237,6 +268,7 @@ fn candidates_of(
             },
             at: k,
             sources: sources_of(&cones[k]),
+            level: !r.uses_integral,
         })
         .collect();
     if dbg.residuals.len() < 2 {
@@ -321,6 +353,7 @@ fn candidates_of(
                     let Some((expr, at)) = combine(model, dbg, &mut bank.pool, &p2, &c2) else {
                         continue;
                     };
+                    let level = !reads_integrated_state(&bank.pool, expr, dbg.layout());
                     let mut src: HashSet<Var> = HashSet::default();
                     for c in part_cones {
                         src.extend(c);
@@ -335,6 +368,7 @@ fn candidates_of(
                         },
                         at,
                         sources: sources_of(&src),
+                        level,
                     });
                     next.push((p2, c2));
                 }
@@ -444,19 +478,31 @@ fn combine(
 /// (fewest derivatives and integrated states), and the extended matrix then starts with
 /// the DBG's columns. A set that drops some sinks can be smaller (on the closed-loop EMA, 6
 /// residuals instead of 7 + 1), but its substitutes are numerically weaker.
-fn select(sigs: &[Vec<bool>], n_comp: usize, kept: usize) -> (Vec<usize>, bool, usize) {
+fn select(
+    sigs: &[Vec<bool>],
+    levels: &[bool],
+    n_comp: usize,
+    kept: usize,
+) -> (Vec<usize>, bool, usize) {
     let n = sigs.len();
     let extra = n - kept;
     let with_kept =
         |idx: &[usize]| -> Vec<usize> { (0..kept).chain(idx.iter().map(|&i| kept + i)).collect() };
     let key = |set: &[usize], j: usize| -> Vec<bool> { set.iter().map(|&c| sigs[c][j]).collect() };
-    // Distinct signatures, and the components detected: both must be those of all.
-    let classes = |set: &[usize]| -> (usize, usize) {
+    // Distinct signatures and the components detected, over all residuals of the set and
+    // over its level-seeing ones alone: all four must be those of all candidates.
+    let split = |set: &[usize]| -> (usize, usize) {
         let keys: BTreeSet<Vec<bool>> = (0..n_comp).map(|j| key(set, j)).collect();
         let detected = (0..n_comp)
             .filter(|&j| set.iter().any(|&c| sigs[c][j]))
             .count();
         (keys.len(), detected)
+    };
+    let classes = |set: &[usize]| -> (usize, usize, usize, usize) {
+        let level: Vec<usize> = set.iter().copied().filter(|&c| levels[c]).collect();
+        let (a, b) = split(set);
+        let (c, d) = split(&level);
+        (a, b, c, d)
     };
     let all: Vec<usize> = (0..n).collect();
     let target = classes(&all);
