@@ -396,7 +396,7 @@ pub fn numerical_detectability(
     }))
 }
 
-fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
+pub fn read_thresholds(path: &Path, d: &Diagnoser) -> Result<Thresholds> {
     let text = files::read_text_of(path, "thresholds files")?;
     let parsed = Thresholds::from_json(&text);
     // Thresholds of the other residual set (extended or not) get a hint that says so.
@@ -827,7 +827,7 @@ fn write_plot(path: &Path, fig: &Figure, force: bool) -> Result<()> {
 }
 
 /// A measurement record: Parquet for a `.parquet` file, CSV otherwise.
-fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
+pub fn load_record(path: &Path, d: &Diagnoser) -> Result<bgfdi_diagnosis::Record> {
     let names: Vec<String> = d.model.sensors.iter().map(|s| s.name.clone()).collect();
     let (lo, hi) = (d.settings.min_rate_hz(), d.settings.max_rate_hz());
     let record = if bgfdi_sim::table::is_parquet(path) {

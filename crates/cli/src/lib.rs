@@ -7,6 +7,7 @@
 mod demo;
 mod diagnose;
 mod files;
+mod identify;
 mod report;
 mod simulate;
 
@@ -202,6 +203,42 @@ enum Command {
         residual: diagnose::ResidualArgs,
         #[arg(long)]
         force: bool,
+    },
+    /// Fault identification: estimate the faulty parameters' values and the fault's onset
+    /// from a recorded run, by output-error least squares (Levenberg–Marquardt, Jacobian
+    /// from the forward sensitivity equations of the model's compiled tapes).
+    ///
+    /// The candidates are those isolation names from the record (with --thresholds; a pair
+    /// of candidates when no single fault's signature fits), or the parameters named by
+    /// --parameters, fitted jointly. Each takes its nominal value until the onset and an
+    /// estimated one after; the onset is searched within 0.1 s before the nominal model's
+    /// output error leaves the noise, unless --onset fixes it. Candidates are ranked by
+    /// fit; those the fit cannot tell apart are named together. The record must start at
+    /// t = 0 from the model's initial state (docs/diagnosis.md, "Identification").
+    ///
+    ///   bgfdi simulate models/ema.bg --fault short_circuit --noise 0.01 --out run.csv
+    ///   bgfdi calibrate models/ema.bg --out th.json
+    ///   bgfdi identify models/ema.bg --measurements run.csv --thresholds th.json
+    ///   bgfdi identify models/ema.bg --measurements run.csv --parameters R_w --format json
+    Identify {
+        model: PathBuf,
+        /// Measurement file: CSV, or Parquet when it ends in `.parquet`.
+        #[arg(long)]
+        measurements: PathBuf,
+        /// Thresholds file from `bgfdi calibrate`, to isolate the candidates first.
+        #[arg(long)]
+        thresholds: Option<PathBuf>,
+        /// Parameters to estimate jointly, comma-separated (instead of isolation's
+        /// candidates).
+        #[arg(long, value_delimiter = ',')]
+        parameters: Vec<String>,
+        /// The fault's onset [s], when known (else estimated).
+        #[arg(long)]
+        onset: Option<f64>,
+        #[arg(long, value_enum, default_value_t = Format::Text)]
+        format: Format,
+        #[command(flatten)]
+        residual: diagnose::ResidualArgs,
     },
     /// Calibrate one threshold per residual from fault-free noisy simulations.
     ///
@@ -448,6 +485,23 @@ fn run(cli: Cli) -> ExitCode {
             thresholds,
             extended,
         } => diagnose::fsm(&model, format, thresholds.as_deref(), extended),
+        Command::Identify {
+            model,
+            measurements,
+            thresholds,
+            parameters,
+            onset,
+            format,
+            residual,
+        } => identify::run(identify::IdentifyArgs {
+            model: &model,
+            measurements: &measurements,
+            thresholds: thresholds.as_deref(),
+            parameters: &parameters,
+            onset,
+            json: format == Format::Json,
+            residual: &residual,
+        }),
         Command::Residuals {
             model,
             measurements,
@@ -684,4 +738,16 @@ pub(crate) fn check_run_size(
         );
     }
     Ok(())
+}
+
+/// A spinner with `msg` on stderr while long work runs, only when stderr is a terminal.
+pub fn spinner(msg: &str) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let pb = indicatif::ProgressBar::new_spinner();
+    pb.set_message(msg.to_string());
+    pb.enable_steady_tick(std::time::Duration::from_millis(120));
+    Some(pb)
 }

@@ -289,8 +289,12 @@ fn the_extended_set_reaches_the_structural_limit_of_the_ema() {
     assert_eq!(x_apart, apart);
     assert_eq!(ext.classes, 12);
     // Found by exact search: no four residuals reach it (log2 of 12 classes allows 4).
+    // Six residuals: five can reach the structural limit, and six reach it while their
+    // level-seeing residuals (the whole mechanical balance, no integrated state, among
+    // them) separate what all level-seeing candidates can.
     assert!(ext.exact);
-    assert_eq!(dbg.residuals.len(), 5);
+    assert_eq!(dbg.residuals.len(), 6);
+    assert!(!dbg.residuals[4].uses_integral);
 }
 
 /// Every model of the repository with sensors and a DBG: the extended set tells apart

@@ -39,7 +39,7 @@ pub mod table;
 pub use integrate::{Method, SPARSE_FROM_STATES};
 
 use bgfdi_equations::{derive_equations, Compiled, EquationError, Equations};
-use bgfdi_model::{Fault, Model, SignalKind};
+use bgfdi_model::{Fault, FaultChange, Model, ParamId, SignalKind};
 
 /// Default relative tolerance (with [`DEFAULT_ATOL`] and BDF: at most 4.7e-6 relative
 /// error on the EMA's states against the exact solution; docs/numerics.md).
@@ -535,6 +535,40 @@ impl Simulator {
             feedback: feedback_sensors(model),
             prepared: Prepared::from_equations(model, equations, fault)?,
         })
+    }
+
+    /// Give this simulator's fault the onset `time` and its parameters the values
+    /// `values` (the same compiled equations, so nothing is derived again): for fits that
+    /// vary them (`bgfdi identify`). Refused for a simulator without a fault, and for a
+    /// parameter the fault does not set (its equations may not read it as a value).
+    pub fn retune(&mut self, time: f64, values: &[(ParamId, f64)]) -> Result<(), SimError> {
+        let Some((t, phase, fault)) = self.prepared.faulty.as_mut() else {
+            return Err(SimError::Options(
+                "retune: this simulator injects no fault".into(),
+            ));
+        };
+        if !(time.is_finite() && time >= 0.0) {
+            return Err(SimError::Options(format!(
+                "retune: the fault time must be >= 0, got {time}"
+            )));
+        }
+        for &(param, value) in values {
+            let set = fault.changes.iter_mut().find_map(|c| match c {
+                FaultChange::SetParam { param: p, value: v } if *p == param => Some(v),
+                _ => None,
+            });
+            let Some(v) = set else {
+                return Err(SimError::Options(format!(
+                    "retune: the fault does not set parameter {}",
+                    self.model.params[param].name
+                )));
+            };
+            *v = value;
+            phase.theta[param] = value;
+        }
+        *t = time;
+        fault.time = time;
+        Ok(())
     }
 
     /// The model this simulator runs.

@@ -18,6 +18,12 @@
 //!
 //! A fault's parameters: the sensitivity is to their value *after* the fault time, so `B`
 //! and `D` are zero before it (the nominal phase does not read them).
+//!
+//! The fault time `t₀` itself: a later onset keeps the nominal rates `f₀` for longer, so
+//! just after it `∂x/∂t₀ = f₀(x(t₀)) − f₁(x(t₀))` (`f₁` the faulty rates), carried on by
+//! `Ṡ = A S`; `∂y/∂t₀ = C S` (an output's own jump at `t₀` is a sample's worth and is not
+//! differentiated). The jump is evaluated at the first sample after `t₀` (an `O(h)`
+//! error).
 
 use crate::{integrate, SimError, SimResult, Simulator};
 use bgfdi_model::ParamId;
@@ -30,12 +36,16 @@ impl Simulator {
     /// to the parameters `params`: to their values in the faulty phase when this simulator
     /// injects a fault (zero before the fault time), else to their nominal values.
     ///
+    /// With `onset`, one more block follows the parameters': the sensitivity to the fault
+    /// time (refused without a fault).
+    ///
     /// Refused for models whose laws read sensors (the sensor path would need the
     /// measurement's sensitivity) and for systems that solve unknowns numerically.
     pub fn output_sensitivities(
         &self,
         run: &SimResult,
         params: &[ParamId],
+        onset: bool,
     ) -> Result<OutputSensitivities, SimError> {
         if !self.feedback.is_empty() {
             return Err(SimError::Options(
@@ -55,9 +65,16 @@ impl Simulator {
                 SimError::Options("output sensitivities of a system that solves unknowns with every evaluation are not computed".into())
             })?);
         }
+        if onset && prep.faulty.is_none() {
+            return Err(SimError::Options(
+                "the sensitivity to the fault time needs a simulator with a fault".into(),
+            ));
+        }
         let n = prep.nominal.sys.n_states;
         let ny = prep.nominal.sys.n_outputs;
-        let p = idx.len();
+        let np = idx.len();
+        // Columns of S: the parameters, then the onset.
+        let p = np + usize::from(onset);
         let samples = run.t.len();
         let mut out = vec![vec![vec![0.0; samples]; ny]; p];
         if samples == 0 {
@@ -94,13 +111,22 @@ impl Simulator {
             ph.sys
                 .jacobian_dense(t, x, &ph.theta, u, &mut at.a, &mut ws[k]);
             let inputs = ph.sys.load_inputs(t, x, &ph.theta, u, &mut ws[k]);
-            tapes[k].eval(inputs, &mut at.b, &mut at.c, &mut at.d);
-            if !active {
-                at.b.iter_mut().for_each(|v| *v = 0.0);
-                at.d.iter_mut().for_each(|v| *v = 0.0);
+            let (mut b, mut d) = (vec![0.0; n * np], vec![0.0; ny * np]);
+            tapes[k].eval(inputs, &mut b, &mut at.c, &mut d);
+            if active {
+                for r in 0..n {
+                    at.b[r * p..r * p + np].copy_from_slice(&b[r * np..(r + 1) * np]);
+                }
+                for r in 0..ny {
+                    at.d[r * p..r * p + np].copy_from_slice(&d[r * np..(r + 1) * np]);
+                }
             }
             at
         };
+        let (mut ws0, mut ws1) = (
+            phases[0].0.sys.workspace(),
+            phases[phases.len() - 1].0.sys.workspace(),
+        );
         let mut s = vec![0.0; n * p];
         let mut prev = eval(0, &mut x, &mut u);
         let write = |i: usize, at: &At, s: &[f64], out: &mut OutputSensitivities| {
@@ -152,6 +178,19 @@ impl Simulator {
                 }
             }
             s = s_new;
+            // The onset's column starts at the first sample after the fault time.
+            if let (true, Some(tf)) = (onset, fault_time) {
+                if run.t[i] >= tf && run.t[i - 1] < tf {
+                    let (t, mut f0, mut f1) = (run.t[i], vec![0.0; n], vec![0.0; n]);
+                    integrate::eval_signals(&prep.signals, t, &mut u);
+                    let (nom, fau) = (phases[0].0, phases[1].0);
+                    nom.sys.rhs(t, &x, &nom.theta, &u, &mut f0, &mut ws0);
+                    fau.sys.rhs(t, &x, &fau.theta, &u, &mut f1, &mut ws1);
+                    for r in 0..n {
+                        s[r * p + np] = f0[r] - f1[r];
+                    }
+                }
+            }
             write(i, &next, &s, &mut out);
             prev = next;
         }

@@ -25,7 +25,7 @@ fn rc_step_response_sensitivities_match_the_analytic_ones() {
     };
     let run = sim.run(&opts).unwrap();
     let params = [m.param("R_1").unwrap(), m.param("C_1").unwrap()];
-    let s = sim.output_sensitivities(&run, &params).unwrap();
+    let s = sim.output_sensitivities(&run, &params, false).unwrap();
     let k_u = run.sensor_names.iter().position(|n| n == "u_C").unwrap();
     let k_i = run.sensor_names.iter().position(|n| n == "i").unwrap();
     let tau = r * c;
@@ -50,7 +50,9 @@ fn rc_step_response_sensitivities_match_the_analytic_ones() {
 }
 
 /// Sensitivity to the value a fault gives a parameter: zero before the fault time, then
-/// that of a step response restarting from the state at the fault.
+/// that of a step response restarting from the state at the fault. And to the fault time:
+/// `∂u_C/∂t_f = D (1/τ₁ − 1/τ₂) e^{−(t−t_f)/τ₂}`, `D = U − u_C(t_f)` (a later onset
+/// charges at the nominal rate for longer).
 #[test]
 fn a_faults_parameter_is_differentiated_after_the_fault_only() {
     let m = rc();
@@ -65,21 +67,27 @@ fn a_faults_parameter_is_differentiated_after_the_fault_only() {
     };
     let run = sim.run(&opts).unwrap();
     let s = sim
-        .output_sensitivities(&run, &[m.param("R_1").unwrap()])
+        .output_sensitivities(&run, &[m.param("R_1").unwrap()], true)
         .unwrap();
     let k_u = run.sensor_names.iter().position(|n| n == "u_C").unwrap();
     let (r2, c, u, tf) = (2e3, 1e-6, 5.0, 0.005);
     let u0 = u * (1.0 - (-tf / 1e-3f64).exp());
-    let mut worst: f64 = 0.0;
+    let (mut worst, mut worst_onset): (f64, f64) = (0.0, 0.0);
+    let (tau1, tau2) = (1e-3, r2 * c);
     for (i, &t) in run.t.iter().enumerate() {
         if t < tf {
             assert_eq!(s[0][k_u][i], 0.0, "t = {t}");
+            assert_eq!(s[1][k_u][i], 0.0, "t = {t}");
             continue;
         }
         // After the fault: u_C = U − (U − u0) e^{−(t−tf)/(R₂C)}.
         let dt = t - tf;
-        let want = -(u - u0) * dt / (r2 * r2 * c) * (-dt / (r2 * c)).exp();
+        let want = -(u - u0) * dt / (r2 * r2 * c) * (-dt / tau2).exp();
         worst = worst.max((s[0][k_u][i] - want).abs() / (u / r2));
+        let want_onset = (u - u0) * (1.0 / tau1 - 1.0 / tau2) * (-dt / tau2).exp();
+        worst_onset = worst_onset.max((s[1][k_u][i] - want_onset).abs() / (u / tau1));
     }
     assert!(worst < 1e-4, "worst scaled error {worst}");
+    // The jump is taken at the first sample at or after t_f: h/τ₂ = 0.005.
+    assert!(worst_onset < 5e-3, "worst scaled onset error {worst_onset}");
 }

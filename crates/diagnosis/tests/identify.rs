@@ -1,0 +1,115 @@
+//! Fault identification (`bgfdi_diagnosis::identify`) on simulated EMA records with 1 %
+//! noise: the estimated value, its interval and the onset against what was injected; the
+//! candidate that the fit prefers; pairs when no single fault explains the record.
+
+use bgfdi_diagnosis::{identify, IdentifyOptions, EXPLAINED_RMS};
+use bgfdi_sim::{SimOptions, Simulator};
+
+fn ema() -> bgfdi_model::Model {
+    let p = format!("{}/../../models/ema.bg", env!("CARGO_MANIFEST_DIR"));
+    bgfdi_model::parse_model("ema.bg", &std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+/// A noisy record of `faults` (injected together) over 1.5 s at 10 kHz.
+fn record(m: &bgfdi_model::Model, faults: &[&str]) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let (m, name) = if faults.len() == 1 {
+        (m.clone(), faults[0].to_string())
+    } else {
+        m.with_combined_fault(faults).unwrap()
+    };
+    let sim = Simulator::new(&m, Some(&name)).unwrap();
+    let run = sim
+        .run(&SimOptions {
+            t_end: 1.5,
+            rate: 1e4,
+            noise: 0.01,
+            seed: 21,
+            fault: Some(name),
+            ..Default::default()
+        })
+        .unwrap();
+    (run.t, run.sensors)
+}
+
+fn names(list: &[&str]) -> Vec<Vec<String>> {
+    list.iter().map(|n| vec![n.to_string()]).collect()
+}
+
+/// Short circuit (R_w × 0.1 at 1 s): R_w explains the record, U_s and L_w do not; the
+/// value is within 0.5 % and its interval holds the truth; the onset within 1 ms.
+#[test]
+fn a_short_circuit_is_identified_with_its_value_and_onset() {
+    let m = ema();
+    let (t, y) = record(&m, &["short_circuit"]);
+    let id = identify(
+        &m,
+        &t,
+        &y,
+        &names(&["U_s", "L_w", "R_w"]),
+        &IdentifyOptions::default(),
+    )
+    .unwrap();
+    let best = &id.fits[0];
+    assert_eq!(best.name, "R_w", "{id:#?}");
+    assert_eq!(id.best, ["R_w"]);
+    assert!(id.explained && best.residual_rms < EXPLAINED_RMS);
+    let e = &best.estimates[0];
+    assert!((e.value - 0.15).abs() < 0.005 * 0.15, "{e:?}");
+    assert!(e.ci95[0] <= 0.15 && 0.15 <= e.ci95[1], "{e:?}");
+    assert!((best.onset - 1.0).abs() < 1e-3, "onset {}", best.onset);
+    // The others leave the output error far above the noise.
+    for f in &id.fits[1..] {
+        assert!(f.residual_rms > 2.0 * best.residual_rms, "{f:?}");
+    }
+}
+
+/// Jamming (R_fr × 1000): the FSM cannot tell R_fr from M_r, the fit can.
+#[test]
+fn a_jam_is_told_apart_from_the_rod_mass_by_the_fit() {
+    let m = ema();
+    let (t, y) = record(&m, &["jamming"]);
+    let opts = IdentifyOptions {
+        onset: Some(1.0),
+        ..Default::default()
+    };
+    let id = identify(&m, &t, &y, &names(&["M_r", "R_fr"]), &opts).unwrap();
+    assert_eq!(id.best, ["R_fr"], "{id:#?}");
+    let e = &id.fits[0].estimates[0];
+    assert!((e.value / 1e7 - 1.0).abs() < 0.01, "{e:?}");
+    assert!(id.fits[1].residual_rms > 10.0, "{:?}", id.fits[1]);
+}
+
+/// Short circuit and jam together: no single candidate explains the record, so pairs are
+/// fitted, and the injected pair is ranked first with both values.
+#[test]
+fn a_double_fault_ranks_the_injected_pair_first() {
+    let m = ema();
+    let (t, y) = record(&m, &["short_circuit", "jamming"]);
+    let opts = IdentifyOptions {
+        onset: Some(1.0),
+        ..Default::default()
+    };
+    let id = identify(&m, &t, &y, &names(&["R_w", "R_fr", "M_r"]), &opts).unwrap();
+    assert!(id.pairs_tried, "{id:#?}");
+    let best = &id.fits[0];
+    assert_eq!(best.name, "R_w+R_fr", "{id:#?}");
+    assert!(id.explained, "{best:?}");
+    let v: Vec<f64> = best.estimates.iter().map(|e| e.value).collect();
+    assert!(
+        (v[0] / 0.15 - 1.0).abs() < 0.01 && (v[1] / 1e7 - 1.0).abs() < 0.01,
+        "{v:?}"
+    );
+}
+
+/// A record that does not start at t = 0 is refused (fits simulate from the initial
+/// state), as is an unknown parameter.
+#[test]
+fn records_and_parameters_it_cannot_use_are_refused() {
+    let m = ema();
+    let (t, y) = record(&m, &["short_circuit"]);
+    let late: Vec<f64> = t.iter().map(|t| t + 0.5).collect();
+    let e = identify(&m, &late, &y, &names(&["R_w"]), &IdentifyOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("must start at t = 0"), "{e}");
+    let e = identify(&m, &t, &y, &names(&["R_nope"]), &IdentifyOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("R_nope"), "{e}");
+}
