@@ -3,7 +3,7 @@
 
 use crate::diagnose::{self, ResidualArgs};
 use anyhow::{Context, Result};
-use bgfdi_diagnosis::{identify, top_candidates, IdentifyOptions};
+use bgfdi_diagnosis::{identify, top_candidates, Hypothesis, IdentifyOptions};
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -13,6 +13,7 @@ pub struct IdentifyArgs<'a> {
     pub measurements: &'a Path,
     pub thresholds: Option<&'a Path>,
     pub parameters: &'a [String],
+    pub fault: Option<&'a str>,
     pub onset: Option<f64>,
     pub json: bool,
     pub residual: &'a ResidualArgs,
@@ -22,6 +23,9 @@ pub struct IdentifyArgs<'a> {
 pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
     if a.parameters.is_empty() && a.thresholds.is_none() {
         crate::usage!("identify needs the candidates: give --thresholds (from `bgfdi calibrate`, to isolate first) or --parameters P1,P2 (to fit those jointly)");
+    }
+    if a.fault.is_some() && a.parameters.is_empty() {
+        crate::usage!("--fault fits a fault mode's own parameters: name them with --parameters (e.g. --fault backlash --parameters b_bl)");
     }
     if let Some(t0) = a.onset {
         if !t0.is_finite() || t0 < 0.0 {
@@ -39,8 +43,20 @@ pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
     // The candidates: the named parameters jointly, else what isolation names.
     let mut skipped: Vec<String> = Vec::new();
     let mut isolation = serde_json::Value::Null;
-    let candidates: Vec<Vec<String>> = if !a.parameters.is_empty() {
-        vec![a.parameters.to_vec()]
+    let candidates: Vec<Hypothesis> = if !a.parameters.is_empty() {
+        if let Some(f) = a.fault {
+            if l.model.fault(f).is_none() {
+                let known: Vec<&str> = l.model.faults.iter().map(|f| f.name.as_str()).collect();
+                crate::usage!(
+                    "unknown fault mode `{f}`; the model's fault modes are: {}",
+                    known.join(", ")
+                );
+            }
+        }
+        vec![Hypothesis {
+            mode: a.fault.map(str::to_string),
+            parameters: a.parameters.to_vec(),
+        }]
     } else {
         let th = diagnose::read_thresholds(a.thresholds.expect("checked above"), &d)?;
         th.check_rate(1.0 / rec.h)
@@ -75,11 +91,14 @@ pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
         let is_param = |n: &str| l.model.param(n).is_some();
         skipped.extend(names.iter().filter(|n| !is_param(n)).cloned());
         names.retain(|n| is_param(n));
-        let mut groups: Vec<Vec<String>> = names.into_iter().map(|n| vec![n]).collect();
+        let mut groups: Vec<Hypothesis> = names
+            .iter()
+            .map(|n| Hypothesis::parameters(&[n.as_str()]))
+            .collect();
         if dec.candidates.is_empty() {
             for [p, q] in &dec.pairs {
                 if is_param(p) && is_param(q) {
-                    groups.push(vec![p.clone(), q.clone()]);
+                    groups.push(Hypothesis::parameters(&[p.as_str(), q.as_str()]));
                 }
             }
         }

@@ -220,6 +220,7 @@ enum Command {
     ///   bgfdi calibrate models/ema.bg --out th.json
     ///   bgfdi identify models/ema.bg --measurements run.csv --thresholds th.json
     ///   bgfdi identify models/ema.bg --measurements run.csv --parameters R_w --format json
+    ///   bgfdi identify models/ema.bg --measurements bl.csv --fault backlash --parameters b_bl
     Identify {
         model: PathBuf,
         /// Measurement file: CSV, or Parquet when it ends in `.parquet`.
@@ -232,6 +233,10 @@ enum Command {
         /// candidates).
         #[arg(long, value_delimiter = ',')]
         parameters: Vec<String>,
+        /// Fit within this fault mode of the model (its replaced laws applied), the
+        /// parameters of --parameters free: `--fault backlash --parameters b_bl`.
+        #[arg(long)]
+        fault: Option<String>,
         /// The fault's onset [s], when known (else estimated).
         #[arg(long)]
         onset: Option<f64>,
@@ -490,6 +495,7 @@ fn run(cli: Cli) -> ExitCode {
             measurements,
             thresholds,
             parameters,
+            fault,
             onset,
             format,
             residual,
@@ -498,6 +504,7 @@ fn run(cli: Cli) -> ExitCode {
             measurements: &measurements,
             thresholds: thresholds.as_deref(),
             parameters: &parameters,
+            fault: fault.as_deref(),
             onset,
             json: format == Format::Json,
             residual: &residual,

@@ -130,6 +130,16 @@ fn identify_refuses_what_it_cannot_use() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(texts(&o).1.contains("R_nope"), "{}", texts(&o).1);
+    let o = bgfdi(&[
+        "identify",
+        EMA,
+        "--measurements",
+        run_s,
+        "--fault",
+        "backlash",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(texts(&o).1.contains("--parameters"), "{}", texts(&o).1);
     let late = tmp("late.csv");
     let text = std::fs::read_to_string(&run).unwrap();
     let mut lines = text.lines();

@@ -36,6 +36,11 @@ pub const COST_TIE: f64 = 10.0;
 /// the simulation's own error and the onset's sampling).
 pub const EXPLAINED_RMS: f64 = 2.0;
 
+/// A single parameter that the local fit cannot explain is scanned over this many decades
+/// either side of its nominal value, in steps of this factor.
+const SCAN_DECADES: f64 = 2.0;
+const SCAN_STEP: f64 = 1.06;
+
 /// At most this many pairs are fitted when no single candidate explains the record.
 const MAX_PAIRS: usize = 10;
 
@@ -108,6 +113,8 @@ pub enum IdentifyError {
     Record(String),
     #[error("parameter `{0}` is not a parameter of the model")]
     UnknownParameter(String),
+    #[error("`{0}` is not a fault mode of the model")]
+    UnknownMode(String),
     #[error("simulating the model failed: {0}")]
     Simulation(String),
     #[error("no candidate to fit: {0}")]
@@ -165,24 +172,37 @@ struct Problem<'a> {
 impl Problem<'_> {
     /// A simulator of the model whose fault mode sets `params` (at their nominal values
     /// until [`Problem::run`] retunes it), or the nominal one for no parameters.
-    fn simulator(&self, params: &[ParamId]) -> Result<Simulator, String> {
-        if params.is_empty() {
+    /// With `mode`, the fault mode's own changes come too (its replaced laws, its other
+    /// parameter changes), and `params` are set on top of them.
+    fn simulator(&self, mode: Option<&Fault>, params: &[ParamId]) -> Result<Simulator, String> {
+        if params.is_empty() && mode.is_none() {
             return Simulator::new(self.model, None).map_err(|e| e.to_string());
         }
         let mut m = self.model.clone();
+        let mut changes: Vec<FaultChange> = mode
+            .map(|f| {
+                f.changes
+                    .iter()
+                    .filter(|c| match c {
+                        FaultChange::SetParam { param, .. }
+                        | FaultChange::ScaleParam { param, .. } => !params.contains(param),
+                        _ => true,
+                    })
+                    .cloned()
+                    .collect()
+            })
+            .unwrap_or_default();
+        changes.extend(params.iter().map(|&param| FaultChange::SetParam {
+            param,
+            value: self.model.params[param].value,
+        }));
         m.faults.push(Fault {
             name: FIT_FAULT.into(),
             time: 0.0,
             description: None,
-            changes: params
-                .iter()
-                .map(|&param| FaultChange::SetParam {
-                    param,
-                    value: self.model.params[param].value,
-                })
-                .collect(),
-            change_spans: params.iter().map(|_| 0..0).collect(),
-            keep: Default::default(),
+            change_spans: changes.iter().map(|_| 0..0).collect(),
+            changes,
+            keep: mode.map(|f| f.keep).unwrap_or_default(),
             span: 0..0,
         });
         Simulator::new(&m, Some(FIT_FAULT)).map_err(|e| e.to_string())
@@ -214,7 +234,7 @@ impl Problem<'_> {
     ) -> Result<bgfdi_sim::SimResult, String> {
         self.tune(sim, params, values, onset)?;
         let mut o = self.opts.clone();
-        o.fault = (!params.is_empty()).then(|| FIT_FAULT.into());
+        o.fault = sim.fault().map(Into::into);
         let run = sim.run(&o).map_err(|e| e.to_string())?;
         if run.t.len() != self.y[0].len() {
             return Err(format!(
@@ -422,6 +442,7 @@ fn far_starts(p: usize) -> Vec<Vec<f64>> {
 /// few starts within `bracket`.
 fn fit(
     pb: &Problem,
+    mode: Option<&Fault>,
     params: &[ParamId],
     onset: Option<f64>,
     bracket: (f64, f64),
@@ -429,7 +450,7 @@ fn fit(
 ) -> Result<Fit, String> {
     let p = params.len();
     let nominal: Vec<f64> = params.iter().map(|&j| pb.model.params[j].value).collect();
-    let mut sim = pb.simulator(params)?;
+    let mut sim = pb.simulator(mode, params)?;
     let mut best: Option<Converged> = None;
     let keep = |c: Result<Converged, String>, best: &mut Option<Converged>| {
         if let Ok(c) = c {
@@ -487,7 +508,24 @@ fn fit(
         let t0 = best
             .as_ref()
             .map_or(onset.unwrap_or(bracket.1), |b| b.at.onset);
-        for start in far_starts(p) {
+        // The cost of a law's parameter can have a narrow basin (a backlash gap: ±10 %
+        // around the truth, worse than nominal outside it): scan 1/100 to 100 times the
+        // nominal value in 6 % steps, and start from the best point too.
+        let mut scan_best: Option<(f64, f64)> = None;
+        let steps = (2.0 * SCAN_DECADES * 10f64.ln() / SCAN_STEP.ln()).ceil() as usize;
+        for i in 0..=steps {
+            let u = -SCAN_DECADES * 10f64.ln() + i as f64 * SCAN_STEP.ln();
+            let values = values_of(&nominal, &[u]);
+            if let Ok(run) = pb.run(&mut sim, params, &values, t0) {
+                let c: f64 = pb.errors(&run).iter().map(|v| v * v).sum();
+                if c.is_finite() && scan_best.is_none_or(|b| c < b.1) {
+                    scan_best = Some((u, c));
+                }
+            }
+        }
+        let mut starts = far_starts(p);
+        starts.extend(scan_best.map(|(u, _)| vec![u]));
+        for start in starts {
             let start = Point {
                 u: start,
                 onset: t0,
@@ -549,12 +587,16 @@ fn fit(
         })
         .collect();
     let onset_ci95 = (q > p).then(|| [at.onset - 1.96 * sd[p], at.onset + 1.96 * sd[p]]);
+    let joined = params
+        .iter()
+        .map(|&j| pb.model.params[j].name.as_str())
+        .collect::<Vec<_>>()
+        .join("+");
     Ok(Fit {
-        name: params
-            .iter()
-            .map(|&j| pb.model.params[j].name.as_str())
-            .collect::<Vec<_>>()
-            .join("+"),
+        name: match mode {
+            Some(f) => format!("{}({joined})", f.name),
+            None => joined,
+        },
         onset: at.onset,
         onset_ci95,
         estimates,
@@ -564,13 +606,32 @@ fn fit(
     })
 }
 
-/// Identify each candidate (a set of parameter names fitted jointly) from the record `t`,
-/// `y` (the model's sensors, in model order, measured).
+/// A candidate to fit: parameters that change at the onset, fitted jointly, optionally
+/// within one of the model's fault modes (its replaced laws and other changes applied
+/// too): `backlash` with its gap `b_bl` free.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Hypothesis {
+    pub mode: Option<String>,
+    pub parameters: Vec<String>,
+}
+
+impl Hypothesis {
+    /// Parameters alone, fitted jointly.
+    pub fn parameters(names: &[&str]) -> Hypothesis {
+        Hypothesis {
+            mode: None,
+            parameters: names.iter().map(|n| n.to_string()).collect(),
+        }
+    }
+}
+
+/// Identify each candidate from the record `t`, `y` (the model's sensors, in model order,
+/// measured).
 pub fn identify(
     model: &Model,
     t: &[f64],
     y: &[Vec<f64>],
-    candidates: &[Vec<String>],
+    candidates: &[Hypothesis],
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
     let rate = record_rate(t)?;
@@ -586,17 +647,36 @@ pub fn identify(
             "name the parameters to estimate".into(),
         ));
     }
-    let mut groups = Vec::new();
+    let mut groups: Vec<Vec<ParamId>> = Vec::new();
+    let mut modes: Vec<Option<&Fault>> = Vec::new();
     for c in candidates {
         let mut ids = Vec::new();
-        for name in c {
+        for name in &c.parameters {
             ids.push(
                 model
                     .param(name)
                     .ok_or_else(|| IdentifyError::UnknownParameter(name.clone()))?,
             );
         }
+        let mode = match &c.mode {
+            Some(m) => Some(
+                model
+                    .fault(m)
+                    .ok_or_else(|| IdentifyError::UnknownMode(m.clone()))?,
+            ),
+            None => None,
+        };
+        if ids.is_empty() {
+            return Err(IdentifyError::NoCandidate(format!(
+                "{}no parameter to estimate",
+                c.mode
+                    .as_ref()
+                    .map(|m| format!("fault mode `{m}`: "))
+                    .unwrap_or_default()
+            )));
+        }
         groups.push(ids);
+        modes.push(mode);
     }
     let t_end = t[t.len() - 1];
     let mut sim = opts.sim.clone();
@@ -612,7 +692,7 @@ pub fn identify(
     };
     // The nominal model's error, and where it leaves the noise: the first sample from
     // which the mean of the squared error over 5 ms exceeds 4 (1 for noise alone).
-    let mut nominal_sim = pb.simulator(&[]).map_err(IdentifyError::Simulation)?;
+    let mut nominal_sim = pb.simulator(None, &[]).map_err(IdentifyError::Simulation)?;
     let nominal = pb
         .run(&mut nominal_sim, &[], &[], 0.0)
         .map_err(IdentifyError::Simulation)?;
@@ -643,14 +723,17 @@ pub fn identify(
         (dev + window as f64 / rate).min(t_end),
     );
     let mut fits = Vec::new();
-    for g in &groups {
-        fits.push(fit(&pb, g, opts.onset, bracket, None).map_err(IdentifyError::Simulation)?);
+    for (g, mode) in groups.iter().zip(&modes) {
+        fits.push(
+            fit(&pb, *mode, g, opts.onset, bracket, None).map_err(IdentifyError::Simulation)?,
+        );
     }
     // Multiple faults: when no single candidate explains the record, pairs of them.
     let singles: Vec<ParamId> = groups
         .iter()
-        .filter(|g| g.len() == 1)
-        .map(|g| g[0])
+        .zip(&modes)
+        .filter(|(g, m)| g.len() == 1 && m.is_none())
+        .map(|(g, _)| g[0])
         .collect();
     let mut pairs_tried = false;
     if !fits.iter().any(|f| f.residual_rms <= EXPLAINED_RMS) && singles.len() >= 2 {
@@ -685,7 +768,8 @@ pub fn identify(
         for g in &pairs {
             let warm: Vec<f64> = g.iter().map(|&id| single_u(id)).collect();
             more.push(
-                fit(&pb, g, opts.onset, bracket, Some(&warm)).map_err(IdentifyError::Simulation)?,
+                fit(&pb, None, g, opts.onset, bracket, Some(&warm))
+                    .map_err(IdentifyError::Simulation)?,
             );
         }
         fits.extend(more);

@@ -2,7 +2,7 @@
 //! noise: the estimated value, its interval and the onset against what was injected; the
 //! candidate that the fit prefers; pairs when no single fault explains the record.
 
-use bgfdi_diagnosis::{identify, IdentifyOptions, EXPLAINED_RMS};
+use bgfdi_diagnosis::{identify, Hypothesis, IdentifyOptions, EXPLAINED_RMS};
 use bgfdi_sim::{SimOptions, Simulator};
 
 fn ema() -> bgfdi_model::Model {
@@ -31,8 +31,8 @@ fn record(m: &bgfdi_model::Model, faults: &[&str]) -> (Vec<f64>, Vec<Vec<f64>>) 
     (run.t, run.sensors)
 }
 
-fn names(list: &[&str]) -> Vec<Vec<String>> {
-    list.iter().map(|n| vec![n.to_string()]).collect()
+fn names(list: &[&str]) -> Vec<Hypothesis> {
+    list.iter().map(|n| Hypothesis::parameters(&[n])).collect()
 }
 
 /// Short circuit (R_w × 0.1 at 1 s): R_w explains the record, U_s and L_w do not; the
@@ -99,6 +99,38 @@ fn a_double_fault_ranks_the_injected_pair_first() {
         (v[0] / 0.15 - 1.0).abs() < 0.01 && (v[1] / 1e7 - 1.0).abs() < 0.01,
         "{v:?}"
     );
+}
+
+/// Backlash: the fault mode replaces the screw's spring law; its gap `b_bl` is fitted
+/// within that mode. The plant's gap is 0.45 mm, the model's 0.3 mm. The cost is flat
+/// and worse than nominal outside ±10 % of the truth, so a local fit from 0.3 mm fails
+/// and the scan finds the basin.
+#[test]
+fn the_backlash_gap_is_estimated_within_the_fault_mode() {
+    let m = ema();
+    let plant_src = std::fs::read_to_string(format!(
+        "{}/../../models/ema.bg",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap()
+    .replace("param b_bl  = 0.3e-3 ", "param b_bl  = 0.45e-3");
+    let plant = bgfdi_model::parse_model("plant.bg", &plant_src).unwrap();
+    assert_eq!(plant.params[plant.param("b_bl").unwrap()].value, 0.45e-3);
+    let (t, y) = record(&plant, &["backlash"]);
+    let h = Hypothesis {
+        mode: Some("backlash".into()),
+        parameters: vec!["b_bl".into()],
+    };
+    let opts = IdentifyOptions {
+        onset: Some(1.0),
+        ..Default::default()
+    };
+    let id = identify(&m, &t, &y, &[h], &opts).unwrap();
+    let f = &id.fits[0];
+    assert_eq!(f.name, "backlash(b_bl)");
+    assert!(id.explained, "{f:?}");
+    let b = f.estimates[0].value;
+    assert!((b / 0.45e-3 - 1.0).abs() < 0.1, "gap {b}");
 }
 
 /// A record that does not start at t = 0 is refused (fits simulate from the initial
