@@ -282,6 +282,7 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         Vec::new()
     };
     let mut figures = String::new();
+    let mut ident = String::from("| scenario | injected | hypotheses fitted | best | estimate (95 % interval) | onset | output error |\n|---|---|---|---|---|---|---|\n");
     let seed = 1;
     for sc in &scenarios {
         let name = sc.clone().unwrap_or_else(|| "normal".into());
@@ -315,6 +316,10 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
             _ => "-".into(),
         };
         let p = paper3.iter().find(|(f, _, _)| *f == name);
+        // Identification of the faults of Table 3 from the same record.
+        if let (Some(f), Some(_)) = (sc.as_deref().and_then(|f| m.fault(f)), p) {
+            ident.push_str(&identification_row(&d, f, &run, &dec)?);
+        }
         table3.push_str(&format!(
             "| {name} | {} | {} | {} | {delay} | {} | {} |\n",
             if injected.is_empty() {
@@ -458,6 +463,8 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         100.0 * cal.noise
     );
     md.push_str(&table3);
+    md.push_str("\n### Identification of each fault (`bgfdi identify`, same records)\n\nAfter isolation, each candidate parameter, and each fault mode touching the candidates with its own parameters free, is fitted to the record by output-error Levenberg–Marquardt (Jacobian from the forward sensitivity equations); the onset is fitted with it. Output error in noise units: about 1 when the fit explains the record, at most 2 counts as explained.\n\n");
+    md.push_str(&ident);
     if runs > 0 {
         let _ = write!(
             md,
@@ -482,6 +489,109 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         started.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// A number with 5 significant digits: plain between 10⁻³ and 10⁵, else in exponent form.
+fn sig5(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let e = x.abs().log10().floor() as i32;
+    if (-3..5).contains(&e) {
+        format!("{x:.*}", (4 - e).max(0) as usize)
+    } else {
+        format!("{x:.4e}")
+    }
+}
+
+/// What a fault mode injects, as values: `R_w × 0.1 = 0.15`.
+fn injected_values(m: &bgfdi_model::Model, f: &bgfdi_model::Fault) -> String {
+    use bgfdi_model::FaultChange;
+    let mut parts = Vec::new();
+    for c in &f.changes {
+        match c {
+            FaultChange::ScaleParam { param, factor } => {
+                let p = &m.params[*param];
+                parts.push(format!(
+                    "{} × {} = {}",
+                    p.name,
+                    factor,
+                    sig5(p.value * factor)
+                ));
+            }
+            FaultChange::SetParam { param, value } => {
+                parts.push(format!("{} = {}", m.params[*param].name, sig5(*value)));
+            }
+            FaultChange::ReplaceLaw { element, .. } => {
+                parts.push(format!("law of {}", m.elements[*element].name));
+            }
+            FaultChange::Sensor { sensor, .. } => {
+                parts.push(format!("sensor {}", m.sensors[*sensor].name))
+            }
+        }
+    }
+    parts.join("; ")
+}
+
+/// One row of the identification table: the hypotheses isolation leaves, fitted to `run`.
+fn identification_row(
+    d: &bgfdi_diagnosis::Diagnoser,
+    f: &bgfdi_model::Fault,
+    run: &bgfdi_sim::SimResult,
+    dec: &bgfdi_diagnosis::Decision,
+) -> Result<String> {
+    let (hyps, _) = bgfdi_diagnosis::hypotheses_after(d, dec);
+    let injected = injected_values(&d.model, f);
+    if hyps.is_empty() {
+        return Ok(format!(
+            "| {} | {injected} | none | - | - | - | - |\n",
+            f.name
+        ));
+    }
+    let names: Vec<String> = hyps
+        .iter()
+        .map(|h| match &h.mode {
+            Some(m) => format!("{m}({})", h.parameters.join("+")),
+            None => h.parameters.join("+"),
+        })
+        .collect();
+    let id = bgfdi_diagnosis::identify(
+        &d.model,
+        &run.t,
+        &run.sensors,
+        &hyps,
+        &bgfdi_diagnosis::IdentifyOptions::default(),
+    )
+    .map_err(|e| anyhow::anyhow!("identification of {} failed: {e}", f.name))?;
+    let b = &id.fits[0];
+    let est: Vec<String> = b
+        .estimates
+        .iter()
+        .map(|e| {
+            format!(
+                "{} = {} [{}, {}]",
+                e.parameter,
+                sig5(e.value),
+                sig5(e.ci95[0]),
+                sig5(e.ci95[1])
+            )
+        })
+        .collect();
+    let best = if id.best.len() > 1 {
+        format!("not told apart: {}", id.best.join(", "))
+    } else if !id.explained {
+        format!("{} (does not explain the record)", b.name)
+    } else {
+        b.name.clone()
+    };
+    Ok(format!(
+        "| {} | {injected} | {} | {best} | {} | {:.4} s | {:.2} |\n",
+        f.name,
+        names.join(", "),
+        est.join("; "),
+        b.onset,
+        b.residual_rms
+    ))
 }
 
 /// Escape text for HTML element content and double-quoted attribute values.

@@ -3,7 +3,7 @@
 
 use crate::diagnose::{self, ResidualArgs};
 use anyhow::{Context, Result};
-use bgfdi_diagnosis::{identify, top_candidates, Hypothesis, IdentifyOptions};
+use bgfdi_diagnosis::{hypotheses_after, identify, Hypothesis, IdentifyOptions};
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -80,28 +80,8 @@ pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
             }
             return Ok(ExitCode::SUCCESS);
         }
-        let mut names: Vec<String> = if dec.candidates.is_empty() {
-            top_candidates(&dec.ranking)
-                .into_iter()
-                .map(str::to_string)
-                .collect()
-        } else {
-            dec.candidates.clone()
-        };
-        let is_param = |n: &str| l.model.param(n).is_some();
-        skipped.extend(names.iter().filter(|n| !is_param(n)).cloned());
-        names.retain(|n| is_param(n));
-        let mut groups: Vec<Hypothesis> = names
-            .iter()
-            .map(|n| Hypothesis::parameters(&[n.as_str()]))
-            .collect();
-        if dec.candidates.is_empty() {
-            for [p, q] in &dec.pairs {
-                if is_param(p) && is_param(q) {
-                    groups.push(Hypothesis::parameters(&[p.as_str(), q.as_str()]));
-                }
-            }
-        }
+        let (groups, sensors) = hypotheses_after(&d, &dec);
+        skipped = sensors;
         if groups.is_empty() {
             anyhow::bail!(
                 "isolation names no parameter to estimate (candidates: {}); a sensor fault is not a parameter: name parameters with --parameters",

@@ -266,6 +266,27 @@ impl Problem<'_> {
     }
 }
 
+/// `(1 + ρ)/(1 − ρ)` for the lag-1 autocorrelation `ρ` of the errors `e` (sensor-major,
+/// `sensors` blocks), weighted by each block's energy; at least 1 (white errors), at
+/// most 10⁶. The AR(1) ratio of the sample count to the effective one.
+fn correlation_inflation(e: &[f64], sensors: usize) -> f64 {
+    let len = e.len() / sensors.max(1);
+    if len < 3 {
+        return 1.0;
+    }
+    let (mut num, mut den) = (0.0, 0.0);
+    for block in e.chunks(len) {
+        num += block.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+        den += block.iter().map(|v| v * v).sum::<f64>();
+    }
+    let rho = if den > 0.0 {
+        (num / den).clamp(-0.999_999, 0.999_999)
+    } else {
+        0.0
+    };
+    ((1.0 + rho) / (1.0 - rho)).clamp(1.0, 1e6)
+}
+
 /// θ from the fit variables `u`.
 fn values_of(nominal: &[f64], u: &[f64]) -> Vec<f64> {
     nominal
@@ -424,6 +445,61 @@ fn fit_from(
     })
 }
 
+/// Golden-section search of the onset within 10 sample intervals of the best fit's, the
+/// parameters fitted at each point (from the best so far): the cost is sharp in the onset
+/// where a large fault starts (the joint step can stall a sample or two off), and smooth
+/// enough within those samples for the section to close on it.
+fn refine_onset(
+    pb: &Problem,
+    sim: &mut Simulator,
+    params: &[ParamId],
+    nominal: &[f64],
+    bracket: (f64, f64),
+    best: &mut Option<Converged>,
+) {
+    let Some(b) = best.as_ref() else { return };
+    let h = 1.0 / pb.rate();
+    let (mut a, mut c) = (
+        (b.at.onset - 10.0 * h).max(bracket.0),
+        (b.at.onset + 10.0 * h).min(bracket.1),
+    );
+    let mut eval = |t0: f64, best: &mut Option<Converged>| -> f64 {
+        let u = best
+            .as_ref()
+            .map_or(vec![0.0; params.len()], |b| b.at.u.clone());
+        let start = Point { u, onset: t0 };
+        match fit_from(pb, sim, params, nominal, start, false, bracket) {
+            Ok(r) => {
+                let cost = r.cost;
+                if best.as_ref().is_none_or(|b| cost < b.cost) {
+                    *best = Some(r);
+                }
+                cost
+            }
+            Err(_) => f64::INFINITY,
+        }
+    };
+    let g = 0.618_033_988_75;
+    let (mut x1, mut x2) = (c - g * (c - a), a + g * (c - a));
+    let (mut f1, mut f2) = (eval(x1, best), eval(x2, best));
+    for _ in 0..10 {
+        if c - a < 0.2 * h {
+            break;
+        }
+        if f1 < f2 {
+            c = x2;
+            (x2, f2) = (x1, f1);
+            x1 = c - g * (c - a);
+            f1 = eval(x1, best);
+        } else {
+            a = x1;
+            (x1, f1) = (x2, f2);
+            x2 = a + g * (c - a);
+            f2 = eval(x2, best);
+        }
+    }
+}
+
 /// Starting points far from the nominal values: every parameter 10⁻³ or 10³ times it, in
 /// every combination (at most 2⁴; used for single parameters).
 fn far_starts(p: usize) -> Vec<Vec<f64>> {
@@ -447,6 +523,7 @@ fn fit(
     onset: Option<f64>,
     bracket: (f64, f64),
     warm: Option<&[f64]>,
+    thorough: bool,
 ) -> Result<Fit, String> {
     let p = params.len();
     let nominal: Vec<f64> = params.iter().map(|&j| pb.model.params[j].value).collect();
@@ -495,6 +572,7 @@ fn fit(
                     &mut best,
                 );
             }
+            refine_onset(pb, &mut sim, params, &nominal, bracket, &mut best);
         }
     }
     // A fit that does not explain the record may sit where the outputs barely depend on
@@ -504,7 +582,7 @@ fn fit(
         b.as_ref()
             .is_some_and(|b| (b.cost / pb.n() as f64).sqrt() <= EXPLAINED_RMS)
     };
-    if !explained(&best) && p == 1 {
+    if thorough && !explained(&best) && p == 1 {
         let t0 = best
             .as_ref()
             .map_or(onset.unwrap_or(bracket.1), |b| b.at.onset);
@@ -556,7 +634,14 @@ fn fit(
     };
     let q = jtj.len().isqrt();
     let n = pb.n() as f64;
-    let s2 = cost / (n - q as f64).max(1.0);
+    // What the fit leaves that is not white noise (the model's and the simulation's own
+    // error, correlated in time) carries less information than N samples would: the
+    // variance grows by (1 + ρ)/(1 − ρ), ρ the lag-1 autocorrelation of the errors.
+    let inflation = pb
+        .run(&mut sim, params, &values_of(&nominal, &at.u), at.onset)
+        .map(|r| correlation_inflation(&pb.errors(&r), pb.y.len()))
+        .unwrap_or(1.0);
+    let s2 = cost / (n - q as f64).max(1.0) * inflation;
     // cov = s² (JᵀJ)⁻¹, column by column.
     let mut sd = vec![f64::INFINITY; q];
     for (j, sdj) in sd.iter_mut().enumerate() {
@@ -604,6 +689,97 @@ fn fit(
         cost,
         iterations,
     })
+}
+
+/// The hypotheses identification tries after isolation, from the decision `dec` on a
+/// record:
+///
+/// * each parameter among the candidates, alone: the exact candidates, else the top of
+///   the graded ranking;
+/// * when no single signature matches, the pairs of parameters that explain it together
+///   (`Decision::pairs`);
+/// * each fault mode of the model that touches a candidate and is more than one parameter
+///   change (a replaced law, or several parameters), with its own parameters free: those it
+///   sets or scales, and those its replaced laws introduce (read by the new law, not by the
+///   element's nominal one). A fit within it starts from the mode's values.
+///
+/// Also gives the sensor candidates, apart: a bias is not a parameter.
+pub fn hypotheses_after(
+    d: &crate::Diagnoser,
+    dec: &crate::Decision,
+) -> (Vec<Hypothesis>, Vec<String>) {
+    let m = &d.model;
+    let mut names: Vec<String> = if dec.candidates.is_empty() {
+        crate::top_candidates(&dec.ranking)
+            .into_iter()
+            .map(str::to_string)
+            .collect()
+    } else {
+        dec.candidates.clone()
+    };
+    let is_param = |n: &str| m.param(n).is_some();
+    let sensors: Vec<String> = names.iter().filter(|n| !is_param(n)).cloned().collect();
+    names.retain(|n| is_param(n));
+    let mut out: Vec<Hypothesis> = names
+        .iter()
+        .map(|n| Hypothesis::parameters(&[n.as_str()]))
+        .collect();
+    if dec.candidates.is_empty() {
+        for [p, q] in &dec.pairs {
+            if is_param(p) && is_param(q) {
+                out.push(Hypothesis::parameters(&[p.as_str(), q.as_str()]));
+            }
+        }
+    }
+    let touched: std::collections::BTreeSet<&str> =
+        names.iter().chain(&sensors).map(String::as_str).collect();
+    for f in &m.faults {
+        if f.changes
+            .iter()
+            .any(|c| matches!(c, FaultChange::Sensor { .. }))
+        {
+            continue;
+        }
+        let comps = d.fault_components(&f.name);
+        if !comps.iter().any(|c| touched.contains(c.as_str())) {
+            continue;
+        }
+        let mut params: Vec<String> = Vec::new();
+        let mut laws = 0;
+        for c in &f.changes {
+            match c {
+                FaultChange::SetParam { param, .. } | FaultChange::ScaleParam { param, .. } => {
+                    params.push(m.params[*param].name.clone())
+                }
+                FaultChange::ReplaceLaw { element, law } => {
+                    laws += 1;
+                    let nominal: Vec<u32> = m.elements[*element]
+                        .law
+                        .as_ref()
+                        .map(|l| m.pool.vars(l.expr))
+                        .unwrap_or_default();
+                    for v in m.pool.vars(law.expr) {
+                        if let bgfdi_model::Sym::Param(p) = m.syms[v as usize] {
+                            if !nominal.contains(&v) {
+                                params.push(m.params[p].name.clone());
+                            }
+                        }
+                    }
+                }
+                FaultChange::Sensor { .. } => {}
+            }
+        }
+        params.sort();
+        params.dedup();
+        if params.is_empty() || (laws == 0 && params.len() < 2) {
+            continue;
+        }
+        out.push(Hypothesis {
+            mode: Some(f.name.clone()),
+            parameters: params,
+        });
+    }
+    (out, sensors)
 }
 
 /// A candidate to fit: parameters that change at the onset, fitted jointly, optionally
@@ -722,11 +898,61 @@ pub fn identify(
         (dev - 0.1).max(0.0),
         (dev + window as f64 / rate).min(t_end),
     );
-    let mut fits = Vec::new();
-    for (g, mode) in groups.iter().zip(&modes) {
-        fits.push(
-            fit(&pb, *mode, g, opts.onset, bracket, None).map_err(IdentifyError::Simulation)?,
-        );
+    // Within a fault mode, start from its own values of the parameters it changes.
+    let warm_of = |g: &[ParamId], mode: Option<&Fault>| -> Option<Vec<f64>> {
+        mode.map(|f| {
+            g.iter()
+                .map(|&j| {
+                    let nom = model.params[j].value;
+                    f.changes
+                        .iter()
+                        .find_map(|c| match c {
+                            FaultChange::ScaleParam { param, factor } if *param == j => {
+                                Some(factor.abs().max(1e-300).ln())
+                            }
+                            FaultChange::SetParam { param, value } if *param == j && nom != 0.0 => {
+                                Some((value / nom).abs().max(1e-300).ln())
+                            }
+                            _ => None,
+                        })
+                        .unwrap_or(0.0)
+                })
+                .collect()
+        })
+    };
+    // Local fits of every hypothesis, in parallel; then, if none explains the record, the
+    // single parameters again with restarts and a scan.
+    use rayon::prelude::*;
+    let fit_all = |idx: &[usize], thorough: bool| -> Result<Vec<Fit>, IdentifyError> {
+        idx.par_iter()
+            .map(|&i| {
+                let warm = warm_of(&groups[i], modes[i]);
+                fit(
+                    &pb,
+                    modes[i],
+                    &groups[i],
+                    opts.onset,
+                    bracket,
+                    warm.as_deref(),
+                    thorough,
+                )
+                .map_err(IdentifyError::Simulation)
+            })
+            .collect()
+    };
+    let all: Vec<usize> = (0..groups.len()).collect();
+    let mut fits = fit_all(&all, false)?;
+    if !fits.iter().any(|f| f.residual_rms <= EXPLAINED_RMS) {
+        let singles: Vec<usize> = all
+            .iter()
+            .copied()
+            .filter(|&i| groups[i].len() == 1)
+            .collect();
+        for (i, f) in singles.iter().zip(fit_all(&singles, true)?) {
+            if f.cost < fits[*i].cost {
+                fits[*i] = f;
+            }
+        }
     }
     // Multiple faults: when no single candidate explains the record, pairs of them.
     let singles: Vec<ParamId> = groups
@@ -768,7 +994,7 @@ pub fn identify(
         for g in &pairs {
             let warm: Vec<f64> = g.iter().map(|&id| single_u(id)).collect();
             more.push(
-                fit(&pb, None, g, opts.onset, bracket, Some(&warm))
+                fit(&pb, None, g, opts.onset, bracket, Some(&warm), false)
                     .map_err(IdentifyError::Simulation)?,
             );
         }

@@ -2,7 +2,10 @@
 //! noise: the estimated value, its interval and the onset against what was injected; the
 //! candidate that the fit prefers; pairs when no single fault explains the record.
 
-use bgfdi_diagnosis::{identify, Hypothesis, IdentifyOptions, EXPLAINED_RMS};
+use bgfdi_diagnosis::{
+    calibrate, hypotheses_after, identify, CalibrationOptions, Diagnoser, Hypothesis,
+    IdentifyOptions, EXPLAINED_RMS,
+};
 use bgfdi_sim::{SimOptions, Simulator};
 
 fn ema() -> bgfdi_model::Model {
@@ -12,6 +15,10 @@ fn ema() -> bgfdi_model::Model {
 
 /// A noisy record of `faults` (injected together) over 1.5 s at 10 kHz.
 fn record(m: &bgfdi_model::Model, faults: &[&str]) -> (Vec<f64>, Vec<Vec<f64>>) {
+    record_of(m, faults, 1.5)
+}
+
+fn record_of(m: &bgfdi_model::Model, faults: &[&str], t_end: f64) -> (Vec<f64>, Vec<Vec<f64>>) {
     let (m, name) = if faults.len() == 1 {
         (m.clone(), faults[0].to_string())
     } else {
@@ -20,7 +27,7 @@ fn record(m: &bgfdi_model::Model, faults: &[&str]) -> (Vec<f64>, Vec<Vec<f64>>) 
     let sim = Simulator::new(&m, Some(&name)).unwrap();
     let run = sim
         .run(&SimOptions {
-            t_end: 1.5,
+            t_end,
             rate: 1e4,
             noise: 0.01,
             seed: 21,
@@ -131,6 +138,51 @@ fn the_backlash_gap_is_estimated_within_the_fault_mode() {
     assert!(id.explained, "{f:?}");
     let b = f.estimates[0].value;
     assert!((b / 0.45e-3 - 1.0).abs() < 0.1, "gap {b}");
+}
+
+/// After isolation: a disconnection (k_cL and R_cL × 10⁻⁶) is explained by neither
+/// parameter alone; the model's fault mode that changes both is a hypothesis of its own,
+/// fitted from the mode's values, and it explains the record with k_cL within 1 %. On the
+/// CLI's 2 s record: the free-running load's weak spring (0.7 rad/s) needs the second
+/// after the fault; from 1.5 s records the estimate is 3 % low (measured, 291 for 300),
+/// with an interval that misses the truth.
+#[test]
+fn isolation_then_the_fault_modes_hypothesis_explains_a_disconnection() {
+    let m = ema();
+    let d = Diagnoser::from_model(&m, Default::default()).unwrap();
+    let cal = CalibrationOptions {
+        runs: 6,
+        t_end: 2.0,
+        rate: 1e4,
+        ..Default::default()
+    };
+    let th = calibrate(&d, &cal, &|| {}).unwrap();
+    let (t, y) = record_of(&m, &["disconnection"], 2.0);
+    let (_, dec) = d.evaluate(&t, &y, &th).unwrap();
+    let (hyps, sensors) = hypotheses_after(&d, &dec);
+    assert_eq!(sensors, ["v_L"]);
+    let mode = Hypothesis {
+        mode: Some("disconnection".into()),
+        parameters: vec!["R_cL".into(), "k_cL".into()],
+    };
+    assert!(hyps.contains(&mode), "{hyps:?}");
+    assert!(
+        hyps.contains(&Hypothesis::parameters(&["k_cL"])),
+        "{hyps:?}"
+    );
+    let id = identify(&m, &t, &y, &hyps, &IdentifyOptions::default()).unwrap();
+    let best = &id.fits[0];
+    assert_eq!(best.name, "disconnection(R_cL+k_cL)", "{id:#?}");
+    assert!(id.explained);
+    let k = best
+        .estimates
+        .iter()
+        .find(|e| e.parameter == "k_cL")
+        .unwrap();
+    assert!((k.value / 300.0 - 1.0).abs() < 0.01, "{k:?}");
+    for f in &id.fits[1..] {
+        assert!(f.residual_rms > 100.0, "{f:?}");
+    }
 }
 
 /// A record that does not start at t = 0 is refused (fits simulate from the initial
