@@ -129,7 +129,7 @@ fn extended_section(m: &bgfdi_model::Model) -> String {
     let fsm = FaultSignatureMatrix::derive(m, &dbg);
     let _ = writeln!(
         s,
-        "The DBG's residual sinks plus the fewest relations, combining junctions or leaving a sensor out of the inversion, that reach the isolability of all {} candidates ({}): {} classes of components. `bgfdi fsm --extended`, `bgfdi dbg --extended`.\n",
+        "The DBG's residual sinks plus the fewest relations, combining junctions or leaving a sensor out of the inversion, that reach the isolability of all {} candidates, over all residuals and over those that read no integrated state (they see a fault's level as long as it lasts) ({}): {} classes of components. `bgfdi fsm --extended`, `bgfdi dbg --extended`.\n",
         ext.candidates,
         if ext.exact { "a smallest set" } else { "greedy" },
         ext.classes
@@ -141,6 +141,74 @@ fn extended_section(m: &bgfdi_model::Model) -> String {
     }
     s.push_str(&fsm.to_markdown());
     s
+}
+
+/// The closed-loop EMA (models/ema_closed_loop.bg beside the model, docs/diagnosis.md
+/// section 10): its FSM, derived like Table 1, and one diagnosed run per fault mode with
+/// thresholds calibrated as the open loop's. Empty when the repository has no such model.
+fn closed_loop_section(root: &Path, noise: f64, seed: u64) -> Result<String> {
+    let path = root.join("models/ema_closed_loop.bg");
+    if !path.is_file() {
+        return Ok(String::new());
+    }
+    let Some((l, d)) = crate::diagnose::diagnoser(&path, ResidualSettings::default(), false)?
+    else {
+        anyhow::bail!(
+            "the closed-loop model `{}` does not derive a DBG",
+            path.display()
+        );
+    };
+    let m = &l.model;
+    let mut s = format!(
+        "\n## The closed-loop EMA (`{}`)\n\nThe same plant under position, speed and current control (PI loops reading the *measured* signals) through an averaged H-bridge, with a position sensor and the drive voltage measured (docs/diagnosis.md, section 10). The controller compensates: a fault that the open loop shows in the speed shows here in the control effort, and the matrix below is derived with the rule that a controller's law reads measured values (a leaf of the DBG).\n\n",
+        path.display()
+    );
+    s.push_str(&d.fsm.to_markdown());
+    // The default design for every residual: the design search simulates every fault mode
+    // of this slower model once more, which would double the section's time.
+    let cal = CalibrationOptions {
+        noise,
+        ..Default::default()
+    };
+    let th = calibrate_thresholds(&d, &cal)?;
+    let _ = write!(
+        s,
+        "\nOne run per fault mode, noise {} %, seed {seed}, thresholds from {} fault-free runs (default residual design):\n\n| scenario | coherence vector | fault candidates | best ranked | detected after |\n|---|---|---|---|---|\n",
+        100.0 * noise,
+        cal.runs
+    );
+    let mut scenarios: Vec<Option<&str>> = vec![None];
+    scenarios.extend(m.faults.iter().map(|f| Some(f.name.as_str())));
+    for sc in scenarios {
+        let run = d
+            .simulate(sc, noise, seed, cal.t_end, cal.rate)
+            .map_err(|e| anyhow::anyhow!("closed loop, {}: {e}", sc.unwrap_or("normal")))?;
+        let (_, dec) = d.evaluate(&run.t, &run.sensors, &th)?;
+        let delay = match (dec.detection_time, run.fault_time) {
+            (Some(td), Some(tf)) => format!("{:.1} ms", 1e3 * (td - tf)),
+            (Some(td), None) => format!("false alarm at {td:.3} s"),
+            _ => "-".into(),
+        };
+        let top = bgfdi_diagnosis::top_candidates(&dec.ranking);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {delay} |",
+            sc.unwrap_or("normal"),
+            sig(&dec.coherence),
+            if dec.candidates.is_empty() {
+                "-".into()
+            } else {
+                dec.candidates.join(", ")
+            },
+            if top.is_empty() {
+                "-".into()
+            } else {
+                top.join(", ")
+            },
+        );
+    }
+    s.push_str("\nThe rates over 100 seeds per mode are in docs/diagnosis.md, section 10 (`bgfdi campaign models/ema_closed_loop.bg`).\n");
+    Ok(s)
 }
 
 fn fsm_comparison(d: &Diagnoser, fsm: &FaultSignatureMatrix, paper: &[PaperRow]) -> String {
@@ -473,6 +541,14 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         );
         md.push_str(&cmd);
     }
+    let closed = closed_loop_section(root, cal.noise, seed)?;
+    if !closed.is_empty() {
+        eprintln!(
+            "  closed-loop model diagnosed ({:.1} s)",
+            started.elapsed().as_secs_f64()
+        );
+    }
+    md.push_str(&closed);
     md.push_str("\n## Responses and residuals (figs 9 to 12 of the paper, for every scenario)\n\n");
     md.push_str(&figures);
     let _ = writeln!(
