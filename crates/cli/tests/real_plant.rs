@@ -189,6 +189,15 @@ fn calibration_designs_each_residual_and_the_fsm_gains_numerical_detectability()
         .filter(|l| l.starts_with("| ") && !l.starts_with("| scenario"))
     {
         let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        if cells[1] == "demagnetization" {
+            // K_m × 0.8 moves r_omega_m by ΔK_m i_m ≈ 0.37 N·m, below its threshold
+            // (~2.4 N·m, the integrated compliance force's noise): detected by r_i_m, never
+            // with its full signature on the DBG's four residuals. The extended set's
+            // level relation sees it (docs/diagnosis.md, section 8).
+            assert_eq!(cells[4], "100 %", "detection: {line}");
+            assert_eq!(cells[8], "0 %", "correct coherence: {line}");
+            continue;
+        }
         assert_eq!(cells[8], "100 %", "correct coherence: {line}");
     }
     // Numerical detectability beside the FSM.
