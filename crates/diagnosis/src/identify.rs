@@ -119,6 +119,8 @@ pub enum IdentifyError {
     Simulation(String),
     #[error("no candidate to fit: {0}")]
     NoCandidate(String),
+    #[error("identification of a closed-loop model is not supported: its laws read sensors ({0}), so the plant's trajectory depends on the noise the controller read, which a noise-free simulation cannot reproduce (the recorded controller inputs would have to drive the fit; not built)")]
+    ClosedLoop(String),
 }
 
 /// Noise floor of each signal: the standard deviation of successive differences over √2
@@ -811,6 +813,14 @@ pub fn identify(
     opts: &IdentifyOptions,
 ) -> Result<Identification, IdentifyError> {
     let rate = record_rate(t)?;
+    let read = bgfdi_sim::feedback_sensors(model);
+    if !read.is_empty() {
+        let names: Vec<&str> = read
+            .iter()
+            .map(|&k| model.sensors[k].name.as_str())
+            .collect();
+        return Err(IdentifyError::ClosedLoop(names.join(", ")));
+    }
     if y.len() != model.sensors.len() || y.iter().any(|c| c.len() != t.len()) {
         return Err(IdentifyError::Record(format!(
             "has {} sensor columns of the model's {}, or columns of another length than t",

@@ -196,4 +196,13 @@ fn records_and_parameters_it_cannot_use_are_refused() {
     assert!(e.to_string().contains("must start at t = 0"), "{e}");
     let e = identify(&m, &t, &y, &names(&["R_nope"]), &IdentifyOptions::default()).unwrap_err();
     assert!(e.to_string().contains("R_nope"), "{e}");
+    // A closed-loop model: refused up front, with the reason.
+    let p = format!(
+        "{}/../../models/ema_closed_loop.bg",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let cl = bgfdi_model::parse_model("cl.bg", &std::fs::read_to_string(p).unwrap()).unwrap();
+    let yc = vec![t.iter().map(|_| 0.0).collect::<Vec<f64>>(); cl.sensors.len()];
+    let e = identify(&cl, &t, &yc, &names(&["R_fr"]), &IdentifyOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("closed-loop"), "{e}");
 }
