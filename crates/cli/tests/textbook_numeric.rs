@@ -30,7 +30,7 @@ impl Point<'_> {
             .model
             .param(name)
             .unwrap_or_else(|| panic!("no parameter `{name}`"));
-        self.theta[i]
+        self.theta[i.index()]
     }
     fn state(&self, name: &str) -> f64 {
         let i = self

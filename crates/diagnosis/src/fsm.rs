@@ -309,9 +309,10 @@ pub(crate) fn cone(
 pub(crate) fn component_nodes(
     model: &Model,
     graph: &bgfdi_structure::CausalGraph,
-) -> Vec<(Var, Option<usize>)> {
+) -> Vec<(Var, Option<bgfdi_model::ParamId>)> {
     let used: HashSet<Var> = graph.vars().iter().copied().collect();
-    let mut nodes: Vec<(Var, Option<usize>)> = (0..model.params.len())
+    let mut nodes: Vec<(Var, Option<bgfdi_model::ParamId>)> = (0..model.params.len())
+        .map(bgfdi_model::ParamId)
         .filter_map(|i| model.sym_var(Sym::Param(i)).map(|v| (Var::Sym(v), Some(i))))
         .filter(|(n, _)| used.contains(n))
         .collect();

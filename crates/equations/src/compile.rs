@@ -92,7 +92,7 @@ impl<'s> TapeInputs<'s> {
         };
         match sym {
             Sym::Time => t.var(self.time),
-            Sym::Param(j) => t.var(self.params + j as u32),
+            Sym::Param(j) => t.var(self.params + j.index() as u32),
             Sym::Signal(k) => t.var(self.signals + k as u32),
             Sym::Pi => t.num(std::f64::consts::PI),
             Sym::Let(i) => self.lets.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),

@@ -380,7 +380,7 @@ fn zero_slope_problems(model: &Model, c: &Causality) -> Vec<Problem> {
 }
 
 /// The parameters `id` reads, directly or through lets.
-fn params_read(model: &Model, pool: &Pool, id: Id) -> Vec<usize> {
+fn params_read(model: &Model, pool: &Pool, id: Id) -> Vec<bgfdi_model::ParamId> {
     let mut out = Vec::new();
     let mut stack = vec![id];
     let mut seen = HashSet::default();
@@ -417,7 +417,7 @@ fn constant_value(model: &Model, pool: &Pool, id: Id, theta: &[f64], lets: &[f64
         }
     }
     Some(pool.eval(id, &|v| match model.syms[v as usize] {
-        Sym::Param(i) => theta[i],
+        Sym::Param(i) => theta[i.index()],
         Sym::Let(i) => lets[i],
         Sym::Pi => std::f64::consts::PI,
         _ => f64::NAN,

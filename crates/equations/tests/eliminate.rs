@@ -74,7 +74,8 @@ fn check(rel: &str, hand: impl Fn(&Model, &[f64], &[f64], &[f64]) -> Vec<f64>) -
 fn p(m: &Model, theta: &[f64], name: &str) -> f64 {
     theta[m
         .param(name)
-        .unwrap_or_else(|| panic!("no parameter {name}"))]
+        .unwrap_or_else(|| panic!("no parameter {name}"))
+        .index()]
 }
 
 #[test]

@@ -32,7 +32,12 @@ struct P {
 }
 
 fn params(m: &Model, theta: &[f64]) -> P {
-    let g = |n: &str| theta[m.param(n).unwrap_or_else(|| panic!("parameter {n}"))];
+    let g = |n: &str| {
+        theta[m
+            .param(n)
+            .unwrap_or_else(|| panic!("parameter {n}"))
+            .index()]
+    };
     P {
         us: g("U_s"),
         lw: g("L_w"),

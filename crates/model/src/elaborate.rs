@@ -445,7 +445,7 @@ impl<'a> Cx<'a> {
                         Uncertainty::Absolute(d)
                     })
                 });
-        let id = self.params.len();
+        let id = ParamId(self.params.len());
         self.param_index.insert(name.text.clone(), id);
         self.params.push(Parameter {
             name: name.text.clone(),
@@ -3172,11 +3172,11 @@ impl<'a> Cx<'a> {
         for (c, sp) in changes.iter().zip(spans) {
             match c {
                 FaultChange::SetParam { param, value } => {
-                    values[*param] = *value;
+                    values[param.index()] = *value;
                     edited.insert(*param, sp.clone());
                 }
                 FaultChange::ScaleParam { param, factor } => {
-                    values[*param] *= *factor;
+                    values[param.index()] *= *factor;
                     edited.insert(*param, sp.clone());
                 }
                 FaultChange::ReplaceLaw { element, .. } => {
@@ -3187,7 +3187,7 @@ impl<'a> Cx<'a> {
         }
         let mut bad_param = false;
         for (&p, sp) in &edited {
-            let v = values[p];
+            let v = values[p.index()];
             if !v.is_finite() {
                 bad_param = true;
                 let nominal = self.params[p].value;
@@ -3243,7 +3243,7 @@ impl<'a> Cx<'a> {
                 continue;
             }
             let el = &self.elements[c.element];
-            let (pname, pval) = (self.params[p].name.clone(), values[p]);
+            let (pname, pval) = (self.params[p].name.clone(), values[p.index()]);
             self.problems.push(
                 Problem::error(
                     "bgfdi::bad-value",
@@ -3292,7 +3292,7 @@ impl<'a> Cx<'a> {
             }
         }
         Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
-            Sym::Param(i) => params[i],
+            Sym::Param(i) => params[i.index()],
             Sym::Let(i) => lets[i],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
@@ -3346,7 +3346,7 @@ impl<'a> Cx<'a> {
             })
             .collect();
         for (i, p) in self.params.iter().enumerate() {
-            if !used.contains(&Sym::Param(i)) && !faulted.contains(&i) {
+            if !used.contains(&Sym::Param(ParamId(i))) && !faulted.contains(&ParamId(i)) {
                 self.problems.push(
                     Problem::warning(
                         "bgfdi::unused",

@@ -8,8 +8,59 @@ use std::ops::Range;
 pub type ElementId = usize;
 /// Index into [`Model::bonds`].
 pub type BondId = usize;
-/// Index into [`Model::params`].
-pub type ParamId = usize;
+/// A typed index into one of the model's tables: it cannot be mistaken for another kind of
+/// index or a sample number, serializes as the bare index, and indexes its table directly
+/// (`model.params[id]`).
+macro_rules! typed_id {
+    ($(#[$doc:meta])* $name:ident, $item:ty) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+        #[serde(transparent)]
+        pub struct $name(pub usize);
+
+        impl $name {
+            /// The position in its table.
+            pub fn index(self) -> usize {
+                self.0
+            }
+        }
+
+        impl std::ops::Index<$name> for [$item] {
+            type Output = $item;
+            fn index(&self, id: $name) -> &$item {
+                &self[id.0]
+            }
+        }
+
+        impl std::ops::Index<$name> for Vec<$item> {
+            type Output = $item;
+            fn index(&self, id: $name) -> &$item {
+                &self[id.0]
+            }
+        }
+
+        impl std::ops::IndexMut<$name> for Vec<$item> {
+            fn index_mut(&mut self, id: $name) -> &mut $item {
+                &mut self[id.0]
+            }
+        }
+    };
+}
+
+typed_id!(
+    /// A parameter of a model: its position in [`Model::params`] (and in a parameter
+    /// vector θ).
+    ///
+    /// ```
+    /// # let src = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/ema.bg")).unwrap();
+    /// let model = bgfdi_model::parse_model("ema.bg", &src).unwrap();
+    /// let id = model.param("R_w").unwrap();
+    /// assert_eq!(model.params[id].value, 1.5);
+    /// ```
+    ParamId,
+    Parameter
+);
+
 /// A sensor of a model: the index of its entry in [`Model::sensors`], typed so that it
 /// cannot be mistaken for an element, a bond or a sample index. It serializes as the bare
 /// index, and indexes the sensors directly (`model.sensors[id]`).
@@ -629,7 +680,7 @@ impl Model {
 
     /// Find a parameter by name.
     pub fn param(&self, name: &str) -> Option<ParamId> {
-        self.params.iter().position(|p| p.name == name)
+        self.params.iter().position(|p| p.name == name).map(ParamId)
     }
 
     /// Find an element or junction by qualified name.
@@ -838,8 +889,8 @@ impl Model {
     pub fn apply_fault_params(&self, fault: &Fault, values: &mut [f64]) {
         for c in &fault.changes {
             match c {
-                FaultChange::SetParam { param, value } => values[*param] = *value,
-                FaultChange::ScaleParam { param, factor } => values[*param] *= *factor,
+                FaultChange::SetParam { param, value } => values[param.index()] = *value,
+                FaultChange::ScaleParam { param, factor } => values[param.index()] *= *factor,
                 _ => {}
             }
         }

@@ -95,7 +95,7 @@ struct Ema {
 
 impl Ema {
     fn from_values(model: &Model, theta: &[f64]) -> Ema {
-        let p = |name: &str| theta[model.param(name).expect(name)];
+        let p = |name: &str| theta[model.param(name).expect(name).index()];
         Ema {
             u_s: p("U_s"),
             l_w: p("L_w"),

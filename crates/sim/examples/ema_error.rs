@@ -21,7 +21,7 @@ const RATE: f64 = 10_000.0;
 
 /// `x' = A x + b` in physical states, with the inputs applied (as `linear_AB`).
 fn physical_ab(model: &Model, theta: &[f64]) -> (DMatrix<f64>, DVector<f64>) {
-    let p = |name: &str| theta[model.param(name).expect(name)];
+    let p = |name: &str| theta[model.param(name).expect(name).index()];
     let (l_w, r_w, k_m, j_m, r_fm) = (p("L_w"), p("R_w"), p("K_m"), p("J_m"), p("R_fm"));
     let n = p("p") / (2.0 * std::f64::consts::PI);
     let (r_cr, k_cr, m_r, r_fr) = (p("R_cr"), p("k_cr"), p("M_r"), p("R_fr"));
@@ -128,7 +128,7 @@ fn main() {
     }
     let reference = exact(&model, &pieces, n_samples);
     // The masses, inertia and inductance are the same in every fault mode.
-    let p = |name: &str| theta[model.param(name).unwrap()];
+    let p = |name: &str| theta[model.param(name).unwrap().index()];
     let scale = [
         1.0 / p("L_w"),
         1.0 / p("J_m"),

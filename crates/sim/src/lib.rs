@@ -564,7 +564,7 @@ impl Simulator {
                 )));
             };
             *v = value;
-            phase.theta[param] = value;
+            phase.theta[param.index()] = value;
         }
         *t = time;
         fault.time = time;

@@ -54,7 +54,7 @@ impl Simulator {
             ));
         }
         let prep = &self.prepared;
-        let idx: Vec<usize> = params.to_vec();
+        let idx: Vec<usize> = params.iter().map(|p| p.index()).collect();
         let phases: Vec<(&crate::Phase, bool)> = match &prep.faulty {
             Some((_, ph, _)) => vec![(&prep.nominal, false), (ph, true)],
             None => vec![(&prep.nominal, true)],

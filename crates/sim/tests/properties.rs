@@ -1045,7 +1045,7 @@ impl<'m> Acausal<'m> {
         let mut lets: Vec<f64> = Vec::new();
         for l in &m.lets {
             let v = m.pool.eval(l.expr, &|v| match m.syms[v as usize] {
-                Sym::Param(j) => theta[j],
+                Sym::Param(j) => theta[j.index()],
                 Sym::Let(i) => lets[i],
                 Sym::Pi => PI,
                 _ => f64::NAN,
@@ -1136,7 +1136,7 @@ impl<'m> Acausal<'m> {
         let hs = self.homotopy.get();
         let law = |el: usize, e: Dual, f: Dual, q: Dual, regs: &mut Vec<Dual>| -> Dual {
             let var = |v: u32| match m.syms[v as usize] {
-                Sym::Param(j) => Dual::c(self.theta[j]),
+                Sym::Param(j) => Dual::c(self.theta[j.index()]),
                 Sym::Let(i) => Dual::c(self.lets[i]),
                 Sym::Signal(k) => u[k],
                 Sym::Time => t,
@@ -1178,7 +1178,7 @@ impl<'m> Acausal<'m> {
                 }
                 Kind::TF | Kind::MTF | Kind::GY | Kind::MGY => {
                     let var = |v: u32| match m.syms[v as usize] {
-                        Sym::Param(j) => Dual::c(self.theta[j]),
+                        Sym::Param(j) => Dual::c(self.theta[j.index()]),
                         Sym::Let(i) => Dual::c(self.lets[i]),
                         Sym::Pi => Dual::c(PI),
                         _ => Dual::c(f64::NAN),

@@ -41,7 +41,7 @@ pub fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64
     let (ns, nq) = (dbg.n_sensors, dbg.integral.len());
     if v < dbg.n_syms {
         return match m.syms[v] {
-            Sym::Param(j) => p.theta[j],
+            Sym::Param(j) => p.theta[j.index()],
             Sym::Let(i) => p.lets[i],
             Sym::Signal(j) => p.u[j],
             Sym::Time => p.t,
@@ -102,7 +102,7 @@ pub fn reads(m: &Model, dbg: &DiagnosticBondGraph, root: Id) -> (BTreeSet<usize>
             if v < dbg.n_syms {
                 match m.syms[v] {
                     Sym::Param(j) => {
-                        params.insert(j);
+                        params.insert(j.index());
                     }
                     Sym::Let(i) => stack.push(m.lets[i].expr),
                     Sym::Sensor(k) => {
@@ -146,7 +146,9 @@ pub fn fsm_misses(m: &Model, dbg: &DiagnosticBondGraph) -> Vec<String> {
         let (params, sensors) = reads(m, dbg, r.expr);
         for (name, kind, sig) in &comps {
             let read = match kind {
-                ComponentKind::Parameter => m.param(name).is_some_and(|j| params.contains(&j)),
+                ComponentKind::Parameter => {
+                    m.param(name).is_some_and(|j| params.contains(&j.index()))
+                }
                 ComponentKind::Sensor => {
                     m.sensor(name).is_some_and(|s| sensors.contains(&s.index()))
                 }
@@ -170,7 +172,7 @@ pub fn let_values(m: &Model, theta: &[f64]) -> Vec<f64> {
     let mut vals: Vec<f64> = Vec::new();
     for l in &m.lets {
         let v = m.pool.eval(l.expr, &|v| match m.syms[v as usize] {
-            Sym::Param(j) => theta[j],
+            Sym::Param(j) => theta[j.index()],
             Sym::Let(i) => vals[i],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
