@@ -30,7 +30,7 @@ use bgfdi_model::Sym;
 /// use bgfdi_equations::TapeInputs;
 /// use bgfdi_expr::Pool;
 /// use bgfdi_model::Sym;
-/// let syms = [Sym::Time, Sym::Param(0), Sym::Pi];
+/// let syms = [Sym::Time, Sym::Param(bgfdi_model::ParamId(0)), Sym::Pi];
 /// // Time at input 0, the parameters from input 3; variable 3 (the first past the
 /// // symbols) at input 1.
 /// let inputs = TapeInputs::new(&syms, 0, 3, 4, &|t: &mut Pool, r: usize| t.var(1 + r as u32));
