@@ -541,7 +541,12 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
         );
         md.push_str(&cmd);
     }
-    let closed = closed_loop_section(root, cal.noise, seed)?;
+    // With the paper's EMA only (where its tables are read), as the comparisons above.
+    let closed = if paper3.is_empty() {
+        String::new()
+    } else {
+        closed_loop_section(root, cal.noise, seed)?
+    };
     if !closed.is_empty() {
         eprintln!(
             "  closed-loop model diagnosed ({:.1} s)",
@@ -624,13 +629,7 @@ fn identification_row(
             f.name
         ));
     }
-    let names: Vec<String> = hyps
-        .iter()
-        .map(|h| match &h.mode {
-            Some(m) => format!("{m}({})", h.parameters.join("+")),
-            None => h.parameters.join("+"),
-        })
-        .collect();
+    let names: Vec<String> = hyps.iter().map(|h| h.name()).collect();
     let id = bgfdi_diagnosis::identify(
         &d.model,
         &run.t,
@@ -653,13 +652,7 @@ fn identification_row(
             )
         })
         .collect();
-    let best = if id.best.len() > 1 {
-        format!("not told apart: {}", id.best.join(", "))
-    } else if !id.explained {
-        format!("{} (does not explain the record)", b.name)
-    } else {
-        b.name.clone()
-    };
+    let best = id.verdict();
     Ok(format!(
         "| {} | {injected} | {} | {best} | {} | {:.4} s | {:.2} |\n",
         f.name,

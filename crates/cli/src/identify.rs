@@ -24,6 +24,9 @@ pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
     if a.parameters.is_empty() && a.thresholds.is_none() {
         crate::usage!("identify needs the candidates: give --thresholds (from `bgfdi calibrate`, to isolate first) or --parameters P1,P2 (to fit those jointly)");
     }
+    if !a.parameters.is_empty() && a.thresholds.is_some() {
+        crate::usage!("--parameters names the candidates and --thresholds isolates them from the record: give one of them");
+    }
     if a.fault.is_some() && a.parameters.is_empty() {
         crate::usage!("--fault fits a fault mode's own parameters: name them with --parameters (e.g. --fault backlash --parameters b_bl)");
     }
@@ -159,28 +162,7 @@ pub fn run(a: IdentifyArgs) -> Result<ExitCode> {
             est.join("; ")
         );
     }
-    if !id.explained {
-        println!(
-            "best: {} fits best, but no candidate explains the record (output error {:.3} > {}){}",
-            best.name,
-            best.residual_rms,
-            bgfdi_diagnosis::EXPLAINED_RMS,
-            if id.pairs_tried {
-                ", pairs included"
-            } else {
-                ""
-            }
-        );
-    } else if undecided.is_empty() {
-        println!("best: {} (its fit explains the record best)", best.name);
-    } else {
-        let names: Vec<&str> = undecided.iter().map(|s| s.as_str()).collect();
-        println!(
-            "best: not told apart by the fit: {} (costs within {})",
-            names.join(", "),
-            bgfdi_diagnosis::COST_TIE
-        );
-    }
+    println!("best: {}", id.verdict());
     if !skipped.is_empty() {
         println!(
             "not estimated (sensor faults, not parameters): {}",

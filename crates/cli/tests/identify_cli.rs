@@ -140,6 +140,18 @@ fn identify_refuses_what_it_cannot_use() {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(texts(&o).1.contains("--parameters"), "{}", texts(&o).1);
+    let o = bgfdi(&[
+        "identify",
+        EMA,
+        "--measurements",
+        run_s,
+        "--parameters",
+        "R_w",
+        "--thresholds",
+        run_s,
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(texts(&o).1.contains("give one of them"), "{}", texts(&o).1);
     let late = tmp("late.csv");
     let text = std::fs::read_to_string(&run).unwrap();
     let mut lines = text.lines();

@@ -84,6 +84,9 @@ pub struct Fit {
     /// The fitted cost `J`.
     pub cost: f64,
     pub iterations: usize,
+    /// The minimisation stopped on its own criteria (no step lowers the cost, or the last
+    /// lowered it by less than 10⁻¹⁰), not at the iteration limit.
+    pub converged: bool,
 }
 
 /// What identification found: the fits, best first.
@@ -104,6 +107,30 @@ pub struct Identification {
     pub explained: bool,
     /// Pairs of single candidates were fitted too, because no single one explained it.
     pub pairs_tried: bool,
+}
+
+impl Identification {
+    /// What the fits say, in words: the best candidate, the candidates the fit cannot
+    /// tell apart, or that none explains the record (checked first: a tie among fits that
+    /// do not explain it is no answer).
+    pub fn verdict(&self) -> String {
+        let best = &self.fits[0];
+        if !self.explained {
+            format!(
+                "{} fits best, but no candidate explains the record (output error {:.3} > {EXPLAINED_RMS}){}",
+                best.name,
+                best.residual_rms,
+                if self.pairs_tried { ", pairs included" } else { "" }
+            )
+        } else if self.best.len() > 1 {
+            format!(
+                "not told apart by the fit: {} (costs within {COST_TIE})",
+                self.best.join(", ")
+            )
+        } else {
+            format!("{} (its fit explains the record best)", best.name)
+        }
+    }
 }
 
 /// Why identification could not be done.
@@ -322,8 +349,8 @@ struct Point {
 struct Converged {
     at: Point,
     cost: f64,
-    jtj: Vec<f64>,
     iterations: usize,
+    converged: bool,
 }
 
 /// One Levenberg–Marquardt fit of `params` from `start`, the onset fitted with them
@@ -424,8 +451,8 @@ fn fit_from(
                             return Ok(Converged {
                                 at,
                                 cost,
-                                jtj,
                                 iterations,
+                                converged: true,
                             });
                         }
                         break;
@@ -436,15 +463,60 @@ fn fit_from(
             }
         }
         if !improved {
-            break;
+            // No step lowers the cost: a (local) minimum.
+            return Ok(Converged {
+                at,
+                cost,
+                iterations,
+                converged: true,
+            });
         }
     }
     Ok(Converged {
         at,
         cost,
-        jtj,
         iterations,
+        converged: false,
     })
+}
+
+/// `JᵀJ` of the noise-scaled errors at `at` (variables `u`, then the onset when
+/// `with_onset`), and the errors there.
+fn jtj_at(
+    pb: &Problem,
+    sim: &mut Simulator,
+    params: &[ParamId],
+    nominal: &[f64],
+    at: &Point,
+    with_onset: bool,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let p = params.len();
+    let q = p + usize::from(with_onset);
+    let theta = values_of(nominal, &at.u);
+    let run = pb.run(sim, params, &theta, at.onset)?;
+    let s = sim
+        .output_sensitivities(&run, params, with_onset)
+        .map_err(|e| e.to_string())?;
+    let cols: Vec<Vec<f64>> = (0..q)
+        .map(|j| {
+            let chain = if j < p && nominal[j] != 0.0 {
+                theta[j]
+            } else {
+                1.0
+            };
+            s[j].iter()
+                .enumerate()
+                .flat_map(|(k, sk)| sk.iter().map(move |v| -v * chain / pb.sigma[k]))
+                .collect()
+        })
+        .collect();
+    let mut jtj = vec![0.0; q * q];
+    for a in 0..q {
+        for b in 0..q {
+            jtj[a * q + b] = cols[a].iter().zip(&cols[b]).map(|(x, y)| x * y).sum();
+        }
+    }
+    Ok((jtj, pb.errors(&run)))
 }
 
 /// Golden-section search of the onset within 10 sample intervals of the best fit's, the
@@ -531,12 +603,16 @@ fn fit(
     let nominal: Vec<f64> = params.iter().map(|&j| pb.model.params[j].value).collect();
     let mut sim = pb.simulator(mode, params)?;
     let mut best: Option<Converged> = None;
-    let keep = |c: Result<Converged, String>, best: &mut Option<Converged>| {
-        if let Ok(c) = c {
+    // A start that fails is not fatal while another one succeeds; the last failure is
+    // the error when none does.
+    let last_error = std::cell::RefCell::new(None::<String>);
+    let keep = |c: Result<Converged, String>, best: &mut Option<Converged>| match c {
+        Ok(c) => {
             if best.as_ref().is_none_or(|b| c.cost < b.cost) {
                 *best = Some(c);
             }
         }
+        Err(e) => *last_error.borrow_mut() = Some(e),
     };
     match onset {
         Some(t0) => {
@@ -628,21 +704,27 @@ fn fit(
     let Some(Converged {
         at,
         cost,
-        jtj,
         iterations,
+        converged,
+        ..
     }) = best
     else {
-        return Err("no fit converged (every simulated run failed)".into());
+        return Err(last_error
+            .into_inner()
+            .unwrap_or_else(|| "no start gave a fit".into()));
     };
+    if !cost.is_finite() {
+        return Err(format!("the fitted cost is not finite ({cost})"));
+    }
+    // JᵀJ at the final point, with the onset's column when it was estimated (a fixed-onset
+    // refinement may have found the best point).
+    let (jtj, errors) = jtj_at(pb, &mut sim, params, &nominal, &at, onset.is_none())?;
     let q = jtj.len().isqrt();
     let n = pb.n() as f64;
     // What the fit leaves that is not white noise (the model's and the simulation's own
     // error, correlated in time) carries less information than N samples would: the
     // variance grows by (1 + ρ)/(1 − ρ), ρ the lag-1 autocorrelation of the errors.
-    let inflation = pb
-        .run(&mut sim, params, &values_of(&nominal, &at.u), at.onset)
-        .map(|r| correlation_inflation(&pb.errors(&r), pb.y.len()))
-        .unwrap_or(1.0);
+    let inflation = correlation_inflation(&errors, pb.y.len());
     let s2 = cost / (n - q as f64).max(1.0) * inflation;
     // cov = s² (JᵀJ)⁻¹, column by column.
     let mut sd = vec![f64::INFINITY; q];
@@ -690,6 +772,7 @@ fn fit(
         residual_rms: (cost / n).sqrt(),
         cost,
         iterations,
+        converged,
     })
 }
 
@@ -794,6 +877,15 @@ pub struct Hypothesis {
 }
 
 impl Hypothesis {
+    /// How fits and reports name it: `R_w`, `R_w+R_fr`, `backlash(b_bl)`.
+    pub fn name(&self) -> String {
+        let joined = self.parameters.join("+");
+        match &self.mode {
+            Some(m) => format!("{m}({joined})"),
+            None => joined,
+        }
+    }
+
     /// Parameters alone, fitted jointly.
     pub fn parameters(names: &[&str]) -> Hypothesis {
         Hypothesis {
@@ -821,6 +913,11 @@ pub fn identify(
             .collect();
         return Err(IdentifyError::ClosedLoop(names.join(", ")));
     }
+    if model.sensors.is_empty() {
+        return Err(IdentifyError::Record(
+            "cannot be fitted: the model has no sensors".into(),
+        ));
+    }
     if y.len() != model.sensors.len() || y.iter().any(|c| c.len() != t.len()) {
         return Err(IdentifyError::Record(format!(
             "has {} sensor columns of the model's {}, or columns of another length than t",
@@ -828,10 +925,27 @@ pub fn identify(
             model.sensors.len()
         )));
     }
+    for (k, c) in y.iter().enumerate() {
+        if let Some(i) = c.iter().position(|v| !v.is_finite()) {
+            return Err(IdentifyError::Record(format!(
+                "has a non-finite value of sensor `{}` at t = {} s (sample {i})",
+                model.sensors[k].name, t[i]
+            )));
+        }
+    }
     if candidates.is_empty() {
         return Err(IdentifyError::NoCandidate(
             "name the parameters to estimate".into(),
         ));
+    }
+    if let Some(t0) = opts.onset {
+        if !(t0 > t[0] && t0 < t[t.len() - 1]) {
+            return Err(IdentifyError::Record(format!(
+                "runs from {} s to {} s: the onset {t0} s must lie inside it",
+                t[0],
+                t[t.len() - 1]
+            )));
+        }
     }
     let mut groups: Vec<Vec<ParamId>> = Vec::new();
     let mut modes: Vec<Option<&Fault>> = Vec::new();
@@ -845,11 +959,22 @@ pub fn identify(
             );
         }
         let mode = match &c.mode {
-            Some(m) => Some(
-                model
+            Some(m) => {
+                let f = model
                     .fault(m)
-                    .ok_or_else(|| IdentifyError::UnknownMode(m.clone()))?,
-            ),
+                    .ok_or_else(|| IdentifyError::UnknownMode(m.clone()))?;
+                // The fits compare the true outputs: a mode's sensor faults would be
+                // applied to nothing.
+                if f.changes
+                    .iter()
+                    .any(|c| matches!(c, FaultChange::Sensor { .. }))
+                {
+                    return Err(IdentifyError::NoCandidate(format!(
+                        "fault mode `{m}` faults a sensor, and a sensor fault is not fitted (only parameters are)"
+                    )));
+                }
+                Some(f)
+            }
             None => None,
         };
         if ids.is_empty() {
@@ -870,10 +995,19 @@ pub fn identify(
     sim.rate = rate;
     sim.noise = 0.0;
     sim.noise_sigma = None;
+    let sigma = noise_floor(y);
+    for (k, s) in sigma.iter().enumerate() {
+        if *s <= f64::MIN_POSITIVE {
+            return Err(IdentifyError::Record(format!(
+                "has sensor `{}` at 0 throughout: its noise floor, the weight of its errors, cannot be formed",
+                model.sensors[k].name
+            )));
+        }
+    }
     let pb = Problem {
         model,
         y,
-        sigma: noise_floor(y),
+        sigma,
         opts: sim,
     };
     // The nominal model's error, and where it leaves the noise: the first sample from
@@ -904,9 +1038,10 @@ pub fn identify(
     // The window's mean rises from its first sample on: the onset may be up to a window
     // after the time found.
     let dev = deviation.unwrap_or(t_end);
+    // Never at or before the first sample: a fault there is the initial state's.
     let bracket = (
-        (dev - 0.1).max(0.0),
-        (dev + window as f64 / rate).min(t_end),
+        (dev - 0.1).max(t[1]),
+        (dev + window as f64 / rate).min(t_end).max(t[1]),
     );
     // Within a fault mode, start from its own values of the parameters it changes.
     let warm_of = |g: &[ParamId], mode: Option<&Fault>| -> Option<Vec<f64>> {
@@ -946,7 +1081,7 @@ pub fn identify(
                     warm.as_deref(),
                     thorough,
                 )
-                .map_err(IdentifyError::Simulation)
+                .map_err(|e| IdentifyError::Simulation(format!("{}: {e}", candidates[i].name())))
             })
             .collect()
     };

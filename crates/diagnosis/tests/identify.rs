@@ -64,6 +64,10 @@ fn a_short_circuit_is_identified_with_its_value_and_onset() {
     assert!((e.value - 0.15).abs() < 0.005 * 0.15, "{e:?}");
     assert!(e.ci95[0] <= 0.15 && 0.15 <= e.ci95[1], "{e:?}");
     assert!((best.onset - 1.0).abs() < 1e-3, "onset {}", best.onset);
+    // The onset was estimated: it has an interval, and it holds the truth.
+    let oc = best.onset_ci95.expect("an estimated onset has an interval");
+    assert!(oc[0] <= 1.0 && 1.0 <= oc[1], "{oc:?}");
+    assert!(best.converged);
     // The others leave the output error far above the noise.
     for f in &id.fits[1..] {
         assert!(f.residual_rms > 2.0 * best.residual_rms, "{f:?}");
@@ -196,6 +200,24 @@ fn records_and_parameters_it_cannot_use_are_refused() {
     assert!(e.to_string().contains("must start at t = 0"), "{e}");
     let e = identify(&m, &t, &y, &names(&["R_nope"]), &IdentifyOptions::default()).unwrap_err();
     assert!(e.to_string().contains("R_nope"), "{e}");
+    // A non-finite sample, named; an onset outside the record.
+    let mut bad = y.clone();
+    bad[2][100] = f64::NAN;
+    let e = identify(&m, &t, &bad, &names(&["R_w"]), &IdentifyOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("sensor `v_r`"), "{e}");
+    let late = IdentifyOptions {
+        onset: Some(9.0),
+        ..Default::default()
+    };
+    let e = identify(&m, &t, &y, &names(&["R_w"]), &late).unwrap_err();
+    assert!(e.to_string().contains("onset"), "{e}");
+    // A fault mode that faults a sensor is not a parameter hypothesis.
+    let h = Hypothesis {
+        mode: Some("bias_i_m".into()),
+        parameters: vec!["R_w".into()],
+    };
+    let e = identify(&m, &t, &y, &[h], &IdentifyOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("faults a sensor"), "{e}");
     // A closed-loop model: refused up front, with the reason.
     let p = format!(
         "{}/../../models/ema_closed_loop.bg",

@@ -76,6 +76,12 @@ impl Simulator {
         // Columns of S: the parameters, then the onset.
         let p = np + usize::from(onset);
         let samples = run.t.len();
+        if run.states.len() != n || run.states.iter().any(|c| c.len() != samples) {
+            return Err(SimError::Options(format!(
+                "output sensitivities need a run of this simulator with its states kept: got {} state columns for {n} states",
+                run.states.len()
+            )));
+        }
         let mut out = vec![vec![vec![0.0; samples]; ny]; p];
         if samples == 0 {
             return Ok(out);
@@ -127,6 +133,17 @@ impl Simulator {
             phases[0].0.sys.workspace(),
             phases[phases.len() - 1].0.sys.workspace(),
         );
+        // The onset's column at the first sample after the fault: `f₀(x) − f₁(x)`.
+        let mut jump = |t: f64, x: &[f64], u: &mut [f64], s: &mut [f64]| {
+            let (mut f0, mut f1) = (vec![0.0; n], vec![0.0; n]);
+            integrate::eval_signals(&prep.signals, t, u);
+            let (nom, fau) = (phases[0].0, phases[phases.len() - 1].0);
+            nom.sys.rhs(t, x, &nom.theta, u, &mut f0, &mut ws0);
+            fau.sys.rhs(t, x, &fau.theta, u, &mut f1, &mut ws1);
+            for r in 0..n {
+                s[r * p + np] = f0[r] - f1[r];
+            }
+        };
         let mut s = vec![0.0; n * p];
         let mut prev = eval(0, &mut x, &mut u);
         let write = |i: usize, at: &At, s: &[f64], out: &mut OutputSensitivities| {
@@ -140,6 +157,12 @@ impl Simulator {
                 }
             }
         };
+        // A fault at or before the first sample: the onset's column starts there.
+        if let (true, Some(tf)) = (onset, fault_time) {
+            if run.t[0] >= tf {
+                jump(run.t[0], &x, &mut u, &mut s);
+            }
+        }
         write(0, &prev, &s, &mut out);
         let mut lu = vec![0.0; n * n];
         let mut piv = vec![0usize; n];
@@ -181,14 +204,7 @@ impl Simulator {
             // The onset's column starts at the first sample after the fault time.
             if let (true, Some(tf)) = (onset, fault_time) {
                 if run.t[i] >= tf && run.t[i - 1] < tf {
-                    let (t, mut f0, mut f1) = (run.t[i], vec![0.0; n], vec![0.0; n]);
-                    integrate::eval_signals(&prep.signals, t, &mut u);
-                    let (nom, fau) = (phases[0].0, phases[1].0);
-                    nom.sys.rhs(t, &x, &nom.theta, &u, &mut f0, &mut ws0);
-                    fau.sys.rhs(t, &x, &fau.theta, &u, &mut f1, &mut ws1);
-                    for r in 0..n {
-                        s[r * p + np] = f0[r] - f1[r];
-                    }
+                    jump(run.t[i], &x, &mut u, &mut s);
                 }
             }
             write(i, &next, &s, &mut out);
