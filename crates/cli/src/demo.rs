@@ -384,9 +384,16 @@ pub fn run(model_path: &Path, out: &Path, runs: usize, force: bool) -> Result<Ex
             _ => "-".into(),
         };
         let p = paper3.iter().find(|(f, _, _)| *f == name);
-        // Identification of the faults of Table 3 from the same record.
-        if let (Some(f), Some(_)) = (sc.as_deref().and_then(|f| m.fault(f)), p) {
-            ident.push_str(&identification_row(&d, f, &run, &dec)?);
+        // Identification of every parameter or law fault from the same record (a sensor
+        // fault is not a parameter), with the paper's EMA.
+        if let Some(f) = sc.as_deref().and_then(|f| m.fault(f)) {
+            let sensor = f
+                .changes
+                .iter()
+                .any(|c| matches!(c, bgfdi_model::FaultChange::Sensor { .. }));
+            if !sensor && !paper3.is_empty() {
+                ident.push_str(&identification_row(&d, f, &run, &dec)?);
+            }
         }
         table3.push_str(&format!(
             "| {name} | {} | {} | {} | {delay} | {} | {} |\n",

@@ -779,8 +779,8 @@ fn fit(
 /// The hypotheses identification tries after isolation, from the decision `dec` on a
 /// record:
 ///
-/// * each parameter among the candidates, alone: the exact candidates, else the top of
-///   the graded ranking;
+/// * each parameter among the candidates, alone: the exact candidates and the top of the
+///   graded ranking;
 /// * when no single signature matches, the pairs of parameters that explain it together
 ///   (`Decision::pairs`);
 /// * each fault mode of the model that touches a candidate and is more than one parameter
@@ -794,14 +794,16 @@ pub fn hypotheses_after(
     dec: &crate::Decision,
 ) -> (Vec<Hypothesis>, Vec<String>) {
     let m = &d.model;
-    let mut names: Vec<String> = if dec.candidates.is_empty() {
-        crate::top_candidates(&dec.ranking)
-            .into_iter()
-            .map(str::to_string)
-            .collect()
-    } else {
-        dec.candidates.clone()
-    };
+    // The exact candidates and the top of the graded ranking: where a fault's expected
+    // response in some residual is below its threshold, the exact match names the wrong
+    // components (a K_m loss seen by r_i_m alone matches the winding's signature), and
+    // the ranking keeps the right one among its tied best.
+    let mut names: Vec<String> = dec.candidates.clone();
+    for c in crate::top_candidates(&dec.ranking) {
+        if !names.iter().any(|n| n == c) {
+            names.push(c.to_string());
+        }
+    }
     let is_param = |n: &str| m.param(n).is_some();
     let sensors: Vec<String> = names.iter().filter(|n| !is_param(n)).cloned().collect();
     names.retain(|n| is_param(n));

@@ -189,6 +189,31 @@ fn isolation_then_the_fault_modes_hypothesis_explains_a_disconnection() {
     }
 }
 
+/// A 20 % loss of torque constant: `r_omega_m` cannot see it (0.37 N·m against its
+/// threshold), so the exact signature match names the winding; the graded ranking keeps
+/// K_m among its tied best, and the fit picks K_m, at 0.8 × 0.46 within 0.5 %.
+#[test]
+fn identification_corrects_the_signature_match_of_a_demagnetization() {
+    let m = ema();
+    let d = Diagnoser::from_model(&m, Default::default()).unwrap();
+    let cal = CalibrationOptions {
+        runs: 6,
+        t_end: 1.5,
+        rate: 1e4,
+        ..Default::default()
+    };
+    let th = calibrate(&d, &cal, &|| {}).unwrap();
+    let (t, y) = record(&m, &["demagnetization"]);
+    let (_, dec) = d.evaluate(&t, &y, &th).unwrap();
+    assert!(!dec.candidates.iter().any(|c| c == "K_m"), "{dec:?}");
+    let (hyps, _) = hypotheses_after(&d, &dec);
+    assert!(hyps.contains(&Hypothesis::parameters(&["K_m"])), "{hyps:?}");
+    let id = identify(&m, &t, &y, &hyps, &IdentifyOptions::default()).unwrap();
+    assert_eq!(id.best, ["K_m"], "{id:#?}");
+    let k = id.fits[0].estimates[0].value;
+    assert!((k / (0.8 * 0.46) - 1.0).abs() < 0.005, "K_m {k}");
+}
+
 /// A record that does not start at t = 0 is refused (fits simulate from the initial
 /// state), as is an unknown parameter.
 #[test]
