@@ -221,6 +221,7 @@ enum Command {
     ///   bgfdi identify models/ema.bg --measurements run.csv --thresholds th.json
     ///   bgfdi identify models/ema.bg --measurements run.csv --parameters R_w --format json
     ///   bgfdi identify models/ema.bg --measurements bl.csv --fault backlash --parameters b_bl
+    #[command(verbatim_doc_comment)]
     Identify {
         model: PathBuf,
         /// Measurement file: CSV, or Parquet when it ends in `.parquet`.
@@ -362,6 +363,7 @@ enum Command {
     ///
     ///   bgfdi sensors models/ema.bg --goal isolable
     ///   bgfdi sensors models/ema.bg --candidates mpt.rod,mpt.nut --format json
+    #[command(verbatim_doc_comment)]
     Sensors {
         model: PathBuf,
         /// Junctions that may get a sensor, comma-separated (default: every 0- and

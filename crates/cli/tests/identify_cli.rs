@@ -91,7 +91,12 @@ fn identify_isolates_then_estimates_the_short_circuit() {
         .iter()
         .map(|f| f["name"].as_str().unwrap())
         .collect();
-    assert_eq!(fitted.len(), 3, "{fitted:?}");
+    // Isolation's three candidates, and what the graded ranking ties with them (K_m:
+    // its r_omega_m response to a change that explains r_i_m is below threshold).
+    for c in ["U_s", "L_w", "R_w"] {
+        assert!(fitted.contains(&c), "{fitted:?}");
+    }
+    assert!(fitted.len() <= 4, "{fitted:?}");
     assert_eq!(
         v["isolation"]["candidates"],
         serde_json::json!(["U_s", "L_w", "R_w"])
