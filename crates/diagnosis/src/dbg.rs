@@ -1192,7 +1192,7 @@ fn chain_rule(
             Some(pool.var(dq_base + i as u32))
         } else if vu < lay.n_syms {
             match model.syms[vu] {
-                Sym::Signal(j) => Some(pool.var(lay.du(j))),
+                Sym::Signal(j) => Some(pool.var(lay.du(j.index()))),
                 Sym::Time => Some(pool.num(1.0)),
                 Sym::Param(_) | Sym::Let(_) | Sym::Pi => None,
                 // A read not substituted would be taken for a constant: refuse instead.

@@ -93,9 +93,13 @@ impl<'s> TapeInputs<'s> {
         match sym {
             Sym::Time => t.var(self.time),
             Sym::Param(j) => t.var(self.params + j.index() as u32),
-            Sym::Signal(k) => t.var(self.signals + k as u32),
+            Sym::Signal(k) => t.var(self.signals + k.index() as u32),
             Sym::Pi => t.num(std::f64::consts::PI),
-            Sym::Let(i) => self.lets.get(i).copied().unwrap_or_else(|| t.num(f64::NAN)),
+            Sym::Let(i) => self
+                .lets
+                .get(i.index())
+                .copied()
+                .unwrap_or_else(|| t.num(f64::NAN)),
             Sym::Local(_) | Sym::Sensor(_) | Sym::State(_) | Sym::Effort(_) | Sym::Flow(_) => {
                 t.num(f64::NAN)
             }

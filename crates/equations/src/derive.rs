@@ -412,13 +412,13 @@ fn constant_value(model: &Model, pool: &Pool, id: Id, theta: &[f64], lets: &[f64
     for v in pool.vars(id) {
         match model.syms.get(v as usize)? {
             Sym::Param(_) | Sym::Pi => {}
-            Sym::Let(i) if *i < lets.len() => {}
+            Sym::Let(i) if i.index() < lets.len() => {}
             _ => return None,
         }
     }
     Some(pool.eval(id, &|v| match model.syms[v as usize] {
         Sym::Param(i) => theta[i.index()],
-        Sym::Let(i) => lets[i],
+        Sym::Let(i) => lets[i.index()],
         Sym::Pi => std::f64::consts::PI,
         _ => f64::NAN,
     }))

@@ -502,7 +502,7 @@ impl<'a> Cx<'a> {
                         .help("a let is a derived quantity of the parameters: check for a division by zero, or a function outside its domain (sqrt or log of a negative number)"),
                     );
         }
-        let lid = self.lets.len();
+        let lid = LetId(self.lets.len());
         self.let_index.insert(name.text.clone(), lid);
         self.let_values.push(value);
         self.lets.push(Let {
@@ -526,7 +526,7 @@ impl<'a> Cx<'a> {
             return;
         }
         let k = self.signal_kind(kind, args, span);
-        let sid = self.signals.len();
+        let sid = SignalId(self.signals.len());
         self.signal_index.insert(name.text.clone(), sid);
         self.signals.push(Signal {
             name: name.text.clone(),
@@ -935,14 +935,14 @@ impl<'a> Cx<'a> {
                 // A parameter already reported as bad gives no value here, so that nothing
                 // downstream reports it a second time.
                 Sym::Param(i) if !self.params[i].value.is_finite() => return None,
-                Sym::Let(i) if !self.let_values[i].is_finite() => return None,
+                Sym::Let(i) if !self.let_values[i.index()].is_finite() => return None,
                 Sym::Param(_) | Sym::Let(_) | Sym::Pi => {}
                 _ => return None,
             }
         }
         Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
             Sym::Param(i) => self.params[i].value,
-            Sym::Let(i) => self.let_values[i],
+            Sym::Let(i) => self.let_values[i.index()],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
         }))
@@ -1501,7 +1501,7 @@ impl<'a> Cx<'a> {
         }
         let v = self.pool.eval(id, &|v| match self.syms[v as usize] {
             Sym::Param(i) => self.params[i].value,
-            Sym::Let(i) => self.let_values[i],
+            Sym::Let(i) => self.let_values[i.index()],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
         });
@@ -1527,7 +1527,7 @@ impl<'a> Cx<'a> {
     /// reported parameter).
     fn uses_bad_let(&self, id: Id) -> bool {
         self.pool.vars(id).into_iter().any(
-            |v| matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i].is_finite()),
+            |v| matches!(self.syms[v as usize], Sym::Let(i) if !self.let_values[i.index()].is_finite()),
         )
     }
 
@@ -2721,7 +2721,7 @@ impl<'a> Cx<'a> {
                                 match cx.syms[v as usize] {
                                     Sym::Param(i) => cx.params[i].value,
                                     Sym::Let(i) => {
-                                        cx.let_values.get(i).copied().unwrap_or(f64::NAN)
+                                        cx.let_values.get(i.index()).copied().unwrap_or(f64::NAN)
                                     }
                                     Sym::Pi => std::f64::consts::PI,
                                     Sym::State(e) => state(e),
@@ -3287,13 +3287,13 @@ impl<'a> Cx<'a> {
         for v in self.pool.vars(id) {
             match self.syms[v as usize] {
                 Sym::Param(_) | Sym::Pi => {}
-                Sym::Let(i) if i < lets.len() => {}
+                Sym::Let(i) if i.index() < lets.len() => {}
                 _ => return None,
             }
         }
         Some(self.pool.eval(id, &|v| match self.syms[v as usize] {
             Sym::Param(i) => params[i.index()],
-            Sym::Let(i) => lets[i],
+            Sym::Let(i) => lets[i.index()],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
         }))
@@ -3359,7 +3359,7 @@ impl<'a> Cx<'a> {
             }
         }
         for (i, s) in self.signals.iter().enumerate() {
-            if !used.contains(&Sym::Signal(i)) {
+            if !used.contains(&Sym::Signal(SignalId(i))) {
                 self.problems.push(
                     Problem::warning(
                         "bgfdi::unused",

@@ -97,10 +97,17 @@ impl std::ops::Index<SensorId> for Vec<Sensor> {
         &self[id.0]
     }
 }
-/// Index into [`Model::signals`].
-pub type SignalId = usize;
-/// Index into [`Model::lets`].
-pub type LetId = usize;
+typed_id!(
+    /// A signal of a model: its position in [`Model::signals`] (and in the signal inputs
+    /// of the compiled tapes).
+    SignalId,
+    Signal
+);
+typed_id!(
+    /// A `let` of a model: its position in [`Model::lets`].
+    LetId,
+    Let
+);
 
 /// Kinds of bond-graph nodes. Junctions are nodes too.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]

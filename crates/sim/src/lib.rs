@@ -742,7 +742,8 @@ fn closed_loop(
                 span: 0..0,
             });
             let v = m.syms.len() as u32;
-            m.syms.push(bgfdi_model::Sym::Signal(j));
+            m.syms
+                .push(bgfdi_model::Sym::Signal(bgfdi_model::SignalId(j)));
             m.pool.var(v)
         };
         let name = &model.sensors[k].name;

@@ -1046,7 +1046,7 @@ impl<'m> Acausal<'m> {
         for l in &m.lets {
             let v = m.pool.eval(l.expr, &|v| match m.syms[v as usize] {
                 Sym::Param(j) => theta[j.index()],
-                Sym::Let(i) => lets[i],
+                Sym::Let(i) => lets[i.index()],
                 Sym::Pi => PI,
                 _ => f64::NAN,
             });
@@ -1137,8 +1137,8 @@ impl<'m> Acausal<'m> {
         let law = |el: usize, e: Dual, f: Dual, q: Dual, regs: &mut Vec<Dual>| -> Dual {
             let var = |v: u32| match m.syms[v as usize] {
                 Sym::Param(j) => Dual::c(self.theta[j.index()]),
-                Sym::Let(i) => Dual::c(self.lets[i]),
-                Sym::Signal(k) => u[k],
+                Sym::Let(i) => Dual::c(self.lets[i.index()]),
+                Sym::Signal(k) => u[k.index()],
                 Sym::Time => t,
                 Sym::Pi => Dual::c(PI),
                 Sym::Local(PortVar::Effort) => e,
@@ -1179,7 +1179,7 @@ impl<'m> Acausal<'m> {
                 Kind::TF | Kind::MTF | Kind::GY | Kind::MGY => {
                     let var = |v: u32| match m.syms[v as usize] {
                         Sym::Param(j) => Dual::c(self.theta[j.index()]),
-                        Sym::Let(i) => Dual::c(self.lets[i]),
+                        Sym::Let(i) => Dual::c(self.lets[i.index()]),
                         Sym::Pi => Dual::c(PI),
                         _ => Dual::c(f64::NAN),
                     };

@@ -155,7 +155,7 @@ impl CausalGraph {
             })
         };
         for (i, l) in model.lets.iter().enumerate() {
-            if let Some(v) = model.sym_var(Sym::Let(i)) {
+            if let Some(v) = model.sym_var(Sym::Let(bgfdi_model::LetId(i))) {
                 push(
                     Var::Sym(v),
                     sym_inputs(model, l.expr),

@@ -42,8 +42,8 @@ pub fn var_value(m: &Model, dbg: &DiagnosticBondGraph, p: &Point, v: u32) -> f64
     if v < dbg.n_syms {
         return match m.syms[v] {
             Sym::Param(j) => p.theta[j.index()],
-            Sym::Let(i) => p.lets[i],
-            Sym::Signal(j) => p.u[j],
+            Sym::Let(i) => p.lets[i.index()],
+            Sym::Signal(j) => p.u[j.index()],
             Sym::Time => p.t,
             Sym::Pi => std::f64::consts::PI,
             Sym::Sensor(k) => p.y[k.index()],
@@ -173,7 +173,7 @@ pub fn let_values(m: &Model, theta: &[f64]) -> Vec<f64> {
     for l in &m.lets {
         let v = m.pool.eval(l.expr, &|v| match m.syms[v as usize] {
             Sym::Param(j) => theta[j.index()],
-            Sym::Let(i) => vals[i],
+            Sym::Let(i) => vals[i.index()],
             Sym::Pi => std::f64::consts::PI,
             _ => f64::NAN,
         });
