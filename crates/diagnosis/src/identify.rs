@@ -316,6 +316,16 @@ fn correlation_inflation(e: &[f64], sensors: usize) -> f64 {
     ((1.0 + rho) / (1.0 - rho)).clamp(1.0, 1e6)
 }
 
+/// The fit variable of value `value` of a parameter whose nominal value is `nominal`: the
+/// inverse of [`values_of`] (a log ratio; the value itself for a nominal 0).
+fn u_of(nominal: f64, value: f64) -> f64 {
+    if nominal != 0.0 {
+        (value / nominal).abs().max(1e-300).ln()
+    } else {
+        value
+    }
+}
+
 /// θ from the fit variables `u`.
 fn values_of(nominal: &[f64], u: &[f64]) -> Vec<f64> {
     nominal
@@ -373,7 +383,7 @@ fn fit_from(
     let mut e = pb.errors(&run);
     let mut cost = cost_of(&e);
     let mut lambda = 1e-3;
-    let mut jtj = vec![0.0; q * q];
+    let mut jtj;
     let mut iterations = 0;
     // The onset moves at most 10 sample intervals per step (its cost is smooth only
     // locally: the fault's effect is a transient).
@@ -382,31 +392,8 @@ fn fit_from(
         iterations = it + 1;
         // Tuned to `at` again (a rejected trial retuned it): the sensitivities of `run`.
         pb.tune(sim, params, &values_of(nominal, &at.u), at.onset)?;
-        let s = sim
-            .output_sensitivities(&run, params, fit_onset)
-            .map_err(|e| e.to_string())?;
-        let theta = values_of(nominal, &at.u);
-        // Jacobian of the errors: −(∂ŷ/∂v)/σ, with ∂θ/∂u = θ on the log scale.
-        let mut jac = vec![vec![0.0; e.len()]; q];
-        for (j, col) in jac.iter_mut().enumerate() {
-            let chain = if j < p && nominal[j] != 0.0 {
-                theta[j]
-            } else {
-                1.0
-            };
-            let mut r = 0;
-            for (k, sk) in s[j].iter().enumerate() {
-                for v in sk {
-                    col[r] = -v * chain / pb.sigma[k];
-                    r += 1;
-                }
-            }
-        }
-        for a in 0..q {
-            for b in 0..q {
-                jtj[a * q + b] = jac[a].iter().zip(&jac[b]).map(|(x, y)| x * y).sum();
-            }
-        }
+        let jac = error_jacobian(pb, sim, &run, params, nominal, &at.u, fit_onset)?;
+        jtj = normal_matrix(&jac);
         let grad: Vec<f64> = (0..q)
             .map(|a| jac[a].iter().zip(&e).map(|(x, y)| x * y).sum())
             .collect();
@@ -480,6 +467,51 @@ fn fit_from(
     })
 }
 
+/// The Jacobian of the noise-scaled errors of `run` (a run of `sim`, tuned to `u`), one
+/// column per variable: `−(∂ŷ/∂v)/σ`, with `∂θ/∂u = θ` on the log scale; the onset's
+/// column last when `with_onset`.
+fn error_jacobian(
+    pb: &Problem,
+    sim: &Simulator,
+    run: &bgfdi_sim::SimResult,
+    params: &[ParamId],
+    nominal: &[f64],
+    u: &[f64],
+    with_onset: bool,
+) -> Result<Vec<Vec<f64>>, String> {
+    let p = params.len();
+    let theta = values_of(nominal, u);
+    let s = sim
+        .output_sensitivities(run, params, with_onset)
+        .map_err(|e| e.to_string())?;
+    Ok(s.iter()
+        .enumerate()
+        .map(|(j, sj)| {
+            let chain = if j < p && nominal[j] != 0.0 {
+                theta[j]
+            } else {
+                1.0
+            };
+            sj.iter()
+                .enumerate()
+                .flat_map(|(k, sk)| sk.iter().map(move |v| -v * chain / pb.sigma[k]))
+                .collect()
+        })
+        .collect())
+}
+
+/// `JᵀJ` (row-major) of the Jacobian's columns.
+fn normal_matrix(cols: &[Vec<f64>]) -> Vec<f64> {
+    let q = cols.len();
+    let mut m = vec![0.0; q * q];
+    for a in 0..q {
+        for b in 0..q {
+            m[a * q + b] = cols[a].iter().zip(&cols[b]).map(|(x, y)| x * y).sum();
+        }
+    }
+    m
+}
+
 /// `JᵀJ` of the noise-scaled errors at `at` (variables `u`, then the onset when
 /// `with_onset`), and the errors there.
 fn jtj_at(
@@ -490,32 +522,9 @@ fn jtj_at(
     at: &Point,
     with_onset: bool,
 ) -> Result<(Vec<f64>, Vec<f64>), String> {
-    let p = params.len();
-    let q = p + usize::from(with_onset);
-    let theta = values_of(nominal, &at.u);
-    let run = pb.run(sim, params, &theta, at.onset)?;
-    let s = sim
-        .output_sensitivities(&run, params, with_onset)
-        .map_err(|e| e.to_string())?;
-    let cols: Vec<Vec<f64>> = (0..q)
-        .map(|j| {
-            let chain = if j < p && nominal[j] != 0.0 {
-                theta[j]
-            } else {
-                1.0
-            };
-            s[j].iter()
-                .enumerate()
-                .flat_map(|(k, sk)| sk.iter().map(move |v| -v * chain / pb.sigma[k]))
-                .collect()
-        })
-        .collect();
-    let mut jtj = vec![0.0; q * q];
-    for a in 0..q {
-        for b in 0..q {
-            jtj[a * q + b] = cols[a].iter().zip(&cols[b]).map(|(x, y)| x * y).sum();
-        }
-    }
+    let run = pb.run(sim, params, &values_of(nominal, &at.u), at.onset)?;
+    let jac = error_jacobian(pb, sim, &run, params, nominal, &at.u, with_onset)?;
+    let jtj = normal_matrix(&jac);
     Ok((jtj, pb.errors(&run)))
 }
 
@@ -1055,10 +1064,10 @@ pub fn identify(
                         .iter()
                         .find_map(|c| match c {
                             FaultChange::ScaleParam { param, factor } if *param == j => {
-                                Some(factor.abs().max(1e-300).ln())
+                                Some(u_of(nom, nom * factor))
                             }
-                            FaultChange::SetParam { param, value } if *param == j && nom != 0.0 => {
-                                Some((value / nom).abs().max(1e-300).ln())
+                            FaultChange::SetParam { param, value } if *param == j => {
+                                Some(u_of(nom, *value))
                             }
                             _ => None,
                         })
@@ -1128,14 +1137,7 @@ pub fn identify(
             let name = &model.params[id].name;
             fits.iter()
                 .find(|f: &&Fit| f.name == *name)
-                .map_or(0.0, |f| {
-                    let e = &f.estimates[0];
-                    if e.nominal != 0.0 {
-                        (e.value / e.nominal).ln()
-                    } else {
-                        e.value
-                    }
-                })
+                .map_or(0.0, |f| u_of(f.estimates[0].nominal, f.estimates[0].value))
         };
         let mut more = Vec::new();
         for g in &pairs {

@@ -38,6 +38,19 @@ fn record_of(m: &bgfdi_model::Model, faults: &[&str], t_end: f64) -> (Vec<f64>, 
     (run.t, run.sensors)
 }
 
+/// The DBG's diagnoser of `m` and thresholds from 6 fault-free runs of `t_end` at 10 kHz.
+fn calibrated(m: &bgfdi_model::Model, t_end: f64) -> (Diagnoser, bgfdi_diagnosis::Thresholds) {
+    let d = Diagnoser::from_model(m, Default::default()).unwrap();
+    let cal = CalibrationOptions {
+        runs: 6,
+        t_end,
+        rate: 1e4,
+        ..Default::default()
+    };
+    let th = calibrate(&d, &cal, &|| {}).unwrap();
+    (d, th)
+}
+
 fn names(list: &[&str]) -> Vec<Hypothesis> {
     list.iter().map(|n| Hypothesis::parameters(&[n])).collect()
 }
@@ -153,14 +166,7 @@ fn the_backlash_gap_is_estimated_within_the_fault_mode() {
 #[test]
 fn isolation_then_the_fault_modes_hypothesis_explains_a_disconnection() {
     let m = ema();
-    let d = Diagnoser::from_model(&m, Default::default()).unwrap();
-    let cal = CalibrationOptions {
-        runs: 6,
-        t_end: 2.0,
-        rate: 1e4,
-        ..Default::default()
-    };
-    let th = calibrate(&d, &cal, &|| {}).unwrap();
+    let (d, th) = calibrated(&m, 2.0);
     let (t, y) = record_of(&m, &["disconnection"], 2.0);
     let (_, dec) = d.evaluate(&t, &y, &th).unwrap();
     let (hyps, sensors) = hypotheses_after(&d, &dec);
@@ -195,14 +201,7 @@ fn isolation_then_the_fault_modes_hypothesis_explains_a_disconnection() {
 #[test]
 fn identification_corrects_the_signature_match_of_a_demagnetization() {
     let m = ema();
-    let d = Diagnoser::from_model(&m, Default::default()).unwrap();
-    let cal = CalibrationOptions {
-        runs: 6,
-        t_end: 1.5,
-        rate: 1e4,
-        ..Default::default()
-    };
-    let th = calibrate(&d, &cal, &|| {}).unwrap();
+    let (d, th) = calibrated(&m, 1.5);
     let (t, y) = record(&m, &["demagnetization"]);
     let (_, dec) = d.evaluate(&t, &y, &th).unwrap();
     assert!(!dec.candidates.iter().any(|c| c == "K_m"), "{dec:?}");
